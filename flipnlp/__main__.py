@@ -1,0 +1,7 @@
+"""``python -m flipnlp`` works like the ``flipnlp`` command."""
+
+import sys
+
+from flipnlp.cli import main
+
+sys.exit(main())

@@ -1,0 +1,314 @@
+"""Case files: load, validate and describe one flip-landing problem in SI units.
+
+A case file is TOML with the sections below; every key is required and no
+other key is accepted, so a typo never silently falls back to a default. The
+meaning and source of each value is in ``docs/model.md``.
+
+Example
+-------
+>>> case = load_case("cases/case1.toml")          # doctest: +SKIP
+>>> case = with_overrides(case, drag_coefficient=1.5, nodes=180)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
+
+
+class CaseError(ValueError):
+    """A case file (or an override) is malformed or physically impossible."""
+
+
+Pair = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    length_m: float
+    cg_from_nose_m: float
+    engine_from_nose_m: float
+    inertia_kgm2: float
+    mass_wet_kg: float
+    mass_dry_kg: float
+    isp_s: float
+    thrust_max_n: float
+    throttle_min: float
+    throttle_max: float
+    gimbal_max_deg: float
+    gimbal_time_constant_s: float
+
+
+@dataclass(frozen=True)
+class Environment:
+    gravity_mps2: float
+    air_density_kgm3: float
+
+
+@dataclass(frozen=True)
+class ConstantDragAero:
+    model: str
+    reference_area_m2: float
+    drag_coefficient: float
+    cp_from_nose_m: float
+
+
+@dataclass(frozen=True)
+class SurrogateAero:
+    model: str
+    reference_area_m2: float
+    reference_length_m: float
+    moment_ref_from_nose_m: float
+    weights: str
+
+
+@dataclass(frozen=True)
+class Initial:
+    position_m: Pair
+    velocity_mps: Pair
+    pitch_deg: float
+    pitch_rate_degps: float
+    gimbal_deg: float
+
+
+@dataclass(frozen=True)
+class Target:
+    position_m: Pair
+    velocity_mps: Pair
+    pitch_deg: float
+    pitch_rate_degps: float
+
+
+@dataclass(frozen=True)
+class PathConstraint:
+    max_below_target_m: float
+
+
+@dataclass(frozen=True)
+class Time:
+    final_time_s: float
+    final_time_min_s: float
+    final_time_max_s: float
+    nodes: int
+    rk4_substeps: int
+    collocation_degree: int
+
+
+@dataclass(frozen=True)
+class Objective:
+    smoothness_weight_s: float
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    position_m: float
+    velocity_mps: float
+    pitch_deg: float
+    pitch_rate_degps: float
+    bound_relative: float
+
+
+@dataclass(frozen=True)
+class Flip:
+    max_time_s: float
+    pitch_band_deg: float
+
+
+@dataclass(frozen=True)
+class Scaling:
+    length_m: float
+    velocity_mps: float
+    mass_kg: float
+
+
+@dataclass(frozen=True)
+class Numerics:
+    speed_floor_mps: float
+
+
+@dataclass(frozen=True)
+class Case:
+    """One flip-landing problem, every value in SI units (angles in degrees)."""
+
+    name: str
+    vehicle: Vehicle
+    environment: Environment
+    aero: ConstantDragAero | SurrogateAero
+    initial: Initial
+    target: Target
+    path: PathConstraint
+    time: Time
+    objective: Objective
+    tolerance: Tolerance
+    flip: Flip
+    scaling: Scaling
+    numerics: Numerics
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        """Every parameter as loaded, SI, JSON-ready."""
+        out = dataclasses.asdict(self)
+        out.pop("source")
+        return out
+
+
+AERO_MODELS = {"constant-drag": ConstantDragAero, "surrogate": SurrogateAero}
+_CASE_HINTS = typing.get_type_hints(Case)
+SECTIONS = {f.name: _CASE_HINTS[f.name] for f in fields(Case) if f.name not in ("name", "aero", "source")}
+
+
+def _number(value, key: str, kind: type) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CaseError(f"{key}: expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise CaseError(f"{key}: must be finite, got {value!r}")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise CaseError(f"{key}: expected an integer, got {value!r}")
+        return int(value)
+    return float(value)
+
+
+def _convert(value, key: str, annotation):
+    if annotation is str:
+        if not isinstance(value, str):
+            raise CaseError(f"{key}: expected a string, got {value!r}")
+        return value
+    if typing.get_origin(annotation) is tuple:
+        n = len(typing.get_args(annotation))
+        if not isinstance(value, list) or len(value) != n:
+            raise CaseError(f"{key}: expected a list of {n} numbers, got {value!r}")
+        return tuple(_number(v, key, float) for v in value)
+    return _number(value, key, annotation)
+
+
+def _section(cls, table, prefix: str):
+    if not isinstance(table, dict):
+        raise CaseError(f"{prefix}: expected a table [{prefix}]")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    for key in table:
+        if key not in names:
+            raise CaseError(f"{prefix}.{key}: unknown key")
+    values = {}
+    for name in names:
+        if name not in table:
+            raise CaseError(f"{prefix}.{name}: missing key")
+        values[name] = _convert(table[name], f"{prefix}.{name}", hints[name])
+    return cls(**values)
+
+
+def _check(condition: bool, key: str, message: str) -> None:
+    if not condition:
+        raise CaseError(f"{key}: {message}")
+
+
+def validate(case: Case) -> Case:
+    """Refuse physically impossible values; return ``case`` unchanged otherwise."""
+    v, t = case.vehicle, case.time
+    for prefix in ("vehicle", "environment", "tolerance", "flip", "scaling", "numerics"):
+        section = getattr(case, prefix)
+        for f in fields(section):
+            value = getattr(section, f.name)
+            _check(value > 0, f"{prefix}.{f.name}", f"must be > 0, got {value}")
+    for key, value in (
+        ("objective.smoothness_weight_s", case.objective.smoothness_weight_s),
+        ("path.max_below_target_m", case.path.max_below_target_m),
+    ):
+        _check(value >= 0, key, f"must be >= 0, got {value}")
+    _check(v.mass_dry_kg < v.mass_wet_kg, "vehicle.mass_dry_kg", "must be below vehicle.mass_wet_kg")
+    _check(v.throttle_min <= v.throttle_max, "vehicle.throttle_min", "must not exceed vehicle.throttle_max")
+    _check(v.throttle_max <= 1.0, "vehicle.throttle_max", f"must be <= 1, got {v.throttle_max}")
+    _check(v.gimbal_max_deg < 90.0, "vehicle.gimbal_max_deg", f"must be below 90, got {v.gimbal_max_deg}")
+    for name in ("cg_from_nose_m", "engine_from_nose_m"):
+        value = getattr(v, name)
+        _check(0.0 <= value <= v.length_m, f"vehicle.{name}", f"must lie on the body [0, {v.length_m}] m")
+    a = case.aero
+    _check(a.reference_area_m2 > 0, "aero.reference_area_m2", f"must be > 0, got {a.reference_area_m2}")
+    if isinstance(a, ConstantDragAero):
+        _check(a.drag_coefficient > 0, "aero.drag_coefficient", f"must be > 0, got {a.drag_coefficient}")
+        _check(0.0 <= a.cp_from_nose_m <= v.length_m, "aero.cp_from_nose_m", "must lie on the body")
+    else:
+        _check(a.reference_length_m > 0, "aero.reference_length_m", "must be > 0")
+    _check(abs(case.initial.gimbal_deg) <= v.gimbal_max_deg, "initial.gimbal_deg", "exceeds vehicle.gimbal_max_deg")
+    _check(t.final_time_s > 0, "time.final_time_s", f"must be > 0, got {t.final_time_s}")
+    _check(
+        0 < t.final_time_min_s <= t.final_time_s <= t.final_time_max_s,
+        "time.final_time_min_s",
+        "need 0 < final_time_min_s <= final_time_s <= final_time_max_s",
+    )
+    _check(t.nodes >= 2, "time.nodes", f"must be >= 2, got {t.nodes}")
+    _check(t.rk4_substeps >= 1, "time.rk4_substeps", f"must be >= 1, got {t.rk4_substeps}")
+    _check(1 <= t.collocation_degree <= 9, "time.collocation_degree", "must be in 1..9")
+    return case
+
+
+def parse_case(data: dict, source: str = "<dict>") -> Case:
+    """Build and validate a :class:`Case` from a parsed TOML table."""
+    known = set(SECTIONS) | {"name", "aero"}
+    for key in data:
+        if key not in known:
+            raise CaseError(f"{key}: unknown key")
+    for key in sorted(known):
+        if key not in data:
+            raise CaseError(f"{key}: missing key")
+    name = _convert(data["name"], "name", str)
+    aero_table = data["aero"]
+    if not isinstance(aero_table, dict):
+        raise CaseError("aero: expected a table [aero]")
+    model = aero_table.get("model")
+    if model not in AERO_MODELS:
+        raise CaseError(f"aero.model: expected one of {sorted(AERO_MODELS)}, got {model!r}")
+    sections = {key: _section(cls, data[key], key) for key, cls in SECTIONS.items()}
+    aero = _section(AERO_MODELS[model], aero_table, "aero")
+    return validate(Case(name=name, aero=aero, source=source, **sections))
+
+
+def resolve_case_path(case: str | Path) -> Path:
+    """Map ``1``/``2`` to the shipped case files; anything else is a path."""
+    text = str(case)
+    if text.isdigit():
+        return CASES_DIR / f"case{text}.toml"
+    return Path(text)
+
+
+def load_case(case: str | Path) -> Case:
+    """Load a case by number (``1``, ``2``) or by TOML path.
+
+    Raises
+    ------
+    CaseError
+        One-line reason naming the bad key, for any malformed input.
+    """
+    path = resolve_case_path(case)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CaseError(f"case file {path}: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise CaseError(f"case file {path}: invalid TOML ({exc})") from None
+    return parse_case(data, source=str(path))
+
+
+def with_overrides(case: Case, *, drag_coefficient: float | None = None, nodes: int | None = None) -> Case:
+    """Return a copy with CLI-style overrides applied and validated."""
+    if drag_coefficient is not None:
+        if not isinstance(case.aero, ConstantDragAero):
+            raise CaseError("--cd: only constant-drag cases have a drag coefficient")
+        value = _number(drag_coefficient, "--cd", float)
+        case = dataclasses.replace(case, aero=dataclasses.replace(case.aero, drag_coefficient=value))
+    if nodes is not None:
+        value = _number(nodes, "--nodes", int)
+        case = dataclasses.replace(case, time=dataclasses.replace(case.time, nodes=value))
+    try:
+        return validate(case)
+    except CaseError as exc:
+        raise CaseError(str(exc).replace("aero.drag_coefficient", "--cd").replace("time.nodes", "--nodes")) from None

@@ -1,0 +1,181 @@
+"""The scaled (non-dimensional) optimal-control problem built from a case.
+
+Reference quantities follow the paper: length ``L`` (vehicle length), velocity
+``V`` (sea-level speed of sound) and mass ``M``; time is ``L/V``, force
+``M V²/L``. Arrays are state-major: states ``(8, K+1)``, controls ``(2, K)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flipnlp.backends import ops_for
+from flipnlp.case import Case, ConstantDragAero
+from flipnlp.model import ConstantDrag, ModelParams
+
+TERMINAL_STATES = slice(0, 6)  # x, y, theta, vx, vy, omega are fixed at t_f
+
+
+@dataclass(frozen=True)
+class Scales:
+    """Reference length [m], velocity [m/s] and mass [kg] of the non-dimensionalisation."""
+
+    length_m: float
+    velocity_mps: float
+    mass_kg: float
+
+    @property
+    def time_s(self) -> float:
+        return self.length_m / self.velocity_mps
+
+    @property
+    def force_n(self) -> float:
+        return self.mass_kg * self.velocity_mps**2 / self.length_m
+
+    @property
+    def acceleration_mps2(self) -> float:
+        return self.velocity_mps**2 / self.length_m
+
+    @property
+    def state_si(self) -> np.ndarray:
+        """Factor from non-dimensional to SI for each state (angles stay in rad)."""
+        L, V, M = self.length_m, self.velocity_mps, self.mass_kg
+        return np.array([L, L, 1.0, V, V, V / L, M, 1.0])
+
+
+def aero_from_case(case: Case, scales: Scales):
+    """Build the non-dimensional aerodynamic model named by ``case.aero.model``."""
+    a, L = case.aero, scales.length_m
+    rho_nd = case.environment.air_density_kgm3 * L**3 / scales.mass_kg
+    speed_floor = case.numerics.speed_floor_mps / scales.velocity_mps
+    if isinstance(a, ConstantDragAero):
+        return ConstantDrag(
+            drag_factor=0.5 * rho_nd * a.drag_coefficient * a.reference_area_m2 / L**2,
+            cp_arm=(case.vehicle.cg_from_nose_m - a.cp_from_nose_m) / L,
+            speed_floor=speed_floor,
+        )
+    from flipnlp.surrogate import surrogate_aero
+
+    return surrogate_aero(case, scales, rho_nd, speed_floor)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything the solvers need, non-dimensional, built by :func:`build_problem`."""
+
+    case: Case
+    scales: Scales
+    params: ModelParams
+    x0: np.ndarray
+    target: np.ndarray
+    nodes: int
+    substeps: int
+    final_time: float
+    final_time_bounds: tuple[float, float]
+    throttle_bounds: tuple[float, float]
+    gimbal_max: float
+    mass_bounds: tuple[float, float]
+    height_min: float
+    smoothness_weight: float
+
+    @property
+    def control_range(self) -> np.ndarray:
+        lo, hi = self.throttle_bounds
+        return np.array([hi - lo, 2.0 * self.gimbal_max])
+
+    @property
+    def control_lower(self) -> np.ndarray:
+        return np.array([self.throttle_bounds[0], -self.gimbal_max])
+
+    @property
+    def control_upper(self) -> np.ndarray:
+        return np.array([self.throttle_bounds[1], self.gimbal_max])
+
+    def with_nodes(self, nodes: int) -> Problem:
+        from dataclasses import replace
+
+        return replace(self, nodes=int(nodes))
+
+
+def build_problem(case: Case) -> Problem:
+    """Scale a validated case into a :class:`Problem`."""
+    s = case.scaling
+    scales = Scales(s.length_m, s.velocity_mps, s.mass_kg)
+    v, env, L, V = case.vehicle, case.environment, s.length_m, s.velocity_mps
+    params = ModelParams(
+        thrust_max=v.thrust_max_n / scales.force_n,
+        exhaust_velocity=v.isp_s * env.gravity_mps2 / V,
+        gravity=env.gravity_mps2 / scales.acceleration_mps2,
+        inertia=v.inertia_kgm2 / (s.mass_kg * L**2),
+        engine_arm=(v.engine_from_nose_m - v.cg_from_nose_m) / L,
+        gimbal_time_constant=v.gimbal_time_constant_s / scales.time_s,
+        aero=aero_from_case(case, scales),
+    )
+    ini, tgt = case.initial, case.target
+    x0_si = np.array(
+        [
+            *ini.position_m,
+            np.radians(ini.pitch_deg),
+            *ini.velocity_mps,
+            np.radians(ini.pitch_rate_degps),
+            v.mass_wet_kg,
+            np.radians(ini.gimbal_deg),
+        ]
+    )
+    target_si = np.array(
+        [*tgt.position_m, np.radians(tgt.pitch_deg), *tgt.velocity_mps, np.radians(tgt.pitch_rate_degps)]
+    )
+    t = case.time
+    return Problem(
+        case=case,
+        scales=scales,
+        params=params,
+        x0=x0_si / scales.state_si,
+        target=target_si / scales.state_si[TERMINAL_STATES],
+        nodes=t.nodes,
+        substeps=t.rk4_substeps,
+        final_time=t.final_time_s / scales.time_s,
+        final_time_bounds=(t.final_time_min_s / scales.time_s, t.final_time_max_s / scales.time_s),
+        throttle_bounds=(v.throttle_min, v.throttle_max),
+        gimbal_max=float(np.radians(v.gimbal_max_deg)),
+        mass_bounds=(v.mass_dry_kg / s.mass_kg, v.mass_wet_kg / s.mass_kg),
+        height_min=(tgt.position_m[1] - case.path.max_below_target_m) / L,
+        smoothness_weight=case.objective.smoothness_weight_s / scales.time_s,
+    )
+
+
+def objective(mass_initial, mass_final, controls, dt, problem: Problem, ops=None):
+    """Fuel used plus control smoothness, the one objective every solver minimises.
+
+    ``J = (m_0 - m_K) + w Σ_k Σ_i ((u_i,k+1 - u_i,k) / range_i)² / Δt``,
+    all non-dimensional; ``w`` is ``objective.smoothness_weight_s`` over the
+    time reference, so the sum approximates ``w ∫ (du/dt / range)² dt``.
+    """
+    ops = ops or ops_for(controls)
+    rough = 0.0
+    for i, span in enumerate(problem.control_range):
+        rough = rough + ops.sumsqr(controls[i, 1:] - controls[i, :-1]) / span**2
+    return (mass_initial - mass_final) + problem.smoothness_weight * rough / dt
+
+
+def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Cold-start guess: states linear from ``x0`` to the target, hover throttle.
+
+    Mass falls linearly to the middle of the propellant budget, the gimbal
+    stays at zero and the throttle is the value whose thrust equals the
+    initial weight (clipped to the throttle bounds).
+    """
+    K = problem.nodes
+    s = np.linspace(0.0, 1.0, K + 1)
+    end = problem.x0.copy()
+    end[TERMINAL_STATES] = problem.target
+    m_dry, m_wet = problem.mass_bounds
+    end[6] = 0.5 * (m_dry + m_wet)
+    end[7] = 0.0
+    states = problem.x0[:, None] + (end - problem.x0)[:, None] * s[None, :]
+    p = problem.params
+    hover = np.clip(problem.x0[6] * p.gravity / p.thrust_max, *problem.throttle_bounds)
+    controls = np.vstack([np.full(K, hover), np.zeros(K)])
+    return states, controls

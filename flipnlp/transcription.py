@@ -1,0 +1,100 @@
+"""Direct transcriptions of the flip-landing problem into CasADi expressions.
+
+Each transcription is a small strategy object with two duties (after rockit):
+declare its extra decision variables and return the defect constraints that
+tie states to controls. Both use the model of :mod:`flipnlp.model`.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from flipnlp.backends import casadi_ops
+from flipnlp.model import N_CONTROLS, N_STATES, dynamics, rk4_step
+from flipnlp.problem import Problem
+
+
+def continuous_rhs(problem: Problem) -> ca.Function:
+    """``f(x, u) -> dx/dt`` as an SX function."""
+    x, u = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS)
+    xdot = dynamics(x, u, problem.params, casadi_ops)
+    return ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
+
+
+def discrete_map(problem: Problem) -> ca.Function:
+    """``F(x, u, dt) -> x_next``: the RK4 map the simulator uses, as SX."""
+    f = continuous_rhs(problem)
+    x, u, dt = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("dt")
+    x_next = rk4_step(lambda xi, ui: f(xi, ui), x, u, dt, problem.substeps)
+    return ca.Function("F", [x, u, dt], [x_next], ["x", "u", "dt"], ["x_next"])
+
+
+class MultipleShooting:
+    """States at the K+1 nodes; each interval closed by the RK4 map."""
+
+    name = "multiple-shooting"
+
+    def __init__(self, problem: Problem):
+        self.nodes = problem.nodes
+        self._F = discrete_map(problem).map(problem.nodes)
+
+    def extra_shapes(self) -> dict[str, tuple[int, int]]:
+        return {}
+
+    def defects(self, X, U, dt, extra) -> list:
+        return [X[:, 1:] - self._F(X[:, :-1], U, dt)]  # close the gaps
+
+    def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
+        return {}
+
+
+class Collocation:
+    """Legendre–Gauss direct collocation of degree ``d`` on each interval."""
+
+    name = "collocation"
+
+    def __init__(self, problem: Problem, degree: int | None = None):
+        self.nodes = problem.nodes
+        self.degree = degree or problem.case.time.collocation_degree
+        self.tau = np.asarray(ca.collocation_points(self.degree, "legendre"))
+        self._C, self._D = _lagrange_coefficients(np.concatenate([[0.0], self.tau]))
+        self._f = continuous_rhs(problem).map(problem.nodes)
+
+    def extra_shapes(self) -> dict[str, tuple[int, int]]:
+        return {"Xc": (N_STATES, self.nodes * self.degree)}
+
+    def _points(self, X, extra) -> list:
+        d = self.degree
+        return [X[:, :-1]] + [extra["Xc"][:, r::d] for r in range(d)]
+
+    def defects(self, X, U, dt, extra) -> list:
+        pts = self._points(X, extra)
+        out = []
+        for j in range(1, self.degree + 1):
+            slope = sum(self._C[r, j] * pts[r] for r in range(self.degree + 1))
+            out.append(slope - dt * self._f(pts[j], U))
+        out.append(X[:, 1:] - sum(self._D[r] * pts[r] for r in range(self.degree + 1)))
+        return out
+
+    def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
+        """Collocation states by linear interpolation between the node states."""
+        cols = [states[:, :-1] + t * (states[:, 1:] - states[:, :-1]) for t in self.tau]
+        return {"Xc": np.stack(cols, axis=2).reshape(N_STATES, -1)}
+
+
+def _lagrange_coefficients(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Derivative matrix ``C[r, j] = l_r'(tau_j)`` and end weights ``D[r] = l_r(1)``."""
+    n = len(points)
+    C, D = np.zeros((n, n)), np.zeros(n)
+    for r in range(n):
+        basis = np.poly1d([1.0])
+        for s in range(n):
+            if s != r:
+                basis *= np.poly1d([1.0, -points[s]]) / (points[r] - points[s])
+        D[r] = basis(1.0)
+        C[r] = np.polyder(basis)(points)
+    return C, D
+
+
+TRANSCRIPTIONS = {cls.name: cls for cls in (MultipleShooting, Collocation)}

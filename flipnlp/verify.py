@@ -1,0 +1,157 @@
+"""Independent verification: re-simulate the controls with an adaptive integrator.
+
+The solver's own states are ignored. The controls (zero-order hold) are
+integrated from the initial state with ``scipy.integrate.solve_ivp`` (DOP853,
+``rtol = 1e-10``), interval by interval so the integrator never steps across
+a control switch, and the result is compared with the case's target and
+bounds in SI units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from flipnlp.backends import numpy_ops
+from flipnlp.model import STATE_NAMES, dynamics
+from flipnlp.problem import Problem
+
+RTOL, ATOL = 1e-10, 1e-12
+
+
+def resimulate(problem: Problem, controls: np.ndarray, final_time: float) -> np.ndarray:
+    """Integrate non-dimensional ``controls`` (2, K) over ``[0, final_time]``.
+
+    Returns the non-dimensional states (8, K+1) at the control switch times.
+    """
+    K = controls.shape[1]
+    dt = final_time / K
+    p = problem.params
+    states = np.empty((problem.x0.size, K + 1))
+    states[:, 0] = problem.x0
+    for k in range(K):
+        u = controls[:, k]
+        sol = solve_ivp(
+            lambda _t, x, u=u: dynamics(x, u, p, numpy_ops),
+            (0.0, dt),
+            states[:, k],
+            method="DOP853",
+            rtol=RTOL,
+            atol=ATOL,
+        )
+        if not sol.success:
+            states[:, k + 1 :] = np.nan
+            break
+        states[:, k + 1] = sol.y[:, -1]
+    return states
+
+
+@dataclass
+class Verification:
+    """Re-simulated terminal errors [SI], bound violations and the verdict."""
+
+    position_error_m: float
+    velocity_error_mps: float
+    pitch_error_deg: float
+    pitch_rate_error_degps: float
+    max_bound_violation: float
+    bound_violations: dict
+    fuel_kg: float
+    final_mass_kg: float
+    flip_time_s: float
+    max_state_gap: dict
+    passed: bool
+    failures: list
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray) -> dict:
+    """Largest violation of each bound as a fraction of that bound's range (0 = none)."""
+    lo, hi = problem.control_lower, problem.control_upper
+    span = problem.control_range
+    m_lo, m_hi = problem.mass_bounds
+
+    def excess(values, lower, upper, width):
+        return float(max(0.0, np.max(lower - values), np.max(values - upper)) / width)
+
+    return {
+        "throttle": excess(controls[0], lo[0], hi[0], span[0]),
+        "gimbal_cmd": excess(controls[1], lo[1], hi[1], span[1]),
+        "gimbal": excess(states[7], lo[1], hi[1], span[1]),
+        "mass": excess(states[6], m_lo, np.inf, m_hi - m_lo),
+    }
+
+
+def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> float:
+    """Time from leaving ``start ± band`` to first entering ``end ± band`` [s].
+
+    Returns ``nan`` when the pitch never leaves the start band or never
+    reaches the end band.
+    """
+    pitch = np.degrees(pitch_rad)
+    left = np.nonzero(np.abs(pitch - start_deg) > band_deg)[0]
+    if left.size == 0:
+        return float("nan")
+    arrived = np.nonzero(np.abs(pitch[left[0] :] - end_deg) < band_deg)[0]
+    if arrived.size == 0:
+        return float("nan")
+    return float(t_s[left[0] + arrived[0]] - t_s[left[0]])
+
+
+def verify(
+    problem: Problem, controls: np.ndarray, final_time: float, solver_states: np.ndarray | None = None
+) -> Verification:
+    """Re-simulate and judge a non-dimensional control sequence.
+
+    Parameters
+    ----------
+    problem : the scaled problem (target, bounds, tolerances).
+    controls : (2, K) throttle [-] and gimbal command [rad].
+    final_time : non-dimensional t_f.
+    solver_states : optional (8, K+1) states the solver claims; their largest
+        gap to the re-simulation is reported per state in SI.
+    """
+    sim = resimulate(problem, controls, final_time)
+    scale = problem.scales.state_si
+    sim_si = sim * scale[:, None]
+    tol = problem.case.tolerance
+    end = sim_si[:, -1]
+    tgt = problem.target * scale[:6]
+    errors = {
+        "position_error_m": float(np.hypot(*(end[0:2] - tgt[0:2]))),
+        "velocity_error_mps": float(np.hypot(*(end[3:5] - tgt[3:5]))),
+        "pitch_error_deg": float(np.degrees(abs(end[2] - tgt[2]))),
+        "pitch_rate_error_degps": float(np.degrees(abs(end[5] - tgt[5]))),
+    }
+    limits = {
+        "position_error_m": tol.position_m,
+        "velocity_error_mps": tol.velocity_mps,
+        "pitch_error_deg": tol.pitch_deg,
+        "pitch_rate_error_degps": tol.pitch_rate_degps,
+    }
+    violations = bound_violations(problem, sim, controls)
+    worst = max(violations.values())
+    failures = [f"{k} {v:.3g} > {limits[k]:g}" for k, v in errors.items() if not v <= limits[k]]
+    if not worst <= tol.bound_relative:
+        failures.append(f"bound violation {worst:.3g} > {tol.bound_relative:g}")
+    gaps = {}
+    if solver_states is not None:
+        diff = np.abs(solver_states - sim) * scale[:, None]
+        gaps = {name: float(np.max(diff[i])) for i, name in enumerate(STATE_NAMES)}
+    t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
+    c = problem.case
+    return Verification(
+        **errors,
+        max_bound_violation=worst,
+        bound_violations=violations,
+        fuel_kg=float(sim_si[6, 0] - end[6]),
+        final_mass_kg=float(end[6]),
+        flip_time_s=flip_time(t_s, sim[2], c.initial.pitch_deg, c.target.pitch_deg, c.flip.pitch_band_deg),
+        max_state_gap=gaps,
+        passed=not failures,
+        failures=failures,
+    )
