@@ -33,6 +33,9 @@ def resimulate(problem: Problem, controls: np.ndarray, final_time: float) -> np.
     states[:, 0] = problem.x0
     for k in range(K):
         u = controls[:, k]
+        if not np.all(np.isfinite(u)):
+            states[:, k + 1 :] = np.nan
+            break
         sol = solve_ivp(
             lambda _t, x, u=u: dynamics(x, u, p, numpy_ops),
             (0.0, dt),

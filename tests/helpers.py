@@ -1,0 +1,41 @@
+"""Helpers for the tests: coarse problems, case-file editing and running the CLI."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import tomli_w
+
+from flipnlp import build_problem, load_case, with_overrides
+
+ROOT = Path(__file__).resolve().parent.parent
+CASE1 = ROOT / "cases" / "case1.toml"
+
+
+def small_problem(cd: float = 1.0, nodes: int = 30, substeps: int = 6):
+    """Case 1 on a coarse grid (K = 30, six RK4 substeps keep h near 0.11 s), for fast tests."""
+    case = with_overrides(load_case(1), drag_coefficient=cd, nodes=nodes)
+    case = dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=substeps))
+    return build_problem(case)
+
+
+def case1_table() -> dict:
+    return copy.deepcopy(tomllib.loads(CASE1.read_text()))
+
+
+def write_case(tmp_path: Path, table: dict, name: str = "case.toml") -> Path:
+    path = tmp_path / name
+    path.write_bytes(tomli_w.dumps(table).encode())
+    return path
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``python -m flipnlp`` as a subprocess and capture its output."""
+    return subprocess.run(
+        [sys.executable, "-m", "flipnlp", *args], capture_output=True, text=True, cwd=cwd, timeout=600
+    )

@@ -1,0 +1,61 @@
+"""The model is written once: numpy, torch and CasADi must evaluate it identically."""
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+from flipnlp.backends import numpy_ops, torch_ops
+from flipnlp.model import dynamics, rk4_step
+from flipnlp.transcription import continuous_rhs, discrete_map
+from helpers import small_problem
+
+
+def random_points(problem, n=25, seed=0):
+    rng = np.random.default_rng(seed)
+    x = problem.x0[:, None] + rng.normal(scale=[2, 2, 1, 0.2, 0.2, 0.05, 0.3, 0.1], size=(n, 8)).T
+    x[6] = np.abs(x[6]) + 4.0  # positive mass
+    u = np.vstack([rng.uniform(0.25, 1.0, n), rng.uniform(-0.17, 0.17, n)])
+    return x, u
+
+
+@pytest.mark.parametrize("cd", [0.5, 1.0, 1.5])
+def test_dynamics_agree_across_backends(cd):
+    problem = small_problem(cd)
+    f_ca = continuous_rhs(problem)
+    xs, us = random_points(problem)
+    for x, u in zip(xs.T, us.T, strict=True):
+        ref = dynamics(x, u, problem.params, numpy_ops)
+        via_torch = dynamics(torch.tensor(x), torch.tensor(u), problem.params, torch_ops).numpy()
+        via_casadi = np.asarray(f_ca(x, u)).ravel()
+        np.testing.assert_allclose(via_torch, ref, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(via_casadi, ref, rtol=1e-12, atol=1e-15)
+
+
+def test_batched_numpy_matches_pointwise(problem1):
+    xs, us = random_points(problem1)
+    batched = dynamics(xs, us, problem1.params, numpy_ops)
+    pointwise = np.stack([dynamics(x, u, problem1.params, numpy_ops) for x, u in zip(xs.T, us.T, strict=True)], 1)
+    np.testing.assert_allclose(batched, pointwise, rtol=1e-14)
+
+
+def test_rk4_map_agrees_across_backends(problem1):
+    F = discrete_map(problem1)
+    xs, us = random_points(problem1, n=5)
+    dt = problem1.final_time / problem1.nodes
+    for x, u in zip(xs.T, us.T, strict=True):
+        ref = rk4_step(lambda a, b: dynamics(a, b, problem1.params, numpy_ops), x, u, dt, problem1.substeps)
+        tx, tu = torch.tensor(x), torch.tensor(u)
+        via_torch = rk4_step(lambda a, b: dynamics(a, b, problem1.params, torch_ops), tx, tu, dt, problem1.substeps)
+        np.testing.assert_allclose(via_torch.numpy(), ref, rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(F(x, u, dt)).ravel(), ref, rtol=1e-12)
+
+
+def test_gradient_is_finite_at_zero_velocity(problem1):
+    x = ca.SX.sym("x", 8)
+    u = ca.SX.sym("u", 2)
+    xdot = dynamics(x, u, problem1.params)
+    jac = ca.Function("j", [x, u], [ca.jacobian(xdot, x)])
+    at_rest = problem1.x0.copy()
+    at_rest[3:5] = 0.0
+    assert np.all(np.isfinite(np.asarray(jac(at_rest, [0.5, 0.0]))))

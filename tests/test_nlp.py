@@ -1,0 +1,60 @@
+"""Ipopt on both transcriptions: converges, verifies, and the two agree."""
+
+import numpy as np
+import pytest
+
+from flipnlp import FlipNlp, Guess, load_case, solve_ipopt, with_overrides
+from flipnlp.problem import build_problem
+from helpers import small_problem
+
+
+@pytest.mark.parametrize("cd", [0.5, 1.0, 1.5])
+def test_both_transcriptions_verify_and_agree(cd):
+    problem = build_problem(with_overrides(load_case(1), drag_coefficient=cd))
+    fuel = {}
+    for transcription in ("multiple-shooting", "collocation"):
+        solution, raw = solve_ipopt(problem, transcription)
+        assert raw.status == "Solve_Succeeded"
+        assert solution.success, solution.verification.failures
+        v = solution.verification
+        assert v.position_error_m < 0.5 and v.velocity_error_mps < 0.05
+        assert v.max_bound_violation <= 1e-6
+        fuel[transcription] = v.fuel_kg
+    assert fuel["collocation"] == pytest.approx(fuel["multiple-shooting"], rel=0.01)
+    assert 5000 < fuel["collocation"] < 15000  # the propellant budget is 15 t
+
+
+def test_hard_constraints_hold_on_the_grid():
+    problem = small_problem(1.0)
+    _, raw = solve_ipopt(problem)
+    lo, hi = problem.control_lower, problem.control_upper
+    assert np.all(raw.controls >= lo[:, None] - 1e-6) and np.all(raw.controls <= hi[:, None] + 1e-6)
+    assert np.all(raw.states[6] >= problem.mass_bounds[0] - 1e-6)
+    np.testing.assert_allclose(raw.states[:, 0], problem.x0, atol=1e-12)
+    np.testing.assert_allclose(raw.states[:6, -1], problem.target, atol=1e-7)
+    assert np.all(raw.states[1] >= problem.height_min - 1e-6)
+
+
+def test_more_drag_needs_less_fuel():
+    fuels = [solve_ipopt(small_problem(cd))[0].verification.fuel_kg for cd in (0.5, 1.0, 1.5)]
+    assert fuels[0] > fuels[1] > fuels[2]
+
+
+def test_free_time_is_no_worse_than_fixed_time():
+    problem = small_problem(1.0)
+    fixed, _ = solve_ipopt(problem)
+    free, raw = solve_ipopt(problem, free_time=True)
+    assert free.success
+    lo, hi = problem.final_time_bounds
+    assert lo - 1e-9 <= raw.final_time <= hi + 1e-9
+    assert free.objective <= fixed.objective + 1e-9
+
+
+def test_warm_start_at_own_optimum_finishes_fast():
+    problem = small_problem(1.0)
+    nlp = FlipNlp(problem)
+    cold = nlp.solve()
+    warm = nlp.solve(Guess(cold.states, cold.controls, cold.final_time, cold.multipliers))
+    assert warm.status == "Solve_Succeeded"
+    assert warm.iterations <= 3 < cold.iterations
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
