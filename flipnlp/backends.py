@@ -1,7 +1,7 @@
 """Array backends: the model is written once against this small namespace.
 
 Each backend exposes the same functions (``sin``, ``cos``, ``sqrt``, ``tanh``,
-``atan2``, ``stack``, ``where``) so that :mod:`flipnlp.model` evaluates with
+``exp``, ``atan2``, ``stack``, ``where``, ``sumsqr``, ``relu``) so that :mod:`flipnlp.model` evaluates with
 numpy (verification), torch (Adam) and CasADi (Ipopt) from one definition.
 Model code never branches in Python on a value; it uses ``where``.
 """
@@ -38,6 +38,7 @@ numpy_ops = SimpleNamespace(
     stack=_np_stack,
     where=np.where,
     sumsqr=_np_sumsqr,
+    relu=lambda a: np.maximum(a, 0.0),
 )
 
 torch_ops = SimpleNamespace(
@@ -51,6 +52,7 @@ torch_ops = SimpleNamespace(
     stack=_torch_stack,
     where=torch.where,
     sumsqr=lambda a: torch.sum(a * a),
+    relu=torch.relu,
 )
 
 casadi_ops = SimpleNamespace(
@@ -64,6 +66,7 @@ casadi_ops = SimpleNamespace(
     stack=lambda items: ca.vertcat(*items),
     where=ca.if_else,
     sumsqr=ca.sumsqr,
+    relu=lambda a: ca.fmax(a, 0.0),
 )
 
 

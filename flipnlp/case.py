@@ -106,6 +106,17 @@ class Objective:
 
 
 @dataclass(frozen=True)
+class Adam:
+    iterations: int
+    lr_max: float
+    lr_min: float
+    beta1: float
+    beta2: float
+    terminal_weight: float
+    path_weight: float
+
+
+@dataclass(frozen=True)
 class Tolerance:
     position_m: float
     velocity_mps: float
@@ -145,6 +156,7 @@ class Case:
     path: PathConstraint
     time: Time
     objective: Objective
+    adam: Adam
     tolerance: Tolerance
     flip: Flip
     scaling: Scaling
@@ -212,7 +224,7 @@ def _check(condition: bool, key: str, message: str) -> None:
 def validate(case: Case) -> Case:
     """Refuse physically impossible values; return ``case`` unchanged otherwise."""
     v, t = case.vehicle, case.time
-    for prefix in ("vehicle", "environment", "tolerance", "flip", "scaling", "numerics"):
+    for prefix in ("vehicle", "environment", "adam", "tolerance", "flip", "scaling", "numerics"):
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
@@ -246,6 +258,10 @@ def validate(case: Case) -> Case:
     _check(t.nodes >= 2, "time.nodes", f"must be >= 2, got {t.nodes}")
     _check(t.rk4_substeps >= 1, "time.rk4_substeps", f"must be >= 1, got {t.rk4_substeps}")
     _check(1 <= t.collocation_degree <= 9, "time.collocation_degree", "must be in 1..9")
+    ad = case.adam
+    _check(ad.lr_min <= ad.lr_max, "adam.lr_min", "must not exceed adam.lr_max")
+    for name in ("beta1", "beta2"):
+        _check(getattr(ad, name) < 1.0, f"adam.{name}", "must be < 1")
     return case
 
 

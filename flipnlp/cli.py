@@ -7,21 +7,26 @@ Exit codes: 0 verified success, 1 a solver ran but its result did not verify,
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
+from flipnlp.adam import GRAD_ROUTES, AdamSettings, run_adam
 from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, with_overrides
-from flipnlp.ipopt import solve_ipopt
+from flipnlp.crosscheck import adam_solution, run_crosscheck
 from flipnlp.problem import build_problem
 from flipnlp.report import print_table, summary_rows, summary_table
 from flipnlp.solution import save_solution, write_json
 from flipnlp.transcription import TRANSCRIPTIONS
+from flipnlp.warmstart import load_warm_start, save_warm_start
 
 EXAMPLES = """\
 examples:
-  flipnlp solve --case 1 --cd 1.0                 the main job (paper case 1, C_D = 1.0)
+  flipnlp solve --case 1 --cd 1.0                 the main job: Adam vs Ipopt, paper case 1, C_D = 1.0
   flipnlp solve --case 1 --cd 1.5 --transcription collocation --nodes 180
-  flipnlp solve --case my_case.toml --free-time --out runs/mine
+  flipnlp solve --case 1 --no-adam --free-time    Ipopt alone, optimal final time
+  flipnlp solve --case 2                          the learned aerodynamic surrogate
+  flipnlp warmstart --case 1 --out ws.json && flipnlp solve --case 1 --warm-start ws.json --nodes 180
 """
 
 
@@ -46,54 +51,170 @@ def _integer(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
+def _add_case_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("case")
+    group.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
+    group.add_argument("--cd", type=float, help="override the constant drag coefficient C_D [-] (case 1)")
+    group.add_argument("--nodes", type=_integer, help="number of control intervals K (default: case file, 90)")
+
+
+def _add_adam_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("Adam (the paper's method; defaults from the case file's [adam] table)")
+    group.add_argument("--adam-iterations", type=_integer, metavar="N", help="iterations (paper: 5000)")
+    group.add_argument("--lr-max", type=float, metavar="LR", help="initial learning rate (paper: 1e-3)")
+    group.add_argument("--lr-min", type=float, metavar="LR", help="final learning rate of the cosine schedule (1e-5)")
+    group.add_argument("--terminal-weight", type=float, metavar="W", help="weight of the terminal-error penalty")
+    group.add_argument("--path-weight", type=float, metavar="W", help="weight of the below-pad and dry-mass penalty")
+    group.add_argument(
+        "--grad",
+        choices=GRAD_ROUTES,
+        default="casadi",
+        help="gradient route: casadi (fast, default), torch (plain autograd reference), "
+        "adjoint (torchdiffeq Neural ODE)",
+    )
+    group.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _adam_settings(args: argparse.Namespace, problem) -> AdamSettings:
+    settings = AdamSettings.from_case(
+        problem,
+        iterations=args.adam_iterations,
+        lr_max=args.lr_max,
+        lr_min=args.lr_min,
+        terminal_weight=args.terminal_weight,
+        path_weight=args.path_weight,
+        grad=args.grad,
+    )
+    checks = (
+        ("--adam-iterations", settings.iterations >= 1, "must be >= 1"),
+        ("--lr-max", 0 < settings.lr_max < math.inf, "must be a positive number"),
+        ("--lr-min", 0 < settings.lr_min <= settings.lr_max, "must be positive and <= the maximum rate"),
+        ("--terminal-weight", 0 < settings.terminal_weight < math.inf, "must be a positive number"),
+        ("--path-weight", 0 <= settings.path_weight < math.inf, "must be a non-negative number"),
+    )
+    for flag, ok, message in checks:
+        if not ok:
+            raise CaseError(f"{flag}: {message}")
+    return settings
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="flipnlp",
-        description="Trajectory optimisation of a Starship-like flip-and-landing: "
-        "the paper's model solved by Ipopt with hard constraints, every answer re-simulated.",
+        description="Trajectory optimisation of a Starship-like flip-and-landing: the paper's Adam "
+        "method and an Ipopt optimum with hard constraints, side by side, every answer re-simulated.",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     solve = sub.add_parser(
         "solve",
-        help="solve one case with Ipopt and verify it",
-        description="Solve a case with Ipopt (hard throttle, gimbal and terminal constraints), "
-        "re-simulate the controls with scipy's adaptive integrator, print a summary and write "
-        "solution_ipopt.json (SI units) into the run directory.",
+        help="Adam, then Ipopt warm-started from it (and cold), all verified",
+        description="Run the paper's Adam optimiser, warm-start Ipopt (hard throttle, gimbal and "
+        "terminal constraints) from its solution, solve cold as well, re-simulate every answer with "
+        "scipy's adaptive integrator, print a side-by-side table and write solution_adam.json, "
+        "solution_ipopt.json and report.json (SI units) into the run directory. "
+        "Exit code 0 when the Ipopt optimum verified, 1 when it did not, 2 for bad input.",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    solve.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
-    solve.add_argument("--cd", type=float, help="override the constant drag coefficient C_D [-]")
-    solve.add_argument(
+    _add_case_arguments(solve)
+    nlp = solve.add_argument_group("NLP")
+    nlp.add_argument(
         "--transcription",
         choices=sorted(TRANSCRIPTIONS),
         default="multiple-shooting",
-        help="NLP transcription (default: multiple-shooting on the simulator's RK4 map)",
+        help="multiple-shooting (on the simulator's RK4 map, default) or collocation (Legendre)",
     )
-    solve.add_argument("--nodes", type=_integer, help="number of control intervals K (default: case file)")
-    solve.add_argument("--free-time", action="store_true", help="optimise t_f within the case-file bounds")
+    nlp.add_argument("--free-time", action="store_true", help="optimise t_f within the case-file bounds")
+    nlp.add_argument("--no-adam", action="store_true", help="skip Adam: Ipopt from the simple cold guess only")
+    nlp.add_argument("--warm-start", type=Path, metavar="FILE", help="warm-start Ipopt from a file instead of Adam")
+    nlp.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
+    _add_adam_arguments(solve)
     solve.add_argument("--out", type=Path, help="run directory (default: runs/<case>-cd<C_D>/)")
-    solve.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     solve.set_defaults(func=cmd_solve)
+
+    warm = sub.add_parser(
+        "warmstart",
+        help="run Adam and write its solution as a warm-start file",
+        description="Run the paper's Adam optimiser and write time grid, states and controls (SI, JSON; "
+        "docs/solution-format.md) for Ipopt or any other solver. Load it with "
+        "'flipnlp solve --warm-start FILE' (any K: it is resampled).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_case_arguments(warm)
+    _add_adam_arguments(warm)
+    warm.add_argument("--out", type=Path, required=True, metavar="FILE", help="warm-start file to write (.json)")
+    warm.set_defaults(func=cmd_warmstart)
     return parser
 
 
-def cmd_solve(args: argparse.Namespace) -> int:
+def _problem(args: argparse.Namespace):
     case = with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes)
-    problem = build_problem(case)
+    return case, build_problem(case)
+
+
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    case, problem = _problem(args)
     out = args.out or default_out_dir(case)
-    solution, _ = solve_ipopt(problem, args.transcription, free_time=args.free_time, verbose=args.verbose)
-    path = save_solution(solution, problem, out / "solution_ipopt.json")
-    solutions = {"ipopt": solution}
-    write_json(out / "report.json", {"case": case.to_dict(), "solutions": summary_rows(solutions)})
-    print_table(summary_table(solutions, title=f"{case.name}  ({problem.nodes} intervals, {args.transcription})"))
-    if not solution.success:
-        reasons = "; ".join(solution.verification.failures) or "Ipopt did not converge"
-        print(f"flipnlp: not verified: Ipopt status {solution.status}; {reasons}", file=sys.stderr)
+    warm = load_warm_start(args.warm_start, problem, args.free_time, warn=_warn) if args.warm_start else None
+    adam = None if (args.no_adam or warm is not None) else _adam_settings(args, problem)
+    check = run_crosscheck(
+        problem,
+        args.transcription,
+        free_time=args.free_time,
+        adam=adam,
+        warm_start=warm,
+        verbose=args.verbose,
+        progress=not args.no_progress,
+    )
+    reference = check.reference
+    written = [save_solution(reference, problem, out / "solution_ipopt.json")]
+    if "adam" in check.solutions:
+        written.append(save_solution(check.solutions["adam"], problem, out / "solution_adam.json"))
+    report = {
+        "case": case.to_dict(),
+        "transcription": args.transcription,
+        "free_time": args.free_time,
+        "reference": next(k for k, v in check.solutions.items() if v is reference),
+        "solutions": summary_rows(check.solutions, check.comparison),
+    }
+    written.append(write_json(out / "report.json", report))
+    title = f"{case.name}  ({problem.nodes} intervals, {args.transcription})"
+    print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
+    if not reference.success:
+        reasons = "; ".join(reference.verification.failures) or "Ipopt did not converge"
+        print(f"flipnlp: not verified: Ipopt status {reference.status}; {reasons}", file=sys.stderr)
+    for path in written:
+        print(f"wrote {path}")
+    return 0 if reference.success else 1
+
+
+def _comparison_rows(check) -> dict:
+    return {
+        "throttle MAE vs Ipopt [%]": {k: v["throttle_mae_pct"] for k, v in check.comparison.items()},
+        "gimbal MAE vs Ipopt [%]": {k: v["gimbal_mae_pct"] for k, v in check.comparison.items()},
+    }
+
+
+def cmd_warmstart(args: argparse.Namespace) -> int:
+    _, problem = _problem(args)
+    settings = _adam_settings(args, problem)
+    result = run_adam(problem, settings, progress=not args.no_progress)
+    solution = adam_solution(problem, result, settings)
+    path = save_warm_start(args.out, problem, result.states, result.controls, result.final_time, solution.method)
+    v = solution.verification
+    print(
+        f"Adam {result.status} after {result.iterations} iterations ({result.solve_time_s:.2f} s): "
+        f"re-simulated terminal miss {v.position_error_m:.3g} m, {v.velocity_error_mps:.3g} m/s, "
+        f"fuel {v.fuel_kg:.1f} kg"
+    )
     print(f"wrote {path}")
-    return 0 if solution.success else 1
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

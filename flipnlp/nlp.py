@@ -59,13 +59,23 @@ class FlipNlp:
     problem : the scaled problem (its ``nodes`` sets K).
     transcription : ``"multiple-shooting"`` or ``"collocation"``.
     free_time : optimise ``t_f`` within the case's bounds instead of fixing it.
+    expand : expand the whole NLP to one SX graph. Faster Ipopt iterations,
+        but building it grows to tens of seconds at K = 1440; the default
+        keeps the MX graph of mapped SX interval functions (see
+        ``docs/benchmarks.md``).
     """
 
-    def __init__(self, problem: Problem, transcription: str = "multiple-shooting", free_time: bool = False):
+    def __init__(
+        self,
+        problem: Problem,
+        transcription: str = "multiple-shooting",
+        free_time: bool = False,
+        expand: bool = False,
+    ):
         if transcription not in TRANSCRIPTIONS:
             raise ValueError(f"transcription: expected one of {sorted(TRANSCRIPTIONS)}, got {transcription!r}")
         t0 = time.perf_counter()
-        self.problem, self.free_time = problem, free_time
+        self.problem, self.free_time, self.expand = problem, free_time, expand
         self.method = TRANSCRIPTIONS[transcription](problem)
         K = problem.nodes
         shapes = {"X": (N_STATES, K + 1), "U": (N_CONTROLS, K), **self.method.extra_shapes()}
@@ -96,7 +106,7 @@ class FlipNlp:
                     warm_start_mult_bound_push=1e-9,
                     mu_init=1e-9,
                 )
-            opts = {"expand": True, "print_time": False, "ipopt": ipopt}
+            opts = {"expand": self.expand, "print_time": False, "ipopt": ipopt}
             self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, opts)
         return self._solvers[key]
 

@@ -64,8 +64,11 @@ BAD_CASES = [
     ("bad pair", lambda t: _set(t, "initial.velocity_mps", [1.0]), "initial.velocity_mps: expected a list of 2"),
     ("mass <= 0", lambda t: _set(t, "vehicle.mass_wet_kg", 0.0), "vehicle.mass_wet_kg: must be > 0"),
     ("dry > wet", lambda t: _set(t, "vehicle.mass_dry_kg", 140000.0), "vehicle.mass_dry_kg: must be below"),
-    ("throttle min > max", lambda t: _set(t, "vehicle.throttle_min", 0.9) or _set(t, "vehicle.throttle_max", 0.5),
-     "vehicle.throttle_min: must not exceed"),
+    (
+        "throttle min > max",
+        lambda t: _set(t, "vehicle.throttle_min", 0.9) or _set(t, "vehicle.throttle_max", 0.5),
+        "vehicle.throttle_min: must not exceed",
+    ),
     ("t_f <= 0", lambda t: _set(t, "time.final_time_s", -1.0), "time.final_time_s: must be > 0"),
     ("K < 2", lambda t: _set(t, "time.nodes", 1), "time.nodes: must be >= 2"),
     ("K not integer", lambda t: _set(t, "time.nodes", 2.5), "time.nodes: expected an integer"),
@@ -121,7 +124,7 @@ def test_infeasible_target_exits_1_and_file_says_not_successful(tmp_path):
     _set(table, "time.final_time_s", 4.0)  # 1200 m down in 4 s and stop: impossible
     _set(table, "time.final_time_min_s", 4.0)
     out = tmp_path / "run"
-    result = run_cli("solve", "--case", str(write_case(tmp_path, table)), "--out", str(out))
+    result = run_cli("solve", "--no-adam", "--case", str(write_case(tmp_path, table)), "--out", str(out))
     assert result.returncode == 1
     assert "Infeasible_Problem_Detected" in result.stderr
     data = json.loads((out / "solution_ipopt.json").read_text())

@@ -8,6 +8,7 @@ import torch
 from flipnlp.backends import numpy_ops, torch_ops
 from flipnlp.model import dynamics, rk4_step
 from flipnlp.transcription import continuous_rhs, discrete_map
+
 from helpers import small_problem
 
 

@@ -5,6 +5,7 @@ import pytest
 
 from flipnlp import FlipNlp, Guess, load_case, solve_ipopt, with_overrides
 from flipnlp.problem import build_problem
+
 from helpers import small_problem
 
 

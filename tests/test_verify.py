@@ -5,13 +5,14 @@ import pytest
 
 from flipnlp import solve_ipopt, verify
 from flipnlp.verify import flip_time, resimulate
+
 from helpers import small_problem
 
 
 @pytest.fixture(scope="module")
 def optimum():
     problem = small_problem(1.0)
-    solution, raw = solve_ipopt(problem)
+    _, raw = solve_ipopt(problem)
     return problem, raw
 
 

@@ -1,0 +1,84 @@
+"""The cross-check: Adam (the paper's method) beside the Ipopt optimum, both verified.
+
+``run_crosscheck`` runs Adam, warm-starts Ipopt from Adam's controls and
+rolled-out states, solves the NLP cold as well (so the warm start's value is
+measured), and compares the controls with the Ipopt optimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flipnlp.adam import AdamResult, AdamSettings, run_adam
+from flipnlp.ipopt import solution_from_nlp
+from flipnlp.nlp import FlipNlp, Guess
+from flipnlp.problem import Problem
+from flipnlp.solution import Solution, controls_from_si, make_solution
+
+
+def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) -> Solution:
+    """Verify Adam's best iterate and wrap it as an SI :class:`Solution`."""
+    history = dict(result.history, best_iteration=result.best_iteration, best_loss=result.loss)
+    return make_solution(
+        problem,
+        method=f"adam ({settings.grad} gradient)",
+        states=result.states,
+        controls=result.controls,
+        final_time=result.final_time,
+        status=result.status,
+        converged=result.completed,
+        objective=result.objective,
+        iterations=result.iterations,
+        solve_time_s=result.solve_time_s,
+        history=history,
+    )
+
+
+def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
+    """Mean absolute control difference to ``reference`` in % of each control's range."""
+    diff = np.abs(controls_from_si(problem, solution.controls) - controls_from_si(problem, reference.controls))
+    mae = 100.0 * diff.mean(axis=1) / problem.control_range
+    return {"throttle_mae_pct": float(mae[0]), "gimbal_mae_pct": float(mae[1])}
+
+
+@dataclass
+class CrossCheck:
+    """Verified solutions by label, the Adam result, and comparison rows."""
+
+    solutions: dict[str, Solution]
+    warm_guess: Guess | None = None
+    comparison: dict[str, dict] = field(default_factory=dict)
+
+    @property
+    def reference(self) -> Solution:
+        """The Ipopt optimum the others are compared with (warm if it verified)."""
+        warm = self.solutions.get("ipopt (warm)")
+        return warm if warm is not None and warm.success else self.solutions["ipopt (cold)"]
+
+
+def run_crosscheck(
+    problem: Problem,
+    transcription: str = "multiple-shooting",
+    *,
+    free_time: bool = False,
+    adam: AdamSettings | None = None,
+    warm_start: Guess | None = None,
+    verbose: bool = False,
+    progress: bool = False,
+) -> CrossCheck:
+    """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified."""
+    nlp = FlipNlp(problem, transcription, free_time=free_time)
+    solutions: dict[str, Solution] = {}
+    if adam is not None and warm_start is None:
+        result = run_adam(problem, adam, progress=progress)
+        solutions["adam"] = adam_solution(problem, result, adam)
+        warm_start = Guess(result.states, result.controls, result.final_time)
+    if warm_start is not None:
+        solutions["ipopt (warm)"] = solution_from_nlp(problem, nlp.solve(warm_start, verbose=verbose))
+    solutions["ipopt (cold)"] = solution_from_nlp(problem, nlp.solve(verbose=verbose))
+    check = CrossCheck(solutions=solutions, warm_guess=warm_start)
+    reference = check.reference
+    check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
+    return check

@@ -1,0 +1,68 @@
+"""Sign conventions and physics of the model, checked on hand-computable states."""
+
+import numpy as np
+import pytest
+
+from flipnlp.backends import numpy_ops
+from flipnlp.model import dynamics, engine_torque
+
+
+def state(problem, theta_deg, vx=0.0, vy=0.0, gimbal_deg=0.0):
+    x = problem.x0.copy()
+    x[2] = np.radians(theta_deg)
+    x[3:5] = np.array([vx, vy]) / problem.scales.velocity_mps
+    x[5] = 0.0
+    x[7] = np.radians(gimbal_deg)
+    return x
+
+
+def test_positive_gimbal_gives_counter_clockwise_torque(problem1):
+    x = state(problem1, 90.0, gimbal_deg=5.0)
+    u = np.array([1.0, np.radians(5.0)])
+    assert engine_torque(x, u, problem1.params, numpy_ops) > 0
+    xdot = dynamics(x, u, problem1.params, numpy_ops)
+    assert xdot[5] > 0
+    # thrust tilts to θ − δ: at θ = 90° a positive deflection pushes towards +x
+    assert xdot[3] > 0
+
+
+def test_engine_torque_magnitude_in_si(problem1):
+    x = state(problem1, 90.0, gimbal_deg=10.0)
+    u = np.array([1.0, np.radians(10.0)])
+    torque_nm = engine_torque(x, u, problem1.params, numpy_ops) * problem1.scales.force_n * problem1.scales.length_m
+    assert torque_nm == pytest.approx(2.3e6 * 20.0 * np.sin(np.radians(10.0)), rel=1e-12)
+
+
+def test_belly_flop_drag_balances_weight_and_pitches_nose_up(problem1):
+    # Table 1: a0 = 0 at the initial state for the nominal C_D = 1.0 (S_ref chosen so).
+    x = problem1.x0
+    u = np.array([0.25, 0.0])
+    p = problem1.params
+    fax, fay, moment = p.aero(x, numpy_ops)
+    weight = x[6] * p.gravity
+    assert np.hypot(fax, fay) == pytest.approx(weight, rel=1e-3)
+    assert moment < 0  # clockwise: from 170° towards 90°, i.e. the drag helps the flip
+    assert dynamics(x, u, p, numpy_ops)[6] < 0  # burning fuel
+
+
+def test_tail_first_descent_is_aerodynamically_stable(problem1):
+    p = problem1.params
+    for tilt in (-5.0, 5.0):
+        _, _, moment = p.aero(state(problem1, 90.0 + tilt, vy=-50.0), numpy_ops)
+        assert np.sign(moment) == -np.sign(tilt)
+    _, _, moment = p.aero(state(problem1, 90.0, vy=-50.0), numpy_ops)
+    assert moment == pytest.approx(0.0, abs=1e-15)
+
+
+def test_free_fall_without_thrust_or_drag_is_gravity(problem1):
+    x = state(problem1, 90.0)  # at rest: drag is zero
+    xdot = dynamics(x, np.array([0.0, 0.0]), problem1.params, numpy_ops)
+    assert xdot[4] * problem1.scales.acceleration_mps2 == pytest.approx(-9.80665, rel=1e-12)
+    assert xdot[3] == 0.0 and xdot[6] == 0.0
+
+
+def test_gimbal_lag_relaxes_with_time_constant(problem1):
+    x = state(problem1, 90.0, gimbal_deg=0.0)
+    xdot = dynamics(x, np.array([0.5, 0.1]), problem1.params, numpy_ops)
+    rate_per_s = xdot[7] / problem1.scales.time_s
+    assert rate_per_s == pytest.approx(0.1 / 0.1, rel=1e-12)  # (δ − δ_d)/T_d with T_d = 0.1 s
