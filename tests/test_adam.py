@@ -1,0 +1,138 @@
+"""The paper's Adam method: gradients by every route agree, and Adam does its job."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from flipnlp import FlipNlp, Guess, build_problem, load_case
+from flipnlp.adam import AdamSettings, controls_from_raw, loss_and_grad, raw_from_controls, raw_scale, run_adam
+from flipnlp.backends import numpy_ops
+from flipnlp.crosscheck import adam_solution
+from flipnlp.problem import simple_initial_guess
+
+from helpers import small_problem
+
+
+def short_problem(final_time_s=1.0, nodes=5, substeps=20):
+    """A short horizon where both fourth-order integrators are near-exact."""
+    case = load_case(1)
+    t = dataclasses.replace(
+        case.time, final_time_s=final_time_s, final_time_min_s=final_time_s, nodes=nodes, rk4_substeps=substeps
+    )
+    return build_problem(dataclasses.replace(case, time=t))
+
+
+def random_raw(problem, seed=0):
+    """The cold-start controls perturbed by about 10 % of each control's range."""
+    z = raw_from_controls(simple_initial_guess(problem)[1], problem)
+    return z + 0.2 * raw_scale(problem)[:, None] * np.random.default_rng(seed).normal(size=z.shape)
+
+
+def test_torch_gradient_equals_casadi_gradient():
+    problem = small_problem(nodes=12, substeps=8)  # h = 0.21 s: stable for T_d = 0.1 s
+    z = random_raw(problem)
+    settings = AdamSettings.from_case(problem)
+    loss_ca, grad_ca, end_ca = loss_and_grad(problem, settings)(z)
+    loss_t, grad_t, end_t = loss_and_grad(problem, dataclasses.replace(settings, grad="torch"))(z)
+    assert loss_t == pytest.approx(loss_ca, rel=1e-12)
+    np.testing.assert_allclose(end_t, end_ca, rtol=1e-12)
+    np.testing.assert_allclose(grad_t, grad_ca, rtol=1e-8, atol=1e-8 * np.abs(grad_ca).max())
+
+
+def test_casadi_gradient_matches_finite_differences():
+    problem = small_problem(nodes=12, substeps=8)  # h = 0.21 s: stable for T_d = 0.1 s
+    z = random_raw(problem, seed=1)
+    f = loss_and_grad(problem, AdamSettings.from_case(problem))
+    _, grad, _ = f(z)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        direction = rng.normal(size=z.shape)
+        h = 1e-6 * np.abs(z).max()
+        fd = (f(z + h * direction)[0] - f(z - h * direction)[0]) / (2 * h)
+        assert fd == pytest.approx(np.sum(grad * direction), rel=1e-5)
+
+
+def test_adjoint_gradient_agrees_with_vanilla_on_short_horizon():
+    problem = short_problem()
+    z = random_raw(problem, seed=3)
+    settings = AdamSettings.from_case(problem, grad="torch")
+    loss_v, grad_v, _ = loss_and_grad(problem, settings)(z)
+    loss_a, grad_a, _ = loss_and_grad(problem, dataclasses.replace(settings, grad="adjoint"))(z)
+    assert loss_a == pytest.approx(loss_v, rel=1e-6)
+    np.testing.assert_allclose(grad_a, grad_v, rtol=1e-4, atol=1e-4 * np.abs(grad_v).max())
+
+
+def test_raw_map_keeps_controls_inside_the_box():
+    problem = small_problem()
+    z = np.array([[-1e3, -1.0, 0.0, 1.0, 1e3], [-1e3, -0.1, 0.0, 0.1, 1e3]])
+    u = controls_from_raw(z, problem, numpy_ops)
+    assert np.all(u >= problem.control_lower[:, None]) and np.all(u <= problem.control_upper[:, None])
+    inner = np.array([[0.3, 0.6, 0.9], [-0.1, 0.0, 0.12]])
+    np.testing.assert_allclose(controls_from_raw(raw_from_controls(inner, problem), problem, numpy_ops), inner)
+
+
+def test_short_adam_run_lowers_loss_and_warm_starts_ipopt():
+    problem = small_problem(nodes=30)
+    settings = AdamSettings.from_case(problem, iterations=300)
+    result = run_adam(problem, settings)
+    loss = result.history["loss"]
+    assert result.completed and result.iterations == 300
+    assert loss[-1] < 0.1 * loss[0]
+    assert result.history["position_error_m"][-1] < result.history["position_error_m"][0]
+    solution = adam_solution(problem, result, settings)
+    assert solution.verification.max_bound_violation == 0.0  # limits hold by construction
+    nlp = FlipNlp(problem)
+    warm = nlp.solve(Guess(result.states, result.controls, result.final_time))
+    assert warm.status == "Solve_Succeeded"
+
+
+def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):
+    problem = small_problem(nodes=10)
+    settings = AdamSettings.from_case(problem, iterations=50)
+    real = loss_and_grad(problem, settings)
+    calls = {"n": 0}
+
+    def poisoned(z):
+        calls["n"] += 1
+        loss, grad, end = real(z)
+        return (math.nan, grad, end) if calls["n"] > 20 else (loss, grad, end)
+
+    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda p, s: poisoned)
+    result = run_adam(problem, settings)
+    assert result.status == "non-finite at iteration 20"
+    assert result.iterations == 20 and np.isfinite(result.loss)
+    assert result.loss == min(result.history["loss"])
+
+
+def test_ctrl_c_keeps_best_iterate(monkeypatch):
+    problem = small_problem(nodes=10)
+    settings = AdamSettings.from_case(problem, iterations=50)
+    real = loss_and_grad(problem, settings)
+    calls = {"n": 0}
+
+    def interrupted(z):
+        calls["n"] += 1
+        if calls["n"] > 10:
+            raise KeyboardInterrupt
+        return real(z)
+
+    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda p, s: interrupted)
+    result = run_adam(problem, settings)
+    assert result.status == "interrupted" and result.iterations == 10
+    assert np.all(np.isfinite(result.states))
+
+
+def test_adam_uses_torch_optim_with_paper_schedule():
+    problem = small_problem(nodes=10)
+    settings = AdamSettings.from_case(problem)
+    assert settings.betas == (0.9, 0.999) and settings.iterations == 5000
+    assert (settings.lr_max, settings.lr_min) == (1e-3, 1e-5)
+    opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=settings.lr_max)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=settings.iterations, eta_min=settings.lr_min)
+    for _ in range(settings.iterations):
+        opt.step()
+        sched.step()
+    assert opt.param_groups[0]["lr"] == pytest.approx(settings.lr_min)
