@@ -16,6 +16,7 @@ import time
 from itertools import product
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
@@ -41,7 +42,7 @@ def main() -> None:
         "ms/iter / K=min",
         "verified",
     ):
-        table.add_column(col, justify="right")
+        table.add_column(escape(col), justify="right")
     for transcription, expand in product(("multiple-shooting", "collocation"), (False, True)):
         base = None
         for K in args.nodes:

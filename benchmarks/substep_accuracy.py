@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import build_problem, load_case, solve_ipopt, with_overrides
@@ -37,7 +38,7 @@ def main() -> None:
         "fuel [kg]",
         "verified",
     ):
-        table.add_column(col, justify="right")
+        table.add_column(escape(col), justify="right")
     for cd in (0.5, 1.0, 1.5):
         for m in args.substeps:
             case = with_overrides(base, drag_coefficient=cd, nodes=args.nodes)

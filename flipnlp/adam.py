@@ -27,7 +27,7 @@ import torch
 from flipnlp.backends import casadi_ops, numpy_ops, ops_for, torch_ops
 from flipnlp.model import dynamics, rk4_step
 from flipnlp.problem import TERMINAL_STATES, Problem, objective, simple_initial_guess
-from flipnlp.progress import adam_progress
+from flipnlp.progress import steps_progress
 
 GRAD_ROUTES = ("casadi", "torch", "adjoint")
 
@@ -243,7 +243,7 @@ def run_adam(
     best = (math.inf, z0.copy(), 0)
     status = "completed"
     t0 = time.perf_counter()
-    with adam_progress(settings.iterations, enabled=progress) as bar:
+    with steps_progress("Adam", settings.iterations, enabled=progress, show_miss=True) as bar:
         try:
             for it in range(settings.iterations):
                 loss, grad, end = f(z.detach().numpy())

@@ -1,7 +1,8 @@
 """Array backends: the model is written once against this small namespace.
 
 Each backend exposes the same functions (``sin``, ``cos``, ``sqrt``, ``tanh``,
-``exp``, ``atan2``, ``stack``, ``where``, ``sumsqr``, ``relu``) so that :mod:`flipnlp.model` evaluates with
+``exp``, ``log``, ``abs``, ``atan2``, ``stack``, ``where``, ``sumsqr``, ``relu``,
+``dense`` for ``W @ h + b``) so that :mod:`flipnlp.model` evaluates with
 numpy (verification), torch (Adam) and CasADi (Ipopt) from one definition.
 Model code never branches in Python on a value; it uses ``where``.
 """
@@ -23,6 +24,20 @@ def _np_sumsqr(a):
     return np.sum(np.square(a))
 
 
+def _np_dense(w, b, h):
+    out = np.asarray(w) @ h
+    return out + (b if np.ndim(h) == 1 else np.asarray(b)[:, None])
+
+
+def _torch_dense(w, b, h):
+    w, b = torch.as_tensor(w, dtype=h.dtype), torch.as_tensor(b, dtype=h.dtype)
+    return w @ h + (b if h.ndim == 1 else b[:, None])
+
+
+def _casadi_dense(w, b, h):
+    return ca.mtimes(ca.DM(w), h) + ca.DM(b)
+
+
 def _torch_stack(items):
     return torch.stack(torch.broadcast_tensors(*[torch.as_tensor(i) for i in items]))
 
@@ -39,6 +54,9 @@ numpy_ops = SimpleNamespace(
     where=np.where,
     sumsqr=_np_sumsqr,
     relu=lambda a: np.maximum(a, 0.0),
+    abs=np.abs,
+    log=np.log,
+    dense=_np_dense,
 )
 
 torch_ops = SimpleNamespace(
@@ -53,6 +71,9 @@ torch_ops = SimpleNamespace(
     where=torch.where,
     sumsqr=lambda a: torch.sum(a * a),
     relu=torch.relu,
+    abs=torch.abs,
+    log=torch.log,
+    dense=_torch_dense,
 )
 
 casadi_ops = SimpleNamespace(
@@ -67,6 +88,9 @@ casadi_ops = SimpleNamespace(
     where=ca.if_else,
     sumsqr=ca.sumsqr,
     relu=lambda a: ca.fmax(a, 0.0),
+    abs=ca.fabs,
+    log=ca.log,
+    dense=_casadi_dense,
 )
 
 

@@ -11,12 +11,16 @@ import math
 import sys
 from pathlib import Path
 
+from rich.table import Table
+
 from flipnlp.adam import GRAD_ROUTES, AdamSettings, run_adam
 from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, with_overrides
 from flipnlp.crosscheck import adam_solution, run_crosscheck
+from flipnlp.mlp import ACTIVATIONS
 from flipnlp.problem import build_problem
 from flipnlp.report import print_table, summary_rows, summary_table
 from flipnlp.solution import save_solution, write_json
+from flipnlp.surrogate import SURROGATE_DIR, train_and_save
 from flipnlp.transcription import TRANSCRIPTIONS
 from flipnlp.warmstart import load_warm_start, save_warm_start
 
@@ -146,6 +150,29 @@ def build_parser() -> argparse.ArgumentParser:
     _add_adam_arguments(warm)
     warm.add_argument("--out", type=Path, required=True, metavar="FILE", help="warm-start file to write (.json)")
     warm.set_defaults(func=cmd_warmstart)
+
+    train = sub.add_parser(
+        "train-surrogate",
+        help="train the aerodynamic MLP on a CSV table (case 2)",
+        description="Fit the MLP f(sin a, cos a) -> (CL, CD, CM) to a table (CSV with alpha_deg,CL,CD,CM and "
+        "'# key = value' lines for reference_area_m2, reference_length_m, moment_ref_from_nose_m; see "
+        "docs/aero.md), report train and held-out errors, and write mlp.safetensors, mlp.json and fit.png. "
+        "Point a case's aero.weights at the output folder to use it.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    train.add_argument("--data", type=Path, default=SURROGATE_DIR / "aero_table.csv", help="training table (CSV)")
+    train.add_argument(
+        "--validation",
+        type=Path,
+        help="held-out table (CSV); default: the stand-in model every 1 deg when --data is the shipped table",
+    )
+    train.add_argument("--out", type=Path, default=Path("runs/surrogate"), help="output folder")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--epochs", type=_integer, default=3000, help="Adam epochs before the L-BFGS polish")
+    train.add_argument("--widths", type=_integer, nargs="+", default=[12, 12], help="hidden layer widths")
+    train.add_argument("--activation", choices=ACTIVATIONS, default="tanh")
+    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    train.set_defaults(func=cmd_train_surrogate)
     return parser
 
 
@@ -214,6 +241,35 @@ def cmd_warmstart(args: argparse.Namespace) -> int:
         f"fuel {v.fuel_kg:.1f} kg"
     )
     print(f"wrote {path}")
+    return 0
+
+
+def cmd_train_surrogate(args: argparse.Namespace) -> int:
+    if args.epochs < 1 or any(w < 1 for w in args.widths):
+        raise CaseError("--epochs and --widths: must be >= 1")
+    validation = args.validation
+    if validation is None and args.data.resolve() == (SURROGATE_DIR / "aero_table.csv").resolve():
+        validation = SURROGATE_DIR / "aero_validation.csv"
+    _, report, paths = train_and_save(
+        args.data,
+        args.out,
+        args.seed,
+        args.epochs,
+        tuple(args.widths),
+        args.activation,
+        progress=not args.no_progress,
+        validation=validation,
+    )
+    table = Table(title=f"surrogate {args.widths} {args.activation}, seed {args.seed}", title_justify="left")
+    for col in ("", "CL", "CD", "CM"):
+        table.add_column(col, justify="right")
+    table.add_row("train max |error|", *(f"{v:.3g}" for v in report.train_max_abs))
+    if validation is not None:
+        table.add_row("held-out max |error|", *(f"{v:.3g}" for v in report.heldout_max_abs))
+        table.add_row("held-out max |error| [% range]", *(f"{v:.2f}" for v in report.heldout_max_abs_pct_range))
+    print_table(table)
+    for path in paths:
+        print(f"wrote {path}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Progress bars for long loops (rich), silent when disabled."""
+"""One progress bar for long loops (rich): iteration, loss and an optional error [m]."""
 
 from __future__ import annotations
 
@@ -10,27 +10,22 @@ UPDATE_EVERY = 50
 
 
 class _Bar:
-    def __init__(self, progress: Progress | None, task):
-        self._progress, self._task = progress, task
+    def __init__(self, progress: Progress | None, task, total: int):
+        self._progress, self._task, self._total = progress, task, total
 
-    def update(self, done: int, loss: float, position_error_m: float) -> None:
-        if self._progress is not None and (done % UPDATE_EVERY == 0 or done == self._progress.tasks[0].total):
-            self._progress.update(self._task, completed=done, loss=loss, err=position_error_m)
+    def update(self, done: int, loss: float, miss_m: float = float("nan")) -> None:
+        if self._progress is not None and (done % UPDATE_EVERY == 0 or done == self._total):
+            self._progress.update(self._task, completed=done, loss=loss, miss=miss_m)
 
 
 @contextmanager
-def adam_progress(total: int, enabled: bool = True):
-    """A bar showing Adam's iteration, loss and terminal position error [m]."""
+def steps_progress(label: str, total: int, enabled: bool = True, show_miss: bool = False):
+    """Context manager yielding a bar with ``update(done, loss, miss_m)``; a no-op when disabled."""
     if not enabled:
-        yield _Bar(None, None)
+        yield _Bar(None, None, total)
         return
-    columns = (
-        TextColumn("Adam"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.5g}  terminal miss {task.fields[err]:.3g} m"),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, transient=False) as progress:
-        task = progress.add_task("adam", total=total, loss=float("nan"), err=float("nan"))
-        yield _Bar(progress, task)
+    text = "loss {task.fields[loss]:.5g}" + ("  terminal miss {task.fields[miss]:.3g} m" if show_miss else "")
+    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn(text), TimeRemainingColumn())
+    with Progress(*columns) as progress:
+        task = progress.add_task(label, total=total, loss=float("nan"), miss=float("nan"))
+        yield _Bar(progress, task, total)

@@ -1,0 +1,172 @@
+"""Case 2 surrogate: the CasADi export is the torch model, exactly; data and weights are checked."""
+
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+from flipnlp import CaseError, build_problem, load_case, solve_ipopt
+from flipnlp.aero_data import engineering_coefficients, read_table, stand_in_table, write_table
+from flipnlp.backends import numpy_ops, torch_ops
+from flipnlp.mlp import ACTIVATIONS, TorchMlp, casadi_function, load_weights, random_weights, save_weights
+from flipnlp.model import dynamics
+from flipnlp.surrogate import SURROGATE_DIR, predict, train_and_save
+from flipnlp.transcription import continuous_rhs
+
+ALPHAS = np.radians(np.linspace(0.0, 359.0, 37))
+
+
+def torch_eval(model, alpha):
+    a = torch.tensor(alpha, dtype=torch.float64)
+    return model(torch.sin(a), torch.cos(a)).detach().numpy()
+
+
+@pytest.mark.parametrize("activation", ACTIVATIONS)
+@pytest.mark.parametrize("widths", [[5], [16, 8], [7, 7, 7]])
+def test_casadi_export_equals_torch_for_random_networks(activation, widths):
+    weights = random_weights(widths, activation, seed=len(widths))
+    f = casadi_function(weights)
+    via_casadi = np.hstack([np.asarray(f(np.sin(a), np.cos(a))) for a in ALPHAS])
+    np.testing.assert_allclose(via_casadi, torch_eval(TorchMlp(weights), ALPHAS), rtol=1e-12, atol=1e-13)
+
+
+def test_shipped_weights_export_exactly():
+    weights, _ = load_weights(SURROGATE_DIR)
+    f = casadi_function(weights)
+    via_casadi = np.hstack([np.asarray(f(np.sin(a), np.cos(a))) for a in ALPHAS])
+    np.testing.assert_allclose(via_casadi, torch_eval(TorchMlp(weights), ALPHAS), rtol=1e-12, atol=1e-13)
+
+
+def test_casadi_jacobian_and_hessian_equal_torch_autograd():
+    weights, _ = load_weights(SURROGATE_DIR)
+    s, c = ca.SX.sym("s"), ca.SX.sym("c")
+    out = casadi_function(weights)(s, c)
+    x = ca.vertcat(s, c)
+    jac = ca.Function("j", [x], [ca.jacobian(out, x)])
+    hess = [ca.Function(f"h{i}", [x], [ca.hessian(out[i], x)[0]]) for i in range(3)]
+    model = TorchMlp(weights)
+
+    def fn(v):
+        return model(v[0:1], v[1:2]).squeeze(-1)
+
+    for a in ALPHAS[::6]:
+        point = np.array([np.sin(a), np.cos(a)])
+        tj = torch.autograd.functional.jacobian(fn, torch.tensor(point))
+        np.testing.assert_allclose(np.asarray(jac(point)), tj.numpy(), rtol=1e-10, atol=1e-12)
+        for i in range(3):
+            th = torch.autograd.functional.hessian(lambda v, i=i: fn(v)[i], torch.tensor(point))
+            np.testing.assert_allclose(np.asarray(hess[i](point)), th.numpy(), rtol=1e-9, atol=1e-11)
+
+
+def test_shipped_surrogate_meets_accuracy_bound():
+    weights, meta = load_weights(SURROGATE_DIR)
+    held = read_table(SURROGATE_DIR / "aero_validation.csv")
+    err = np.abs(predict(weights, held.alpha_deg) - held.coefficients).max(axis=1)
+    assert np.all(err < 0.02 * np.ptp(held.coefficients, axis=1))
+    np.testing.assert_allclose(err, list(meta["heldout_max_abs_error"].values()), rtol=1e-9)
+
+
+def test_training_reproduces_shipped_accuracy(tmp_path):
+    _, report, paths = train_and_save(
+        SURROGATE_DIR / "aero_table.csv", tmp_path, epochs=3000, validation=SURROGATE_DIR / "aero_validation.csv"
+    )
+    assert max(report.heldout_max_abs_pct_range) < 2.0
+    _, shipped = load_weights(SURROGATE_DIR)
+    shipped_pct = list(shipped["heldout_max_abs_error_pct_of_range"].values())
+    np.testing.assert_allclose(report.heldout_max_abs_pct_range, shipped_pct, rtol=1e-3)
+    assert all(p.exists() for p in paths)
+
+
+def test_stand_in_physics():
+    # belly-flop (α = 90°): drag makes ~108 m/s near terminal at 135 t, sea level
+    table = stand_in_table(np.array([90.0]))
+    drag_area = table.coefficients[1, 0] * table.reference_area_m2
+    v_terminal = np.sqrt(2 * 135000 * 9.80665 / (1.225 * drag_area))
+    assert 90.0 < v_terminal < 115.0
+    # the centre of pressure moves aft as α grows from 10° to 90°
+    alpha = np.arange(10.0, 91.0, 10.0)
+    cl, cd, cm = engineering_coefficients(alpha)
+    a = np.radians(alpha)
+    normal = cl * np.cos(a) - cd * np.sin(a)  # body-normal force coefficient (negative: opposes the motion)
+    cp_from_nose = 30.0 - cm * 50.0 / normal
+    assert np.all(np.diff(cp_from_nose) > 0)
+    # the folded aft flaps break the α ↔ 360° − α symmetry
+    assert engineering_coefficients([90.0])[1, 0] != pytest.approx(engineering_coefficients([270.0])[1, 0])
+
+
+def test_case2_dynamics_agree_across_backends_and_are_finite_at_rest():
+    problem = build_problem(load_case(2))
+    f = continuous_rhs(problem)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        x = problem.x0 + rng.normal(scale=0.1, size=8)
+        u = np.array([rng.uniform(0.25, 1), rng.uniform(-0.17, 0.17)])
+        ref = dynamics(x, u, problem.params, numpy_ops)
+        np.testing.assert_allclose(np.asarray(f(x, u)).ravel(), ref, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            dynamics(torch.tensor(x), torch.tensor(u), problem.params, torch_ops).numpy(), ref, rtol=1e-12, atol=1e-15
+        )
+    xs, us = ca.SX.sym("x", 8), ca.SX.sym("u", 2)
+    jac = ca.Function("j", [xs, us], [ca.jacobian(dynamics(xs, us, problem.params), xs)])
+    rest = problem.x0.copy()
+    rest[3:5] = 0.0
+    assert np.all(np.isfinite(np.asarray(jac(rest, [0.5, 0.0]))))
+
+
+def test_case2_ipopt_converges_and_verifies():
+    problem = build_problem(load_case(2))
+    solution, raw = solve_ipopt(problem)
+    assert raw.status == "Solve_Succeeded" and solution.success, solution.verification.failures
+
+
+def _edit_csv(tmp_path, transform):
+    text = (SURROGATE_DIR / "aero_table.csv").read_text()
+    path = tmp_path / "table.csv"
+    path.write_text(transform(text))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("transform", "message"),
+    [
+        (lambda t: t.replace("\n10,", "\n0,", 1), "increase strictly"),
+        (lambda t: t.replace("\n20,", "\n10,", 1), "increase strictly"),
+        (lambda t: t + "355,1,2\n", "expected 4 values"),
+        (lambda t: t + "355,abc,1,1\n", "not a number"),
+        (lambda t: t + "355,nan,1,1\n", "NaN"),
+        (lambda t: "\n".join(line for line in t.splitlines() if "reference_area" not in line), "missing metadata"),
+        (lambda t: t.replace("alpha_deg,CL,CD,CM", "a,b,c,d"), "header"),
+    ],
+)
+def test_bad_tables_are_refused(tmp_path, transform, message):
+    with pytest.raises(CaseError, match=message):
+        read_table(_edit_csv(tmp_path, transform))
+
+
+def test_weights_that_disagree_with_metadata_are_refused(tmp_path):
+    weights = random_weights([6, 6])
+    save_weights(tmp_path, weights, {})
+    meta = json.loads((tmp_path / "mlp.json").read_text())
+    meta["widths"] = [6, 5]
+    (tmp_path / "mlp.json").write_text(json.dumps(meta))
+    with pytest.raises(CaseError, match="has shape"):
+        load_weights(tmp_path)
+    (tmp_path / "mlp.safetensors").unlink()
+    with pytest.raises(CaseError, match="missing file"):
+        load_weights(tmp_path)
+
+
+def test_corrupt_weights_file_is_refused(tmp_path):
+    save_weights(tmp_path, random_weights([4]), {})
+    (tmp_path / "mlp.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(CaseError, match="not a safetensors file"):
+        load_weights(tmp_path)
+
+
+def test_table_round_trip(tmp_path):
+    table = stand_in_table(np.arange(0.0, 360.0, 30.0))
+    back = read_table(write_table(tmp_path / "t.csv", table))
+    np.testing.assert_allclose(back.coefficients, table.coefficients, rtol=1e-11)
+    assert back.reference_area_m2 == pytest.approx(table.reference_area_m2)
