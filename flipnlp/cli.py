@@ -17,6 +17,7 @@ from flipnlp.adam import GRAD_ROUTES, AdamSettings, run_adam
 from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, with_overrides
 from flipnlp.crosscheck import adam_solution, run_crosscheck
 from flipnlp.mlp import ACTIVATIONS
+from flipnlp.plots import plot_run
 from flipnlp.problem import build_problem
 from flipnlp.report import print_table, summary_rows, summary_table
 from flipnlp.solution import save_solution, write_json
@@ -136,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     nlp.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     _add_adam_arguments(solve)
     solve.add_argument("--out", type=Path, help="run directory (default: runs/<case>-cd<C_D>/)")
+    solve.add_argument("--no-plots", action="store_true", help="skip the figures (see 'flipnlp plot')")
     solve.set_defaults(func=cmd_solve)
 
     warm = sub.add_parser(
@@ -173,6 +175,15 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--activation", choices=ACTIVATIONS, default="tanh")
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     train.set_defaults(func=cmd_train_surrogate)
+
+    plot = sub.add_parser(
+        "plot",
+        help="draw the figures of a run directory",
+        description="Read solution_ipopt.json and solution_adam.json from RUN_DIR and write controls, "
+        "trajectory, states and convergence figures (PNG and SVG, SI units, Adam and Ipopt overlaid).",
+    )
+    plot.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    plot.set_defaults(func=cmd_plot)
     return parser
 
 
@@ -211,6 +222,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         "solutions": summary_rows(check.solutions, check.comparison),
     }
     written.append(write_json(out / "report.json", report))
+    if not args.no_plots:
+        written += [p for p in plot_run(out) if p.suffix == ".png"]
     title = f"{case.name}  ({problem.nodes} intervals, {args.transcription})"
     print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
     if not reference.success:
@@ -269,6 +282,12 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
         table.add_row("held-out max |error| [% range]", *(f"{v:.2f}" for v in report.heldout_max_abs_pct_range))
     print_table(table)
     for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    for path in plot_run(args.run_dir):
         print(f"wrote {path}")
     return 0
 

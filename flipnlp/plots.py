@@ -48,3 +48,176 @@ def plot_surrogate_fit(path: Path, table, alpha_dense: np.ndarray, dense: np.nda
     axes[0].legend(fontsize=8)
     fig.suptitle("Aerodynamic surrogate vs data (engineering-model stand-in, not CFD)")
     return _save(fig, path, ("png",))[0]
+
+
+def load_run(run_dir: Path) -> dict[str, dict]:
+    """The solution files of a run directory: ``{"ipopt": data, "adam": data}`` (those present)."""
+    import json
+
+    out = {}
+    for key in ("ipopt", "adam"):
+        path = Path(run_dir) / f"solution_{key}.json"
+        if path.is_file():
+            out[key] = json.loads(path.read_text())
+    if "ipopt" not in out and "adam" not in out:
+        from flipnlp.case import CaseError
+
+        raise CaseError(f"plot: no solution_ipopt.json or solution_adam.json in {run_dir}")
+    return out
+
+
+def _steps(t, u):
+    """A zero-order-hold control as x, y for ``drawstyle='steps-post'``."""
+    u = np.asarray(u, float)
+    return np.asarray(t, float), np.append(u, u[-1])
+
+
+def derived(data: dict) -> dict:
+    """Engine torque [N m], angle of attack [deg] and reduced frequency [-] from a solution file."""
+    case = data["case"]
+    arm = case["vehicle"]["engine_from_nose_m"] - case["vehicle"]["cg_from_nose_m"]
+    gimbal = np.asarray(data["gimbal"][:-1])
+    vx, vy, theta = (np.asarray(data[k]) for k in ("vx", "vy", "theta"))
+    speed = np.hypot(vx, vy)
+    return {
+        "engine_torque_nm": arm * np.asarray(data["thrust"]) * np.sin(gimbal),
+        "alpha_deg": np.degrees(np.arctan2(vy, vx) - theta) % 360.0,
+        "reduced_frequency": np.abs(np.asarray(data["omega"]))
+        * case["vehicle"]["length_m"]
+        / (2.0 * np.maximum(speed, 1e-9)),
+    }
+
+
+def _each(runs: dict):
+    for key in ("ipopt", "adam"):
+        if key in runs:
+            yield key, runs[key], STYLE[key]
+
+
+def figure_controls(runs: dict):
+    """Like Fig. 4(a)/6(a): thrust, gimbal, horizontal and vertical velocity."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    any_case = next(iter(runs.values()))["case"]["vehicle"]
+    t_max_kn = any_case["thrust_max_n"] / 1e3
+    ax = axes[0, 0]
+    for key, d, style in _each(runs):
+        ax.plot(*_steps(d["t"], np.asarray(d["thrust"]) / 1e3), drawstyle="steps-post", gid=f"thrust-{key}", **style)
+    for level in (any_case["throttle_min"], any_case["throttle_max"]):
+        ax.axhline(level * t_max_kn, **BOUND)
+    ax.set_ylabel("thrust [kN]")
+    throttle = ax.secondary_yaxis("right", functions=(lambda k: 100 * k / t_max_kn, lambda p: p * t_max_kn / 100))
+    throttle.set_ylabel("throttle [%]")
+    ax = axes[0, 1]
+    for key, d, style in _each(runs):
+        ax.plot(*_steps(d["t"], np.degrees(d["gimbal_cmd"])), drawstyle="steps-post", gid=f"gimbal_cmd-{key}", **style)
+        ax.plot(d["t"], np.degrees(d["gimbal"]), color=style["color"], lw=0.8, alpha=0.7, gid=f"gimbal-{key}")
+    for level in (-any_case["gimbal_max_deg"], any_case["gimbal_max_deg"]):
+        ax.axhline(level, **BOUND)
+    ax.set_ylabel("gimbal [deg]")
+    for ax, key, name in ((axes[1, 0], "vx", "horizontal velocity"), (axes[1, 1], "vy", "vertical velocity")):
+        for run, d, style in _each(runs):
+            ax.plot(d["t"], d[key], gid=f"{key}-{run}", **style)
+        ax.set_ylabel(f"{name} [m/s]")
+        ax.set_xlabel("time [s]")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="lower right")
+    fig.suptitle("Controls (steps: commands, thin: actual gimbal, dotted: hard bounds) and velocities")
+    fig.tight_layout()
+    return fig
+
+
+def figure_trajectory(runs: dict, every: int = 5):
+    """Like Fig. 4(b)/6(b): the x–y path with the vehicle drawn every ``every`` steps."""
+    fig, ax = plt.subplots(figsize=(7, 9))
+    for key, d, style in _each(runs):
+        v = d["case"]["vehicle"]
+        x, y, theta = (np.asarray(d[k]) for k in ("x", "y", "theta"))
+        nose, base = v["cg_from_nose_m"], v["length_m"] - v["cg_from_nose_m"]
+        ax.plot(x, y, gid=f"path-{key}", **style)
+        for k in range(0, len(x), every):
+            e = np.array([np.cos(theta[k]), np.sin(theta[k])])
+            tip, tail = np.array([x[k], y[k]]) + nose * e, np.array([x[k], y[k]]) - base * e
+            ax.plot(
+                [tail[0], tip[0]], [tail[1], tip[1]], color=style["color"], lw=2.4, alpha=0.55, solid_capstyle="round"
+            )
+            ax.plot(*tail, "s", color=style["color"], ms=3)
+        ax.plot(x[::every], y[::every], "o", color=style["color"], ms=3.5, gid=f"cg-{key}")
+    target = next(iter(runs.values()))["case"]["target"]["position_m"]
+    ax.plot(*target, marker="*", color="k", ms=12, ls="none", label="landing target")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    length = next(iter(runs.values()))["case"]["scaling"]["length_m"]
+    ax.secondary_xaxis("top", functions=(lambda m: m / length, lambda s: s * length)).set_xlabel("x / L_ref")
+    ax.secondary_yaxis("right", functions=(lambda m: m / length, lambda s: s * length)).set_ylabel("y / L_ref")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(f"Trajectory: vehicle every {every} steps (dot: CG, square: base)", fontsize=10)
+    return fig
+
+
+def figure_states(runs: dict):
+    """Like Fig. 5/7: engine torque, mass, pitch, pitch rate, angle of attack, reduced frequency."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
+    panels = [
+        ("engine torque [MN m]", lambda d, x: _steps(d["t"], x["engine_torque_nm"] / 1e6), "steps-post"),
+        ("mass [t]", lambda d, x: (d["t"], np.asarray(d["mass"]) / 1e3), "default"),
+        ("pitch [deg]", lambda d, x: (d["t"], np.degrees(d["theta"])), "default"),
+        ("pitch rate [deg/s]", lambda d, x: (d["t"], np.degrees(d["omega"])), "default"),
+        ("angle of attack [deg]", lambda d, x: (d["t"], x["alpha_deg"]), "default"),
+        ("reduced frequency ω L / (2|v|) [-]", lambda d, x: (d["t"], x["reduced_frequency"]), "default"),
+    ]
+    for ax, (name, series, drawstyle) in zip(axes.flat, panels, strict=True):
+        for key, d, style in _each(runs):
+            ax.plot(*series(d, derived(d)), drawstyle=drawstyle, gid=f"{name.split(' [')[0]}-{key}", **style)
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    dry = next(iter(runs.values()))["case"]["vehicle"]["mass_dry_kg"] / 1e3
+    axes[0, 1].axhline(dry, **BOUND)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def figure_history(runs: dict):
+    """Adam's loss and terminal miss per iteration; Ipopt's infeasibilities per iteration."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    if "adam" in runs:
+        h = runs["adam"]["history"]
+        it = np.arange(len(h["loss"]))
+        axes[0].semilogy(it, h["loss"], color=STYLE["adam"]["color"], label="loss", gid="adam-loss")
+        axes[0].semilogy(it, h["position_error_m"], color="0.3", lw=1, label="terminal miss [m]", gid="adam-miss")
+        axes[0].set_xlabel("Adam iteration")
+        axes[0].legend(fontsize=8)
+    axes[0].set_title("Adam", fontsize=10)
+    if "ipopt" in runs and runs["ipopt"]["history"].get("inf_pr"):
+        h = runs["ipopt"]["history"]
+        axes[1].semilogy(h["inf_pr"], "o-", ms=3, label="primal infeasibility", gid="ipopt-inf_pr")
+        axes[1].semilogy(h["inf_du"], "s-", ms=3, label="dual infeasibility", gid="ipopt-inf_du")
+        axes[1].set_xlabel("Ipopt iteration")
+        axes[1].legend(fontsize=8)
+    axes[1].set_title("Ipopt", fontsize=10)
+    for ax in axes:
+        ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return fig
+
+
+FIGURES = {
+    "controls": figure_controls,
+    "trajectory": figure_trajectory,
+    "states": figure_states,
+    "convergence": figure_history,
+}
+
+
+def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
+    """Write every figure of a run directory (PNG and SVG) and return the paths."""
+    runs = load_run(run_dir)
+    written = []
+    for name, make in FIGURES.items():
+        written += _save(make(runs), Path(run_dir) / name, formats)
+    return written

@@ -1,0 +1,73 @@
+"""Figures are drawn headless, and what they draw is the solution file's data."""
+
+import json
+
+import matplotlib
+import numpy as np
+import pytest
+from helpers import run_cli
+
+from flipnlp.plots import FIGURES, figure_controls, figure_states, figure_trajectory, load_run, plot_run
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    result = run_cli("solve", "--case", "1", "--adam-iterations", "300", "--no-plots", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def _line(fig, gid):
+    lines = [line for ax in fig.axes for line in ax.get_lines() if line.get_gid() == gid]
+    assert len(lines) == 1, gid
+    return lines[0]
+
+
+def test_backend_is_headless():
+    assert matplotlib.get_backend().lower() == "agg"
+
+
+def test_plot_writes_every_figure(run_dir):
+    written = plot_run(run_dir)
+    assert {p.name for p in written} == {f"{n}.{ext}" for n in FIGURES for ext in ("png", "svg")}
+    assert all(p.stat().st_size > 10_000 for p in written)
+
+
+def test_controls_figure_draws_the_file_data(run_dir):
+    runs = load_run(run_dir)
+    fig = figure_controls(runs)
+    for key in ("ipopt", "adam"):
+        d = runs[key]
+        thrust = _line(fig, f"thrust-{key}")
+        np.testing.assert_allclose(thrust.get_xdata(), d["t"])
+        np.testing.assert_allclose(thrust.get_ydata()[:-1], np.asarray(d["thrust"]) / 1e3)
+        np.testing.assert_allclose(_line(fig, f"gimbal_cmd-{key}").get_ydata()[:-1], np.degrees(d["gimbal_cmd"]))
+        np.testing.assert_allclose(_line(fig, f"vy-{key}").get_ydata(), d["vy"])
+
+
+def test_trajectory_and_states_draw_the_file_data(run_dir):
+    runs = load_run(run_dir)
+    fig = figure_trajectory(runs)
+    path = _line(fig, "path-ipopt")
+    np.testing.assert_allclose(path.get_xdata(), runs["ipopt"]["x"])
+    np.testing.assert_allclose(path.get_ydata(), runs["ipopt"]["y"])
+    states = figure_states(runs)
+    np.testing.assert_allclose(_line(states, "mass-adam").get_ydata(), np.asarray(runs["adam"]["mass"]) / 1e3)
+    np.testing.assert_allclose(_line(states, "pitch-ipopt").get_ydata(), np.degrees(runs["ipopt"]["theta"]))
+
+
+def test_solve_writes_figures_by_default_and_plot_command_works(tmp_path):
+    out = tmp_path / "run"
+    result = run_cli("solve", "--case", "1", "--nodes", "30", "--no-adam", "--out", str(out))
+    assert result.returncode in (0, 1), result.stderr
+    assert (out / "trajectory.png").exists() and (out / "controls.png").exists()
+    again = run_cli("plot", str(out))
+    assert again.returncode == 0 and "states.svg" in again.stdout
+    assert json.loads((out / "solution_ipopt.json").read_text())["method"].startswith("ipopt")
+
+
+def test_plot_of_an_empty_directory_is_a_one_line_error(tmp_path):
+    result = run_cli("plot", str(tmp_path))
+    assert result.returncode == 2 and "no solution_ipopt.json" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
