@@ -25,7 +25,7 @@ def _cell(value) -> str:
     if isinstance(value, bool):
         return "yes" if value else "**no**"
     if isinstance(value, float):
-        return f"{value:.4g}" if abs(value) < 1e4 else f"{value:.0f}"
+        return f"{value:.4g}" if abs(value) < 100 else f"{value:.1f}"
     return str(value)
 
 

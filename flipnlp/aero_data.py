@@ -14,7 +14,6 @@ positive counter-clockwise about the moment reference point. Coefficients use
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,9 +110,6 @@ class AeroTable:
     reference_area_m2: float
     reference_length_m: float
     moment_ref_from_nose_m: float
-
-    def file_hash(self) -> str:
-        return hashlib.sha256(self.to_csv().encode()).hexdigest()
 
     def to_csv(self) -> str:
         lines = ["# flipnlp aerodynamic table: alpha from the body axis to the velocity, counter-clockwise"]

@@ -93,11 +93,6 @@ class Problem:
     def control_upper(self) -> np.ndarray:
         return np.array([self.throttle_bounds[1], self.gimbal_max])
 
-    def with_nodes(self, nodes: int) -> Problem:
-        from dataclasses import replace
-
-        return replace(self, nodes=int(nodes))
-
 
 def build_problem(case: Case) -> Problem:
     """Scale a validated case into a :class:`Problem`."""

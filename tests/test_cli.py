@@ -5,6 +5,8 @@ import math
 
 import pytest
 
+from flipnlp import load_trajectory
+
 from helpers import case1_table, run_cli, write_case
 
 
@@ -44,6 +46,8 @@ def test_main_job_writes_a_verified_solution(tmp_path):
     assert v["passed"] and v["position_error_m"] < 0.5 and v["velocity_error_mps"] < 0.05
     assert data["iterations"] > 0 and data["solve_time_s"] > 0 and data["objective"] > 0
     assert (out / "report.json").exists()
+    back = load_trajectory(out / "solution_ipopt.json")
+    assert back["states"].shape == (8, K + 1) and back["controls"].shape == (2, K)
 
 
 def test_python_m_help_teaches():

@@ -5,9 +5,10 @@ import json
 import matplotlib
 import numpy as np
 import pytest
-from helpers import run_cli
 
 from flipnlp.plots import FIGURES, figure_controls, figure_states, figure_trajectory, load_run, plot_run
+
+from helpers import run_cli
 
 
 @pytest.fixture(scope="module")

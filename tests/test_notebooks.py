@@ -1,0 +1,54 @@
+"""The notebooks run top to bottom (small settings injected), and their headline numbers match docs/results.md."""
+
+import re
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+
+
+def execute(path: Path):
+    book = nbformat.read(path, as_version=4)
+    params = [c for c in book.cells if "parameters" in c.metadata.get("tags", [])]
+    assert len(params) == 1, "each notebook has one parameters cell"
+    params[0].source = "SMALL = True"
+    NotebookClient(book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+    return book
+
+
+def outputs(book) -> str:
+    return "\n".join(o.get("text", "") for c in book.cells if c.cell_type == "code" for o in c.get("outputs", []))
+
+
+def results_md_ipopt_fuel() -> dict[float, float]:
+    text = (ROOT / "docs" / "results.md").read_text()
+    fuel = {}
+    for cd, body in re.findall(r"### case 1, C_D = ([\d.]+)\n(.*?)(?=\n### |\Z)", text, re.S):
+        row = next(line for line in body.splitlines() if line.startswith("| fuel [kg]"))
+        fuel[float(cd)] = float(row.strip("|").split("|")[-1])
+    return fuel
+
+
+def test_every_notebook_is_committed_without_outputs():
+    assert len(NOTEBOOKS) == 4
+    for path in NOTEBOOKS:
+        book = nbformat.read(path, as_version=4)
+        assert all(not c.get("outputs") for c in book.cells if c.cell_type == "code"), path.name
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs(path):
+    book = execute(path)
+    text = outputs(book)
+    assert "Error" not in text
+    if path.stem.startswith("01"):
+        match = re.search(r"Ipopt fuel \[kg\]: (\{.*\})", text)
+        headline = {float(k): float(v) for k, v in re.findall(r"([\d.]+): ([\d.]+)", match.group(1))}
+        expected = results_md_ipopt_fuel()
+        assert set(expected) == {0.5, 1.0, 1.5}
+        for cd, value in expected.items():
+            assert headline[cd] == pytest.approx(value, abs=0.05), cd
