@@ -117,6 +117,15 @@ class Adam:
 
 
 @dataclass(frozen=True)
+class Sweep:
+    speed_mps: float
+    flight_path_deg: float
+    pitch_deg: float
+    pitch_rate_degps: float
+    position_m: float
+
+
+@dataclass(frozen=True)
 class Tolerance:
     position_m: float
     velocity_mps: float
@@ -157,6 +166,7 @@ class Case:
     time: Time
     objective: Objective
     adam: Adam
+    sweep: Sweep
     tolerance: Tolerance
     flip: Flip
     scaling: Scaling

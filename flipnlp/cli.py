@@ -11,17 +11,19 @@ import math
 import sys
 from pathlib import Path
 
+from rich.markup import escape
 from rich.table import Table
 
 from flipnlp.adam import GRAD_ROUTES, AdamSettings, run_adam
-from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, with_overrides
+from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, resolve_case_path, with_overrides
 from flipnlp.crosscheck import adam_solution, run_crosscheck
 from flipnlp.mlp import ACTIVATIONS
-from flipnlp.plots import plot_run
+from flipnlp.plots import plot_run, plot_sweep
 from flipnlp.problem import build_problem
 from flipnlp.report import print_table, summary_rows, summary_table
 from flipnlp.solution import save_solution, write_json
 from flipnlp.surrogate import SURROGATE_DIR, train_and_save
+from flipnlp.sweep import draw_samples, run_sweep, summarize
 from flipnlp.transcription import TRANSCRIPTIONS
 from flipnlp.warmstart import load_warm_start, save_warm_start
 
@@ -184,6 +186,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plot.add_argument("run_dir", type=Path, metavar="RUN_DIR")
     plot.set_defaults(func=cmd_plot)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="dispersion sweep: many initial states, Ipopt cold, Adam and Ipopt warm each, verified",
+        description="Solve N dispersed initial states (uniform within the case's [sweep] half-widths) for each "
+        "C_D by Ipopt cold, Adam and Ipopt warm-started from Adam; verify each; append one row per sample to "
+        "OUT/rows.jsonl as it finishes; write summary.json and sweep.png. Runs on a local process pool, or on "
+        "a Dask cluster with --dask. An interrupted sweep continues with --resume.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sweep.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
+    sweep.add_argument("--cd", type=_cd_list, help="comma-separated drag coefficients, e.g. 0.5,1.0,1.5 (case 1)")
+    sweep.add_argument("--dispersions", type=_integer, default=20, metavar="N", help="samples per C_D (default 20)")
+    sweep.add_argument("--seed", type=int, default=0, help="random seed of the dispersions")
+    sweep.add_argument("--adam-iterations", type=_integer, metavar="N", help="Adam iterations (default: case file)")
+    sweep.add_argument("--workers", type=_integer, help="local worker processes (default: all cores)")
+    sweep.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
+    sweep.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished samples")
+    sweep.add_argument("--out", type=Path, required=True, help="sweep directory")
+    sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sweep.set_defaults(func=cmd_sweep)
     return parser
 
 
@@ -283,6 +306,64 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
     print_table(table)
     for path in paths:
         print(f"wrote {path}")
+    return 0
+
+
+def _cd_list(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    cds = args.cd or [None]
+    for cd in cds:
+        with_overrides(case, drag_coefficient=cd)  # refuse a bad --cd before any work
+    if args.dispersions < 1:
+        raise CaseError("--dispersions: must be >= 1")
+    if args.adam_iterations is not None and args.adam_iterations < 1:
+        raise CaseError("--adam-iterations: must be >= 1")
+    case_ref = str(resolve_case_path(args.case).resolve())
+    samples = draw_samples(case, case_ref, cds, args.dispersions, args.seed, args.adam_iterations)
+    rows = run_sweep(
+        samples,
+        args.out,
+        workers=args.workers,
+        dask_address=args.dask,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
+    summary = summarize(rows)
+    write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})
+    plot_sweep(rows, args.out / "sweep")
+    table = Table(title=f"sweep: {len(rows)} samples, seed {args.seed}", title_justify="left")
+    for col in (
+        "C_D",
+        "method",
+        "verified",
+        "rate [%]",
+        "fuel p5/p50/p95 [kg]",
+        "median iterations",
+        "median time [s]",
+    ):
+        table.add_column(escape(col), justify="right")
+    for cd, per in summary.items():
+        for method, s in per.items():
+            p = s["fuel_kg_p5_p50_p95"]
+            fuel = f"{p[1]:.0f} ({p[0]:.0f}–{p[2]:.0f})" if p else "—"
+            table.add_row(
+                cd,
+                method,
+                f"{s['verified']}/{s['samples']}",
+                f"{s['success_rate_pct']:.1f}",
+                fuel,
+                f"{s['median_iterations']:.0f}",
+                f"{s['median_time_s']:.2f}",
+            )
+    print_table(table)
+    print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, {args.out / 'sweep.png'}")
     return 0
 
 

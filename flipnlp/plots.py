@@ -221,3 +221,37 @@ def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
     for name, make in FIGURES.items():
         written += _save(make(runs), Path(run_dir) / name, formats)
     return written
+
+
+def figure_sweep(rows: list[dict]):
+    """Success map over the dispersed speed and flight-path angle, per method, and the fuel spread."""
+    from flipnlp.sweep import METHODS
+
+    names = {"ipopt_cold": "Ipopt cold", "adam": "Adam", "ipopt_warm": "Ipopt warm from Adam"}
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
+    speed = np.array([r["d_speed_mps"] for r in rows])
+    gamma = np.array([r["d_flight_path_deg"] for r in rows])
+    for ax, m in zip(axes[:3], METHODS, strict=True):
+        ok = np.array([bool(r.get(f"{m}_success")) for r in rows])
+        ax.scatter(speed[ok], gamma[ok], s=14, color="#2a9d3c", label=f"verified ({ok.sum()})", gid=f"ok-{m}")
+        ax.scatter(
+            speed[~ok], gamma[~ok], s=22, marker="x", color="#c0392b", label=f"not ({(~ok).sum()})", gid=f"fail-{m}"
+        )
+        ax.set_title(f"{names[m]}: {100 * ok.mean():.1f} % verified", fontsize=10)
+        ax.set_xlabel("initial speed offset [m/s]")
+        ax.set_ylabel("flight-path angle offset [deg]")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    for m in METHODS:
+        fuel = [r[f"{m}_fuel_kg"] / 1e3 for r in rows if r.get(f"{m}_success")]
+        if fuel:
+            axes[3].hist(fuel, bins=20, alpha=0.5, label=names[m])
+    axes[3].set_xlabel("fuel of verified landings [t]")
+    axes[3].set_ylabel("samples")
+    axes[3].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_sweep(rows: list[dict], path: Path) -> list[Path]:
+    return _save(figure_sweep(rows), path, ("png",))

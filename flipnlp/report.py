@@ -61,4 +61,6 @@ def summary_table(solutions: dict[str, Solution], title: str, extra_rows: dict[s
 
 
 def print_table(table: Table) -> None:
-    Console().print(table)
+    """Print to the terminal, or at 120 columns when the output is a file or pipe."""
+    console = Console()
+    (console if console.is_terminal else Console(width=120)).print(table)

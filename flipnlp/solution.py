@@ -133,17 +133,14 @@ def _json_safe(value):
     return value
 
 
-def write_json(path: Path, data: dict) -> Path:
-    """Write ``data`` atomically: a killed run never leaves a truncated file.
-
-    Non-finite floats become ``null`` so the file is strict JSON.
-    """
+def write_text_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to a temporary file beside ``path``, fsync, then rename over it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as fh:
-            json.dump(_json_safe(data), fh, indent=1, allow_nan=False)
+            fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -151,6 +148,14 @@ def write_json(path: Path, data: dict) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_json(path: Path, data: dict) -> Path:
+    """Write ``data`` as strict JSON, atomically: a killed run never leaves a truncated file.
+
+    Non-finite floats become ``null``.
+    """
+    return write_text_atomic(path, json.dumps(_json_safe(data), indent=1, allow_nan=False))
 
 
 def save_solution(solution: Solution, problem: Problem, path: Path) -> Path:
