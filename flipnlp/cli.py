@@ -380,6 +380,9 @@ def main(argv: list[str] | None = None) -> int:
     except CaseError as exc:
         print(f"flipnlp: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"flipnlp: error: {exc.strerror or exc}: {exc.filename or ''}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("flipnlp: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,103 @@
+"""Dispersion sweeps: local pool, a real Dask cluster, resume after a kill, atomic files."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from flipnlp import load_case
+from flipnlp.solution import write_json
+from flipnlp.sweep import draw_samples, read_rows, run_sweep, summarize
+
+from helpers import run_cli
+
+FAST = ["--case", "1", "--cd", "1.0", "--adam-iterations", "30", "--no-progress"]
+
+
+def rows_of(path):
+    return [json.loads(line) for line in (path / "rows.jsonl").read_text().splitlines()]
+
+
+def test_local_sweep_writes_rows_summary_and_figure(tmp_path):
+    out = tmp_path / "sweep"
+    result = run_cli("sweep", *FAST, "--dispersions", "2", "--workers", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    rows = rows_of(out)
+    assert sorted(r["id"] for r in rows) == ["cd1-0000", "cd1-0001"]
+    for r in rows:
+        assert r["ipopt_cold_status"] == "Solve_Succeeded" and r["ipopt_cold_success"] is True
+        assert r["ipopt_warm_success"] is True and r["ipopt_cold_fuel_kg"] > 5000
+        assert r["adam_iterations"] == 30
+    summary = json.loads((out / "summary.json").read_text())["summary"]["1"]
+    assert summary["ipopt_cold"]["success_rate_pct"] == 100.0 and summary["ipopt_cold"]["samples"] == 2
+    assert (out / "sweep.png").stat().st_size > 10_000
+    again = run_cli("sweep", *FAST, "--dispersions", "2", "--out", str(out))
+    assert again.returncode == 2 and "--resume" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+
+
+def test_dispersions_are_seeded_and_inside_the_envelope():
+    case = load_case(1)
+    a = draw_samples(case, "1", [0.5, 1.0], 5, seed=3)
+    b = draw_samples(case, "1", [0.5, 1.0], 5, seed=3)
+    assert a == b and len(a) == 10 and len({s.id for s in a}) == 10
+    w = case.sweep
+    for s in a:
+        assert abs(s.offsets["d_speed_mps"]) <= w.speed_mps and abs(s.offsets["d_pitch_deg"]) <= w.pitch_deg
+        assert abs(s.offsets["d_x_m"]) <= w.position_m and abs(s.offsets["d_y_m"]) <= w.position_m
+
+
+def test_killed_sweep_resumes_without_losing_or_duplicating_rows(tmp_path):
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "flipnlp", "sweep", *FAST, "--dispersions", "4", "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    rows_path = out / "rows.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (rows_path.exists() and rows_path.read_text().count("\n") >= 1):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = rows_path.read_text().count("\n")
+    assert 1 <= first < 4
+    with open(rows_path, "a") as fh:
+        fh.write('{"id": "cd1-0003", "cd": 1.0, "ipopt_co')  # a row cut mid-write
+    result = run_cli("sweep", *FAST, "--dispersions", "4", "--workers", "1", "--resume", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    ids = [r["id"] for r in rows_of(out)]
+    assert sorted(ids) == [f"cd1-000{i}" for i in range(4)]  # none lost, none twice
+
+
+def test_read_rows_repairs_a_truncated_line(tmp_path):
+    path = tmp_path / "rows.jsonl"
+    path.write_text('{"id": "a"}\n{"id": "b"}\n{"id": "c", "x"')
+    assert [r["id"] for r in read_rows(path)] == ["a", "b"]
+    assert path.read_text() == '{"id": "a"}\n{"id": "b"}\n'
+
+
+def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch):
+    path = tmp_path / "solution.json"
+    write_json(path, {"success": False, "n": 1})
+
+    def crash(_fd):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "fsync", crash)
+    with pytest.raises(KeyboardInterrupt):
+        write_json(path, {"success": True, "n": 2})
+    assert json.loads(path.read_text()) == {"success": False, "n": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["solution.json"]  # no temporary left behind
+
+
+def test_sweep_on_a_real_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        samples = draw_samples(load_case(1), "1", [1.0], 2, seed=1, adam_iterations=20)
+        rows = run_sweep(samples, tmp_path / "dask", dask_address=cluster.scheduler_address, progress=False)
+    assert [r["id"] for r in rows] == ["cd1-0000", "cd1-0001"]
+    assert all(r["ipopt_cold_success"] for r in rows)
+    assert summarize(rows)["1"]["ipopt_warm"]["samples"] == 2
