@@ -98,7 +98,10 @@ def test_cli_on_mutated_case_files(tmp_path, mutation):
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.sampled_from(["--cd", "--nodes", "--adam-iterations", "--lr-max"]), st.text(min_size=1, max_size=6))
+@given(
+    st.sampled_from(["--cd", "--nodes", "--adam-iterations", "--lr-max"]),
+    st.text(st.characters(exclude_characters="\x00", exclude_categories=("Cs",)), min_size=1, max_size=6),
+)
 def test_cli_arguments_never_trace_back(tmp_path, flag, value):
     out = tmp_path / "run"
     result = run_cli("solve", "--adam-iterations", "1", "--no-plots", flag, value, "--out", str(out))
