@@ -1,9 +1,12 @@
 """Ipopt on both transcriptions: converges, verifies, and the two agree."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, Guess, load_case, solve_ipopt, with_overrides
+from flipnlp.ipopt import solution_from_nlp
 from flipnlp.problem import build_problem
 
 from helpers import small_problem
@@ -59,3 +62,24 @@ def test_warm_start_at_own_optimum_finishes_fast():
     assert warm.status == "Solve_Succeeded"
     assert warm.iterations <= 3 < cold.iterations
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("status", "converged"),
+    [("Solved_To_Acceptable_Level", True), ("Restoration_Failed", False), ("Maximum_Iterations_Exceeded", False)],
+)
+def test_status_is_reported_as_such_and_success_needs_the_resimulation(status, converged):
+    problem = small_problem(1.0)
+    raw = FlipNlp(problem).solve()
+    relabelled = dataclasses.replace(raw, status=status)
+    solution = solution_from_nlp(problem, relabelled)
+    assert solution.status == status and solution.converged is converged
+    assert solution.success is converged  # these controls verify, so success follows convergence
+    corrupted = dataclasses.replace(relabelled, controls=raw.controls * 0.9)
+    assert solution_from_nlp(problem, corrupted).success is False
+
+
+def test_iteration_limit_is_not_success():
+    problem = small_problem(1.0)
+    raw = FlipNlp(problem).solve(max_iter=3)
+    assert raw.status == "Maximum_Iterations_Exceeded" and not raw.converged
