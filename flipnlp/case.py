@@ -289,7 +289,7 @@ def parse_case(data: dict, source: str = "<dict>") -> Case:
     if not isinstance(aero_table, dict):
         raise CaseError("aero: expected a table [aero]")
     model = aero_table.get("model")
-    if model not in AERO_MODELS:
+    if not isinstance(model, str) or model not in AERO_MODELS:
         raise CaseError(f"aero.model: expected one of {sorted(AERO_MODELS)}, got {model!r}")
     sections = {key: _section(cls, data[key], key) for key, cls in SECTIONS.items()}
     aero = _section(AERO_MODELS[model], aero_table, "aero")

@@ -134,3 +134,10 @@ def test_infeasible_target_exits_1_and_file_says_not_successful(tmp_path):
     data = json.loads((out / "solution_ipopt.json").read_text())
     assert data["success"] is False and data["status"] == "Infeasible_Problem_Detected"
     assert data["verification"]["passed"] is False
+
+
+def test_non_string_aero_model_is_refused(tmp_path):
+    table = case1_table()
+    table["aero"]["model"] = []  # found by the property-based test
+    result = run_cli("solve", "--case", str(write_case(tmp_path, table)), "--out", str(tmp_path / "run"))
+    assert result.returncode == 2 and "aero.model: expected one of" in result.stderr
