@@ -344,7 +344,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "method",
         "verified",
         "rate [%]",
-        "fuel p5/p50/p95 [kg]",
+        "fuel p50 (p5–p95) [kg]",
         "median iterations",
         "median time [s]",
     ):
