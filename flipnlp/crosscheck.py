@@ -45,10 +45,9 @@ def control_mae_percent(problem: Problem, solution: Solution, reference: Solutio
 
 @dataclass
 class CrossCheck:
-    """Verified solutions by label, the Adam result, and comparison rows."""
+    """Verified solutions by label and their control differences to the Ipopt optimum."""
 
     solutions: dict[str, Solution]
-    warm_guess: Guess | None = None
     comparison: dict[str, dict] = field(default_factory=dict)
 
     @property
@@ -78,7 +77,7 @@ def run_crosscheck(
     if warm_start is not None:
         solutions["ipopt (warm)"] = solution_from_nlp(problem, nlp.solve(warm_start, verbose=verbose))
     solutions["ipopt (cold)"] = solution_from_nlp(problem, nlp.solve(verbose=verbose))
-    check = CrossCheck(solutions=solutions, warm_guess=warm_start)
+    check = CrossCheck(solutions=solutions)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
     return check

@@ -48,10 +48,10 @@ class ConstantDrag:
         speed = ops.sqrt(vx * vx + vy * vy + self.speed_floor**2)
         fx = -self.drag_factor * speed * vx
         fy = -self.drag_factor * speed * vy
-        return fx, fy, _moment_about_cg(x[2], self.cp_arm, fx, fy, ops)
+        return fx, fy, moment_about_cg(x[2], self.cp_arm, fx, fy, ops)
 
 
-def _moment_about_cg(theta, arm, fx, fy, ops):
+def moment_about_cg(theta, arm, fx, fy, ops):
     """z-moment of a force applied ``arm`` ahead of the CG along the body axis."""
     return arm * (ops.cos(theta) * fy - ops.sin(theta) * fx)
 

@@ -17,7 +17,7 @@ import torch
 from flipnlp.aero_data import AeroTable, read_table
 from flipnlp.case import CaseError
 from flipnlp.mlp import MlpWeights, TorchMlp, load_weights, mlp_forward, random_weights, save_weights
-from flipnlp.model import _moment_about_cg
+from flipnlp.model import moment_about_cg
 
 REPO = Path(__file__).resolve().parent.parent
 SURROGATE_DIR = REPO / "surrogate"
@@ -60,7 +60,7 @@ class SurrogateAero:
         k = self.force_factor * speed
         fx = k * (-cd * vx - cl * vy)
         fy = k * (-cd * vy + cl * vx)
-        moment = k * speed * self.reference_length * cm + _moment_about_cg(x[2], self.ref_arm, fx, fy, ops)
+        moment = k * speed * self.reference_length * cm + moment_about_cg(x[2], self.ref_arm, fx, fy, ops)
         return fx, fy, moment
 
 
