@@ -89,8 +89,6 @@ class FlipNlp:
         g = ca.veccat(*self.method.defects(X, U, dt, sym))
         J = objective(X[6, 0], X[6, K], U, dt, problem)
         nlp = {"x": ca.veccat(*sym.values()), "f": J, "g": g}
-        self._ng = g.shape[0]
-        self._history: dict = {}
         self._solvers: dict = {}
         self._nlp = nlp
         self.build_time_s = time.perf_counter() - t0

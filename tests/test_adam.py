@@ -89,18 +89,22 @@ def test_short_adam_run_lowers_loss_and_warm_starts_ipopt():
     assert warm.status == "Solve_Succeeded"
 
 
-def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):
-    problem = small_problem(nodes=10)
-    settings = AdamSettings.from_case(problem, iterations=50)
+def _sabotage_loss(monkeypatch, problem, settings, after: int, sabotage):
+    """Let Adam's loss function work ``after`` times, then pass its output through ``sabotage``."""
     real = loss_and_grad(problem, settings)
     calls = {"n": 0}
 
-    def poisoned(z):
+    def wrapped(z):
         calls["n"] += 1
-        loss, grad, end = real(z)
-        return (math.nan, grad, end) if calls["n"] > 20 else (loss, grad, end)
+        return sabotage(real(z)) if calls["n"] > after else real(z)
 
-    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda p, s: poisoned)
+    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda p, s: wrapped)
+
+
+def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):
+    problem = small_problem(nodes=10)
+    settings = AdamSettings.from_case(problem, iterations=50)
+    _sabotage_loss(monkeypatch, problem, settings, 20, lambda out: (math.nan, *out[1:]))
     result = run_adam(problem, settings)
     assert result.status == "non-finite at iteration 20"
     assert result.iterations == 20 and np.isfinite(result.loss)
@@ -110,16 +114,11 @@ def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):
 def test_ctrl_c_keeps_best_iterate(monkeypatch):
     problem = small_problem(nodes=10)
     settings = AdamSettings.from_case(problem, iterations=50)
-    real = loss_and_grad(problem, settings)
-    calls = {"n": 0}
 
-    def interrupted(z):
-        calls["n"] += 1
-        if calls["n"] > 10:
-            raise KeyboardInterrupt
-        return real(z)
+    def interrupt(_out):
+        raise KeyboardInterrupt
 
-    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda p, s: interrupted)
+    _sabotage_loss(monkeypatch, problem, settings, 10, interrupt)
     result = run_adam(problem, settings)
     assert result.status == "interrupted" and result.iterations == 10
     assert np.all(np.isfinite(result.states))
