@@ -28,8 +28,12 @@ def main() -> None:
     parser.add_argument("--nodes", type=int, nargs="+", default=[90, 180, 360, 720, 1440])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cd", type=float, default=1.0)
+    parser.add_argument("--ipopt", nargs="*", default=[], metavar="KEY=VALUE", help="extra Ipopt options")
+    parser.add_argument("--expand", choices=("both", "yes", "no"), default="both")
     args = parser.parse_args()
-    table = Table(title=f"Ipopt solve time, case 1, C_D = {args.cd} (median of {args.repeats})")
+    options = dict(item.split("=", 1) for item in args.ipopt)
+    extra = f", Ipopt {options}" if options else ""
+    table = Table(title=f"Ipopt solve time, case 1, C_D = {args.cd} (median of {args.repeats}{extra})")
     for col in (
         "transcription",
         "expand",
@@ -43,12 +47,13 @@ def main() -> None:
         "verified",
     ):
         table.add_column(escape(col), justify="right")
-    for transcription, expand in product(("multiple-shooting", "collocation"), (False, True)):
+    modes = {"both": (False, True), "yes": (True,), "no": (False,)}[args.expand]
+    for transcription, expand in product(("multiple-shooting", "collocation"), modes):
         base = None
         for K in args.nodes:
             problem = build_problem(with_overrides(load_case(1), drag_coefficient=args.cd, nodes=K))
             t0 = time.perf_counter()
-            nlp = FlipNlp(problem, transcription, expand=expand)
+            nlp = FlipNlp(problem, transcription, expand=expand, ipopt_options=options)
             nlp.solve(max_iter=0)  # creates the Ipopt instance (SX expansion) outside the timing
             build = time.perf_counter() - t0
             runs = [nlp.solve() for _ in range(args.repeats)]

@@ -63,6 +63,8 @@ class FlipNlp:
         but building it grows to tens of seconds at K = 1440; the default
         keeps the MX graph of mapped SX interval functions (see
         ``docs/benchmarks.md``).
+    ipopt_options : extra Ipopt options (e.g. ``{"mu_strategy": "adaptive"}``),
+        applied over flipnlp's defaults.
     """
 
     def __init__(
@@ -71,11 +73,13 @@ class FlipNlp:
         transcription: str = "multiple-shooting",
         free_time: bool = False,
         expand: bool = False,
+        ipopt_options: dict | None = None,
     ):
         if transcription not in TRANSCRIPTIONS:
             raise ValueError(f"transcription: expected one of {sorted(TRANSCRIPTIONS)}, got {transcription!r}")
         t0 = time.perf_counter()
         self.problem, self.free_time, self.expand = problem, free_time, expand
+        self.ipopt_options = dict(ipopt_options or {})
         self.method = TRANSCRIPTIONS[transcription](problem)
         K = problem.nodes
         shapes = {"X": (N_STATES, K + 1), "U": (N_CONTROLS, K), **self.method.extra_shapes()}
@@ -104,6 +108,7 @@ class FlipNlp:
                     warm_start_mult_bound_push=1e-9,
                     mu_init=1e-9,
                 )
+            ipopt.update(self.ipopt_options)
             opts = {"expand": self.expand, "print_time": False, "ipopt": ipopt}
             self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, opts)
         return self._solvers[key]

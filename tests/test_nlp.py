@@ -83,3 +83,13 @@ def test_iteration_limit_is_not_success():
     problem = small_problem(1.0)
     raw = FlipNlp(problem).solve(max_iter=3)
     assert raw.status == "Maximum_Iterations_Exceeded" and not raw.converged
+
+
+def test_extra_ipopt_options_are_applied():
+    problem = small_problem(1.0)
+    default = FlipNlp(problem).solve()
+    capped = FlipNlp(problem, ipopt_options={"max_iter": 2}).solve()
+    assert capped.status == "Maximum_Iterations_Exceeded" and capped.iterations == 2
+    adaptive = FlipNlp(problem, ipopt_options={"mu_strategy": "adaptive"}).solve()
+    assert adaptive.status == "Solve_Succeeded"
+    assert adaptive.objective == pytest.approx(default.objective, rel=1e-6)
