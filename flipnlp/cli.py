@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--validation",
         type=Path,
-        help="held-out table (CSV); default: the stand-in model every 1 deg when --data is the shipped table",
+        help="held-out table (CSV); default: surrogate/aero_validation.csv when --data is the shipped table",
     )
     train.add_argument("--out", type=Path, default=Path("runs/surrogate"), help="output folder")
     train.add_argument("--seed", type=int, default=0)

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from flipnlp.case import CaseError
+
 STYLE = {
     "ipopt": {"color": "#1f5fa8", "lw": 2.0, "label": "Ipopt (optimum)"},
     "adam": {"color": "#d9641c", "lw": 1.6, "ls": "--", "label": "Adam (paper's method)"},
@@ -60,8 +62,6 @@ def load_run(run_dir: Path) -> dict[str, dict]:
         if path.is_file():
             out[key] = json.loads(path.read_text())
     if "ipopt" not in out and "adam" not in out:
-        from flipnlp.case import CaseError
-
         raise CaseError(f"plot: no solution_ipopt.json or solution_adam.json in {run_dir}")
     return out
 

@@ -123,13 +123,14 @@ def make_solution(
     )
 
 
-def _json_safe(value):
+def json_safe(value):
+    """``value`` with non-finite floats replaced by ``None`` (nested dicts and lists too)."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -155,7 +156,7 @@ def write_json(path: Path, data: dict) -> Path:
 
     Non-finite floats become ``null``.
     """
-    return write_text_atomic(path, json.dumps(_json_safe(data), indent=1, allow_nan=False))
+    return write_text_atomic(path, json.dumps(json_safe(data), indent=1, allow_nan=False))
 
 
 def save_solution(solution: Solution, problem: Problem, path: Path) -> Path:

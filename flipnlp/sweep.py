@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp.case import Case, CaseError, load_case, with_overrides
+from flipnlp.solution import json_safe, write_text_atomic
 
 METHODS = ("ipopt_cold", "adam", "ipopt_warm")
 DISPERSIONS = ("d_speed_mps", "d_flight_path_deg", "d_pitch_deg", "d_pitch_rate_degps", "d_x_m", "d_y_m")
@@ -116,21 +117,15 @@ def read_rows(path: Path) -> list[dict]:
         except json.JSONDecodeError:
             damaged = True
     if damaged:
-        from flipnlp.solution import write_text_atomic
-
         write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
     return rows
 
 
 def _append(path: Path, row: dict) -> None:
     with open(path, "a") as fh:
-        fh.write(json.dumps(_finite(row)) + "\n")
+        fh.write(json.dumps(json_safe(row)) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
-
-
-def _finite(row: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
 
 
 def run_sweep(
