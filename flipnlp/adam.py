@@ -239,7 +239,7 @@ def run_adam(
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(settings.iterations, 1), eta_min=settings.lr_min)
     scale = problem.scales.state_si
     target = problem.target
-    history = {"loss": [], "position_error_m": [], "velocity_error_mps": []}
+    history = {"loss": [], "lr": [], "position_error_m": [], "velocity_error_mps": []}
     best = (math.inf, z0.copy(), 0)
     status = "completed"
     t0 = time.perf_counter()
@@ -252,6 +252,7 @@ def run_adam(
                     break
                 err = (end[:6] - target) * scale[:6]
                 history["loss"].append(loss)
+                history["lr"].append(opt.param_groups[0]["lr"])
                 history["position_error_m"].append(float(np.hypot(err[0], err[1])))
                 history["velocity_error_mps"].append(float(np.hypot(err[3], err[4])))
                 if loss < best[0]:

@@ -9,6 +9,7 @@ bounds in SI units.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -73,12 +74,14 @@ class Verification:
 
 
 def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray) -> dict:
-    """Largest violation of each bound as a fraction of that bound's range (0 = none)."""
+    """Largest violation of each bound as a fraction of that bound's range (0 = none, ``inf`` = not finite)."""
     lo, hi = problem.control_lower, problem.control_upper
     span = problem.control_range
     m_lo, m_hi = problem.mass_bounds
 
     def excess(values, lower, upper, width):
+        if not np.all(np.isfinite(values)):
+            return math.inf  # a NaN or infinite control or state violates every bound it has
         return float(max(0.0, np.max(lower - values), np.max(values - upper)) / width)
 
     return {

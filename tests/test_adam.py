@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case
 from flipnlp.adam import AdamSettings, controls_from_raw, loss_and_grad, raw_from_controls, raw_scale, run_adam
@@ -124,14 +123,13 @@ def test_ctrl_c_keeps_best_iterate(monkeypatch):
     assert np.all(np.isfinite(result.states))
 
 
-def test_adam_uses_torch_optim_with_paper_schedule():
+def test_run_adam_follows_the_papers_cosine_schedule():
     problem = small_problem(nodes=10)
-    settings = AdamSettings.from_case(problem)
-    assert settings.betas == (0.9, 0.999) and settings.iterations == 5000
+    settings = AdamSettings.from_case(problem, iterations=200)
+    assert settings.betas == (0.9, 0.999) and AdamSettings.from_case(problem).iterations == 5000
     assert (settings.lr_max, settings.lr_min) == (1e-3, 1e-5)
-    opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=settings.lr_max)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=settings.iterations, eta_min=settings.lr_min)
-    for _ in range(settings.iterations):
-        opt.step()
-        sched.step()
-    assert opt.param_groups[0]["lr"] == pytest.approx(settings.lr_min)
+    lr = np.asarray(run_adam(problem, settings).history["lr"])
+    k = np.arange(settings.iterations)
+    cosine = settings.lr_min + 0.5 * (settings.lr_max - settings.lr_min) * (1 + np.cos(np.pi * k / settings.iterations))
+    np.testing.assert_allclose(lr, cosine, rtol=1e-9)  # the learning rate each step used, not torch's own schedule
+    assert lr[0] == settings.lr_max and lr[-1] == pytest.approx(settings.lr_min, rel=0.01)

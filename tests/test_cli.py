@@ -6,6 +6,7 @@ import math
 import pytest
 
 from flipnlp import load_trajectory
+from flipnlp.nlp import CONVERGED_STATUSES
 
 from helpers import case1_table, run_cli, write_case
 
@@ -45,9 +46,23 @@ def test_main_job_writes_a_verified_solution(tmp_path):
     v = data["verification"]
     assert v["passed"] and v["position_error_m"] < 0.5 and v["velocity_error_mps"] < 0.05
     assert data["iterations"] > 0 and data["solve_time_s"] > 0 and data["objective"] > 0
-    assert (out / "report.json").exists()
     back = load_trajectory(out / "solution_ipopt.json")
     assert back["states"].shape == (8, K + 1) and back["controls"].shape == (2, K)
+    assert v["fuel_kg"] == pytest.approx(8572.8, abs=0.5)  # docs/results.md; tolerance as in test_nlp.py
+    adam = json.loads((out / "solution_adam.json").read_text())
+    assert adam["method"] == "adam (casadi gradient)" and adam["status"] == "completed"
+    assert adam["iterations"] == 5000 and len(adam["t"]) == K + 1 and len(adam["thrust"]) == K
+    assert adam["history"]["best_iteration"] > 4000  # the loss still falls at the end of the schedule
+    assert adam["objective"] > data["objective"]  # soft penalties and no KKT point: never below the optimum
+    report = json.loads((out / "report.json").read_text())
+    assert report["reference"] == "ipopt (warm)" and report["transcription"] == "multiple-shooting"
+    assert set(report["solutions"]) == {"adam", "ipopt (warm)", "ipopt (cold)"}
+    rows = report["solutions"]
+    assert rows["ipopt (warm)"]["fuel_kg"] == v["fuel_kg"]  # the reference is the file's solution
+    assert rows["adam"]["fuel_kg"] == adam["verification"]["fuel_kg"] and rows["adam"]["iterations"] == 5000
+    assert rows["ipopt (cold)"]["fuel_kg"] == pytest.approx(v["fuel_kg"], abs=0.5)  # warm and cold: one optimum
+    assert rows["ipopt (warm)"]["throttle_mae_pct"] == 0.0 and rows["adam"]["throttle_mae_pct"] > 1.0
+    assert f"{rows['adam']['fuel_kg']:.2f}" in result.stdout  # the printed table shows the file's numbers
 
 
 def test_python_m_help_teaches():
@@ -130,10 +145,13 @@ def test_infeasible_target_exits_1_and_file_says_not_successful(tmp_path):
     out = tmp_path / "run"
     result = run_cli("solve", "--no-adam", "--case", str(write_case(tmp_path, table)), "--out", str(out))
     assert result.returncode == 1
-    assert "Infeasible_Problem_Detected" in result.stderr
     data = json.loads((out / "solution_ipopt.json").read_text())
-    assert data["success"] is False and data["status"] == "Infeasible_Problem_Detected"
-    assert data["verification"]["passed"] is False
+    # Ipopt may end this in Infeasible_Problem_Detected or in a restoration failure, depending on the build:
+    # what matters is that no converged status is claimed and the file says so.
+    assert data["status"] not in CONVERGED_STATUSES and data["converged"] is False
+    assert f"Ipopt status {data['status']}" in result.stderr
+    assert data["success"] is False and data["verification"]["passed"] is False
+    assert data["verification"]["position_error_m"] > 0.5 or data["verification"]["velocity_error_mps"] > 0.05
 
 
 def test_non_string_aero_model_is_refused(tmp_path):

@@ -3,9 +3,8 @@
 import json
 import tomllib
 
-import pytest
 import tomli_w
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from flipnlp import CaseError, build_problem
@@ -44,6 +43,23 @@ def mutate(table, mutation):
     return table
 
 
+def _representable(table: dict) -> bool:
+    try:
+        tomllib.loads(tomli_w.dumps(table))
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _cheap(flag: str, value: str) -> bool:
+    """A size flag drawn as, say, ``999999`` would run for hours: keep K and the iterations small."""
+    try:
+        number = float(value)  # what int() and float() accept, Unicode digits and spaces included
+    except ValueError:
+        return True
+    return flag not in ("--nodes", "--adam-iterations") or number <= 200
+
+
 @settings(max_examples=400, deadline=None)
 @given(st.lists(MUTATIONS, min_size=1, max_size=3))
 def test_any_mutated_case_parses_or_names_its_field(mutations):
@@ -80,11 +96,7 @@ def test_truncated_case_files_are_refused_or_complete(tmp_path_factory, cut):
 @given(MUTATIONS)
 def test_cli_on_mutated_case_files(tmp_path, mutation):
     table = mutate(case1_table(), mutation)
-    try:
-        text = tomli_w.dumps(table)
-        tomllib.loads(text)
-    except (TypeError, ValueError):
-        pytest.skip("not representable in TOML")  # e.g. NaN inside a nested list is fine, None is not
+    assume(_representable(table))  # e.g. NaN inside a nested list is fine, None is not
     out = tmp_path / f"run-{abs(hash(str(mutation)))}"
     result = run_cli("solve", "--no-adam", "--no-plots", "--case", str(write_case(tmp_path, table)), "--out", str(out))
     assert "Traceback" not in result.stderr
@@ -103,6 +115,7 @@ def test_cli_on_mutated_case_files(tmp_path, mutation):
     st.text(st.characters(exclude_characters="\x00", exclude_categories=("Cs",)), min_size=1, max_size=6),
 )
 def test_cli_arguments_never_trace_back(tmp_path, flag, value):
+    assume(_cheap(flag, value))
     out = tmp_path / "run"
     result = run_cli("solve", "--adam-iterations", "1", "--no-plots", flag, value, "--out", str(out))
     assert "Traceback" not in result.stderr

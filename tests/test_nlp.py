@@ -11,6 +11,11 @@ from flipnlp.problem import build_problem
 
 from helpers import small_problem
 
+# The documented optima (docs/results.md, multiple shooting, K = 90, t_f = 20 s) [kg]. Tolerance 0.5 kg: the
+# docs round to 0.1 kg, collocation's integration differs from the RK4 map by up to 0.13 kg (measured), and
+# Ipopt's stopping tolerance moves the fuel by about 0.01 kg; a modelling regression moves it by kilograms.
+OPTIMUM_FUEL_KG = {0.5: 10006.2, 1.0: 8572.8, 1.5: 7570.0}
+
 
 @pytest.mark.parametrize("cd", [0.5, 1.0, 1.5])
 def test_both_transcriptions_verify_and_agree(cd):
@@ -24,8 +29,8 @@ def test_both_transcriptions_verify_and_agree(cd):
         assert v.position_error_m < 0.5 and v.velocity_error_mps < 0.05
         assert v.max_bound_violation <= 1e-6
         fuel[transcription] = v.fuel_kg
-    assert fuel["collocation"] == pytest.approx(fuel["multiple-shooting"], rel=0.01)
-    assert 5000 < fuel["collocation"] < 15000  # the propellant budget is 15 t
+    assert fuel["collocation"] == pytest.approx(fuel["multiple-shooting"], abs=0.5)
+    assert fuel["multiple-shooting"] == pytest.approx(OPTIMUM_FUEL_KG[cd], abs=0.5)
 
 
 def test_hard_constraints_hold_on_the_grid():
@@ -47,11 +52,24 @@ def test_more_drag_needs_less_fuel():
 def test_free_time_is_no_worse_than_fixed_time():
     problem = small_problem(1.0)
     fixed, _ = solve_ipopt(problem)
-    free, raw = solve_ipopt(problem, free_time=True)
+    free, _ = solve_ipopt(problem, free_time=True)
     assert free.success
-    lo, hi = problem.final_time_bounds
-    assert lo - 1e-9 <= raw.final_time <= hi + 1e-9
     assert free.objective <= fixed.objective + 1e-9
+
+
+# docs/model.md: the free-time optima at K = 90. t_f ± 0.05 s (the two transcriptions agree to 3e-5 s, a
+# flat optimum moves more with the stopping tolerance than the fuel does) and fuel ± 1 kg (they agree to 0.01 kg).
+FREE_TIME_OPTIMA = [(1, "multiple-shooting", 17.81, 7882.7), (1, "collocation", 17.81, 7882.7)]
+FREE_TIME_OPTIMA += [(2, "multiple-shooting", 13.77, None), (2, "collocation", 13.77, None)]
+
+
+@pytest.mark.parametrize(("case", "transcription", "final_time_s", "fuel_kg"), FREE_TIME_OPTIMA)
+def test_free_time_reaches_the_documented_optimum(case, transcription, final_time_s, fuel_kg):
+    solution, raw = solve_ipopt(build_problem(load_case(case)), transcription, free_time=True)
+    assert raw.converged and solution.success, solution.verification.failures
+    assert solution.final_time_s == pytest.approx(final_time_s, abs=0.05)
+    if fuel_kg is not None:
+        assert solution.verification.fuel_kg == pytest.approx(fuel_kg, abs=1.0)
 
 
 def test_warm_start_at_own_optimum_finishes_fast():
@@ -59,8 +77,9 @@ def test_warm_start_at_own_optimum_finishes_fast():
     nlp = FlipNlp(problem)
     cold = nlp.solve()
     warm = nlp.solve(Guess(cold.states, cold.controls, cold.final_time, cold.multipliers))
-    assert warm.status == "Solve_Succeeded"
-    assert warm.iterations <= 3 < cold.iterations
+    assert warm.converged
+    # acados' check: from its own optimum and multipliers Ipopt needs about one iteration (1 here, 21 cold)
+    assert warm.iterations <= 3 and 5 * warm.iterations <= cold.iterations
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
 
 

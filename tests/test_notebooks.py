@@ -50,5 +50,8 @@ def test_notebook_runs(path):
         headline = {float(k): float(v) for k, v in re.findall(r"([\d.]+): ([\d.]+)", match.group(1))}
         expected = results_md_ipopt_fuel()
         assert set(expected) == {0.5, 1.0, 1.5}
+        # docs/results.md rounds to 0.1 kg (±0.05); Ipopt stops within its tolerance of the optimum, which
+        # moves the fuel by about 0.01 kg between runs that stop at different iterates (warm vs cold). 0.15 kg
+        # covers both with room; a real regression of the model or the NLP moves it by kilograms.
         for cd, value in expected.items():
-            assert headline[cd] == pytest.approx(value, abs=0.05), cd
+            assert headline[cd] == pytest.approx(value, abs=0.15), cd

@@ -60,8 +60,8 @@ def test_trajectory_and_states_draw_the_file_data(run_dir):
 
 def test_solve_writes_figures_by_default_and_plot_command_works(tmp_path):
     out = tmp_path / "run"
-    result = run_cli("solve", "--case", "1", "--nodes", "30", "--no-adam", "--out", str(out))
-    assert result.returncode in (0, 1), result.stderr
+    result = run_cli("solve", "--case", "1", "--no-adam", "--out", str(out))
+    assert result.returncode == 0, result.stderr
     assert (out / "trajectory.png").exists() and (out / "controls.png").exists()
     again = run_cli("plot", str(out))
     assert again.returncode == 0 and "states.svg" in again.stdout

@@ -7,13 +7,17 @@ import numpy as np
 import pytest
 import torch
 
-from flipnlp import CaseError, build_problem, load_case, solve_ipopt
+from flipnlp import CaseError, FlipNlp, Guess, build_problem, load_case, solve_ipopt
+from flipnlp.adam import AdamSettings, run_adam
 from flipnlp.aero_data import engineering_coefficients, read_table, stand_in_table, write_table
 from flipnlp.backends import numpy_ops, torch_ops
+from flipnlp.ipopt import solution_from_nlp
 from flipnlp.mlp import ACTIVATIONS, TorchMlp, casadi_function, load_weights, random_weights, save_weights
 from flipnlp.model import dynamics
 from flipnlp.surrogate import SURROGATE_DIR, predict, train_and_save
 from flipnlp.transcription import continuous_rhs
+
+from helpers import run_cli
 
 ALPHAS = np.radians(np.linspace(0.0, 359.0, 37))
 
@@ -68,15 +72,39 @@ def test_shipped_surrogate_meets_accuracy_bound():
     np.testing.assert_allclose(err, list(meta["heldout_max_abs_error"].values()), rtol=1e-9)
 
 
-def test_training_reproduces_shipped_accuracy(tmp_path):
-    _, report, paths = train_and_save(
-        SURROGATE_DIR / "aero_table.csv", tmp_path, epochs=3000, validation=SURROGATE_DIR / "aero_validation.csv"
-    )
-    assert max(report.heldout_max_abs_pct_range) < 2.0
-    _, shipped = load_weights(SURROGATE_DIR)
-    shipped_pct = list(shipped["heldout_max_abs_error_pct_of_range"].values())
-    np.testing.assert_allclose(report.heldout_max_abs_pct_range, shipped_pct, rtol=1e-3)
+def test_training_meets_the_accuracy_claim_and_repeats_bitwise_in_one_process(tmp_path):
+    # A training run is bitwise reproducible only on the same CPU and BLAS: another machine's kernels
+    # move the result by as much as a 1e-15 change of the initial weights does (0.40-0.44 / 0.80-0.83 /
+    # 0.75-0.78 % measured). So assert the claim (held-out max < 1 % of each range, README and
+    # docs/aero.md; the spread above leaves a 20 % margin) and bitwise equality of two runs in one process.
+    args = (SURROGATE_DIR / "aero_table.csv", SURROGATE_DIR / "aero_validation.csv")
+    first, report, paths = train_and_save(args[0], tmp_path / "a", epochs=3000, validation=args[1])
+    second, again, _ = train_and_save(args[0], tmp_path / "b", epochs=3000, validation=args[1])
+    assert max(report.heldout_max_abs_pct_range) < 1.0, report.heldout_max_abs_pct_range
+    for a, b in zip(first.tensors().values(), second.tensors().values(), strict=True):
+        assert np.array_equal(a, b)
+    assert report.heldout_max_abs == again.heldout_max_abs
     assert all(p.exists() for p in paths)
+    meta = json.loads((tmp_path / "a" / "mlp.json").read_text())
+    assert list(meta["heldout_max_abs_error_pct_of_range"].values()) == report.heldout_max_abs_pct_range
+
+
+def test_train_surrogate_command(tmp_path):
+    out = tmp_path / "mlp"
+    result = run_cli("train-surrogate", "--out", str(out), "--epochs", "300", "--widths", "8", "8", "--no-progress")
+    assert result.returncode == 0, result.stderr
+    assert "held-out max |error| [% range]" in result.stdout
+    weights, meta = load_weights(out)
+    assert weights.widths == [8, 8] and meta["epochs"] == 300 and meta["validation_file"] == "aero_validation.csv"
+    held = read_table(SURROGATE_DIR / "aero_validation.csv")
+    err = np.abs(predict(weights, held.alpha_deg) - held.coefficients).max(axis=1)
+    pct = 100 * err / np.ptp(held.coefficients, axis=1)
+    np.testing.assert_allclose(pct, list(meta["heldout_max_abs_error_pct_of_range"].values()), rtol=1e-9)
+    assert np.all(pct < 2.0)  # 300 epochs + L-BFGS give 0.5-0.7 % here; 2 % is the shipped-weights bound
+    assert (out / "fit.png").stat().st_size > 10_000
+    bad = run_cli("train-surrogate", "--out", str(tmp_path / "x"), "--epochs", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--epochs" in bad.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_stand_in_physics():
@@ -170,3 +198,33 @@ def test_table_round_trip(tmp_path):
     back = read_table(write_table(tmp_path / "t.csv", table))
     np.testing.assert_allclose(back.coefficients, table.coefficients, rtol=1e-11)
     assert back.reference_area_m2 == pytest.approx(table.reference_area_m2)
+
+
+def test_case2_force_signs_by_hand():
+    # Falling belly-first is not this state; this one is simple enough to check by hand: nose up (θ = 90°),
+    # falling straight down at 50 m/s, so α = 180°. Drag opposes the motion (+y), lift is the velocity
+    # direction (0, -1) turned +90° (+x). The cross-backend tests share one model and cannot catch a sign.
+    problem = build_problem(load_case(2))
+    scales, a = problem.scales, problem.case.aero
+    x = problem.x0.copy()
+    x[2], x[3], x[4] = np.pi / 2, 0.0, -50.0 / scales.velocity_mps
+    fx, fy, _ = problem.params.aero(x, numpy_ops)
+    cl, cd, _ = predict(load_weights(SURROGATE_DIR)[0], np.array([180.0]))[:, 0]
+    q_s = 0.5 * problem.case.environment.air_density_kgm3 * 50.0**2 * a.reference_area_m2
+    # the speed floor (1e-3 m/s) and cos(90°) = 6e-17 move α off 180° by ~1e-10: tolerance 1e-6 of the drag
+    assert fy * scales.force_n == pytest.approx(q_s * cd, rel=1e-6) and fy > 0
+    assert fx * scales.force_n == pytest.approx(q_s * cl, abs=1e-6 * q_s * cd)
+    assert abs(cl) > 1e-3 * abs(cd)  # C_L(180°) is not zero, so the x check means something
+
+
+def test_case2_collocation_and_adam_warm_start_reach_the_shooting_optimum():
+    problem = build_problem(load_case(2))
+    shooting, _ = solve_ipopt(problem)
+    collocation, raw = solve_ipopt(problem, "collocation")
+    assert raw.converged and collocation.success, collocation.verification.failures
+    # the transcriptions integrate differently (RK4 map vs Legendre collocation): 0.5 kg, as for case 1
+    assert collocation.verification.fuel_kg == pytest.approx(shooting.verification.fuel_kg, abs=0.5)
+    adam = run_adam(problem, AdamSettings.from_case(problem, iterations=100))
+    warm = solution_from_nlp(problem, FlipNlp(problem).solve(Guess(adam.states, adam.controls, adam.final_time)))
+    assert warm.success, warm.verification.failures
+    assert warm.verification.fuel_kg == pytest.approx(shooting.verification.fuel_kg, abs=0.5)

@@ -1,5 +1,6 @@
 """Dispersion sweeps: local pool, a real Dask cluster, resume after a kill, atomic files."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -7,11 +8,12 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
-from flipnlp import load_case
+from flipnlp import build_problem, load_case, solve_ipopt
 from flipnlp.solution import write_json
-from flipnlp.sweep import draw_samples, read_rows, run_sweep, summarize
+from flipnlp.sweep import DISPERSIONS, Sample, dispersed_case, draw_samples, read_rows, run_sweep, summarize
 
 from helpers import run_cli
 
@@ -26,12 +28,18 @@ def test_local_sweep_writes_rows_summary_and_figure(tmp_path):
     out = tmp_path / "sweep"
     result = run_cli("sweep", *FAST, "--dispersions", "2", "--workers", "2", "--out", str(out))
     assert result.returncode == 0, result.stderr
-    rows = rows_of(out)
-    assert sorted(r["id"] for r in rows) == ["cd1-0000", "cd1-0001"]
-    for r in rows:
+    rows = sorted(rows_of(out), key=lambda r: r["id"])
+    assert [r["id"] for r in rows] == ["cd1-0000", "cd1-0001"]
+    samples = draw_samples(load_case(1), "1", [1.0], 2, seed=0, adam_iterations=30)
+    for r, sample in zip(rows, samples, strict=True):
         assert r["ipopt_cold_status"] == "Solve_Succeeded" and r["ipopt_cold_success"] is True
-        assert r["ipopt_warm_success"] is True and r["ipopt_cold_fuel_kg"] > 5000
-        assert r["adam_iterations"] == 30
+        assert r["ipopt_warm_success"] is True and r["adam_iterations"] == 30
+        assert {k: r[k] for k in sample.offsets} == sample.offsets
+        # the worker's row is the sample's own optimum: an independent solve here gives the same fuel (same
+        # code and build, only the process differs; 1e-6 allows for Ipopt stopping one iterate apart)
+        own, _ = solve_ipopt(build_problem(dispersed_case(sample)))
+        assert r["ipopt_cold_fuel_kg"] == pytest.approx(own.verification.fuel_kg, rel=1e-6)
+        assert r["ipopt_warm_fuel_kg"] == pytest.approx(own.verification.fuel_kg, abs=0.5)
     summary = json.loads((out / "summary.json").read_text())["summary"]["1"]
     assert summary["ipopt_cold"]["success_rate_pct"] == 100.0 and summary["ipopt_cold"]["samples"] == 2
     assert (out / "sweep.png").stat().st_size > 10_000
@@ -39,15 +47,33 @@ def test_local_sweep_writes_rows_summary_and_figure(tmp_path):
     assert again.returncode == 2 and "--resume" in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
 
-def test_dispersions_are_seeded_and_inside_the_envelope():
+def test_dispersions_are_seeded_and_fill_the_envelope():
     case = load_case(1)
     a = draw_samples(case, "1", [0.5, 1.0], 5, seed=3)
     b = draw_samples(case, "1", [0.5, 1.0], 5, seed=3)
+    other = draw_samples(case, "1", [0.5, 1.0], 5, seed=4)
     assert a == b and len(a) == 10 and len({s.id for s in a}) == 10
+    assert all(s.offsets != t.offsets for s, t in zip(a, other, strict=True))  # the seed is used
     w = case.sweep
-    for s in a:
-        assert abs(s.offsets["d_speed_mps"]) <= w.speed_mps and abs(s.offsets["d_pitch_deg"]) <= w.pitch_deg
-        assert abs(s.offsets["d_x_m"]) <= w.position_m and abs(s.offsets["d_y_m"]) <= w.position_m
+    widths = (w.speed_mps, w.flight_path_deg, w.pitch_deg, w.pitch_rate_degps, w.position_m, w.position_m)
+    half = dict(zip(DISPERSIONS, widths, strict=True))
+    for key, width in half.items():
+        values = np.array([s.offsets[key] for s in a])
+        assert np.all(np.abs(values) <= width)
+        assert np.ptp(values) > width  # ten uniform draws spread over more than half of [-w, w]
+
+
+def test_dispersed_case_applies_the_offsets_in_si():
+    sample = Sample("x", "1", 1.5, dict.fromkeys(DISPERSIONS, 0.0) | {"d_speed_mps": 5.0, "d_flight_path_deg": 2.0})
+    sample = dataclasses.replace(sample, offsets=sample.offsets | {"d_x_m": -3.0, "d_pitch_deg": 1.5})
+    case = dispersed_case(sample)
+    v0 = np.array(load_case(1).initial.velocity_mps)
+    v = np.array(case.initial.velocity_mps)
+    assert np.hypot(*v) == pytest.approx(113.377, abs=1e-3)  # |(-18.82, -106.73)| = 108.377 m/s, + 5 m/s
+    turned = np.degrees(np.arctan2(v[1], v[0]) - np.arctan2(v0[1], v0[0]))
+    assert turned == pytest.approx(2.0, abs=1e-12)  # counter-clockwise, like the pitch
+    assert case.initial.position_m == (-3.0, 0.0) and case.initial.pitch_deg == 171.5
+    assert case.aero.drag_coefficient == 1.5
 
 
 def test_killed_sweep_resumes_without_losing_or_duplicating_rows(tmp_path):

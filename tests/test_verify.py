@@ -1,5 +1,7 @@
 """The independent re-simulation accepts the optimum and catches corrupted controls."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -57,7 +59,14 @@ def test_nan_controls_fail_cleanly(optimum):
     corrupted = raw.controls.copy()
     corrupted[0, 3] = np.nan
     v = verify(problem, corrupted, raw.final_time)
-    assert not v.passed and v.failures
+    assert not v.passed
+    # max(0.0, nan) is 0.0 in Python: a NaN must still read as a violation, never as "inside the bounds"
+    assert v.bound_violations["throttle"] == math.inf
+    assert v.bound_violations["mass"] == math.inf and v.bound_violations["gimbal"] == math.inf  # states NaN after k=3
+    assert v.max_bound_violation == math.inf
+    assert math.isnan(v.position_error_m) and math.isnan(v.fuel_kg)
+    assert "bound violation inf > 1e-06" in v.failures
+    assert any(f.startswith("position_error_m nan") for f in v.failures)
 
 
 def test_resimulation_holds_control_constant_per_interval(problem1):

@@ -36,8 +36,11 @@ def test_other_grid_is_resampled_and_ipopt_converges_from_it(tmp_path, optimum):
     np.testing.assert_allclose(guess.states[:, ::2], raw.states)
     warm = FlipNlp(fine).solve(guess)
     cold = FlipNlp(fine).solve()
-    assert warm.status == "Solve_Succeeded"
-    assert warm.iterations < cold.iterations
+    assert warm.converged and cold.converged
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)  # one optimum, within Ipopt's tolerance
+    # Iteration counts (19 vs 23 here) are too close to order robustly across machines; the head start is
+    # clear in the constraint violation: after two iterations warm is at 8e-5, cold still at 0.2 (25x margin).
+    assert warm.history["inf_pr"][2] < 1e-2 * cold.history["inf_pr"][2]
 
 
 def _write(tmp_path, problem, raw, edit):
@@ -107,3 +110,19 @@ def test_cli_refuses_a_broken_warm_start_in_one_line(tmp_path):
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "invalid JSON" in result.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_cli_gradient_routes_give_the_same_adam_iterates(tmp_path):
+    thrust = {}
+    for route in ("casadi", "torch", "adjoint"):
+        ws = tmp_path / f"{route}.json"
+        made = run_cli("warmstart", "--adam-iterations", "3", "--grad", route, "--no-progress", "--out", str(ws))
+        assert made.returncode == 0, made.stderr
+        data = json.loads(ws.read_text())
+        assert data["source"] == f"adam ({route} gradient)"
+        thrust[route] = np.asarray(data["thrust"])
+    # torch autograd and CasADi differentiate the same RK4 rollout (gradients equal to 1e-8, test_adam.py)
+    np.testing.assert_allclose(thrust["torch"], thrust["casadi"], rtol=1e-9)
+    # the adjoint integrates with torchdiffeq's 3/8-rule RK4: another integrator, so only close (paper: < 0.5 %)
+    span = 0.75 * 2.3e6
+    assert np.mean(np.abs(thrust["adjoint"] - thrust["casadi"])) < 5e-3 * span
