@@ -43,6 +43,8 @@ def measure(route: str, nodes: int, repeats: int) -> dict:
     problem = build_problem(with_overrides(load_case(1), nodes=nodes))
     f = loss_and_grad(problem, AdamSettings.from_case(problem, grad=route))
     z = raw_from_controls(simple_initial_guess(problem)[1], problem)
+    import torchdiffeq  # noqa: F401  (imported by the adjoint's first call: not part of its tape)
+
     baseline = _status_kib("VmRSS:")
     times = []
     for _ in range(repeats):

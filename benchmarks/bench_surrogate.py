@@ -21,8 +21,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from flipnlp.mlp import TorchMlp, casadi_function, load_weights
+from flipnlp.mlp import casadi_function, load_weights
 from flipnlp.surrogate import SURROGATE_DIR
+from flipnlp.training import TorchMlp
 
 
 def timed(fn, calls: int) -> float:

@@ -1,44 +1,57 @@
 """flipnlp: CasADi/Ipopt baseline and cross-check for Starship-like flip-landing optimisation.
 
-Public API
+Public API (each name is imported on first use, so ``import flipnlp`` is cheap
+and never touches matplotlib's backend or torch)
 ----------
 >>> import flipnlp
 >>> case = flipnlp.load_case(1)                     # doctest: +SKIP
 >>> problem = flipnlp.build_problem(case)           # doctest: +SKIP
->>> solution, raw = flipnlp.solve_ipopt(problem)    # doctest: +SKIP
+>>> solution, raw = flipnlp.solve_ipopt(problem, compile=True)  # doctest: +SKIP
 >>> solution.success, solution.verification.fuel_kg  # doctest: +SKIP
 >>> check = flipnlp.run_crosscheck(problem, adam=flipnlp.AdamSettings.from_case(problem))  # doctest: +SKIP
 """
 
-from flipnlp.adam import AdamSettings, run_adam
-from flipnlp.case import Case, CaseError, load_case, with_overrides
-from flipnlp.crosscheck import CrossCheck, run_crosscheck
-from flipnlp.ipopt import solve_ipopt
-from flipnlp.nlp import FlipNlp, Guess
-from flipnlp.plots import plot_run
-from flipnlp.problem import Problem, build_problem
-from flipnlp.solution import Solution, load_trajectory, save_solution
-from flipnlp.verify import Verification, resimulate, verify
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
 
-__all__ = [
-    "AdamSettings",
-    "Case",
-    "CaseError",
-    "CrossCheck",
-    "FlipNlp",
-    "Guess",
-    "Problem",
-    "Solution",
-    "Verification",
-    "build_problem",
-    "load_case",
-    "load_trajectory",
-    "plot_run",
-    "resimulate",
-    "run_adam",
-    "run_crosscheck",
-    "save_solution",
-    "solve_ipopt",
-    "verify",
-    "with_overrides",
-]
+try:
+    __version__ = version("flipnlp")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0+unknown"
+
+_EXPORTS = {
+    "AdamSettings": "adam",
+    "run_adam": "adam",
+    "Case": "case",
+    "CaseError": "case",
+    "load_case": "case",
+    "with_overrides": "case",
+    "CrossCheck": "crosscheck",
+    "run_crosscheck": "crosscheck",
+    "solve_ipopt": "ipopt",
+    "FlipNlp": "nlp",
+    "Guess": "nlp",
+    "shared_nlp": "nlp",
+    "plot_run": "plots",
+    "Problem": "problem",
+    "build_problem": "problem",
+    "Solution": "solution",
+    "load_trajectory": "solution",
+    "save_solution": "solution",
+    "Verification": "verify",
+    "resimulate": "verify",
+}  # the verdict function is flipnlp.verify.verify: the module's name shadows it here
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(import_module(f"flipnlp.{_EXPORTS[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'flipnlp' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

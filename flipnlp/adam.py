@@ -9,9 +9,14 @@ annealed learning rate) are the paper's defaults from the case file.
 
 Three gradient routes give the same gradient (``tests/test_adam.py``):
 
-``casadi``  the loss and its gradient as one CasADi SX function (fast);
+``casadi``  the loss and its reverse-mode gradient as one CasADi function: the
+            rollout is a fold (``mapaccum``) of one interval function, so its
+            generated C is small; compiled and cached with ``compile=True``;
 ``torch``   plain torch autograd through the unrolled RK4 rollout (reference);
 ``adjoint`` torchdiffeq ``odeint_adjoint`` per control interval (Neural ODE).
+
+The update is the Adam of ``torch.optim.Adam`` (same arithmetic, tested equal)
+written in numpy, so an iteration costs the gradient plus a few microseconds.
 """
 
 from __future__ import annotations
@@ -19,15 +24,25 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import torch
 
-from flipnlp.backends import casadi_ops, numpy_ops, ops_for, torch_ops
+from flipnlp.backends import casadi_ops, numpy_ops, ops_for
+from flipnlp.codegen import VM, BuildInfo, compiled_function
 from flipnlp.model import dynamics, rk4_step
-from flipnlp.problem import TERMINAL_STATES, Problem, objective, simple_initial_guess
+from flipnlp.problem import (
+    PARAMETER_BLOCKS,
+    Problem,
+    objective,
+    parameter_vector,
+    simple_initial_guess,
+    split_parameters,
+    structure_key,
+)
 from flipnlp.progress import steps_progress
+from flipnlp.transcription import discrete_map
 
 GRAD_ROUTES = ("casadi", "torch", "adjoint")
 
@@ -61,19 +76,21 @@ class AdamSettings:
         return cls(**values)
 
 
-def raw_scale(problem: Problem) -> np.ndarray:
+def raw_scale(problem: Problem, thrust_max=None) -> list:
     """Scale of ``z`` so that, at the centre of the box, one unit of ``z`` is one
     unit of the paper's non-dimensional control (thrust in ``M V²/L``, gimbal
-    in rad); the paper's learning rates then keep their meaning."""
+    in rad); the paper's learning rates then keep their meaning. ``thrust_max``
+    (default: the problem's) may be a symbol."""
     half = 0.5 * (problem.control_upper - problem.control_lower)
-    return half * np.array([problem.params.thrust_max, 1.0])
+    thrust_max = problem.params.thrust_max if thrust_max is None else thrust_max
+    return [half[0] * thrust_max, half[1]]
 
 
-def controls_from_raw(z, problem: Problem, ops=None):
+def controls_from_raw(z, problem: Problem, ops=None, thrust_max=None):
     """Map raw parameters ``z`` (2, K) smoothly into the actuator box."""
     ops = ops or ops_for(z)
     lo, hi = problem.control_lower, problem.control_upper
-    mid, half, c = 0.5 * (lo + hi), 0.5 * (hi - lo), raw_scale(problem)
+    mid, half, c = 0.5 * (lo + hi), 0.5 * (hi - lo), raw_scale(problem, thrust_max)
     return ops.stack([mid[i] + half[i] * ops.tanh(z[i, :] / c[i]) for i in range(2)])
 
 
@@ -81,127 +98,139 @@ def raw_from_controls(controls: np.ndarray, problem: Problem) -> np.ndarray:
     """Inverse of :func:`controls_from_raw` (controls clipped just inside the box)."""
     lo, hi = problem.control_lower[:, None], problem.control_upper[:, None]
     s = np.clip((2.0 * controls - (lo + hi)) / (hi - lo), -1 + 1e-9, 1 - 1e-9)
-    return raw_scale(problem)[:, None] * np.arctanh(s)
+    return np.asarray(raw_scale(problem))[:, None] * np.arctanh(s)
 
 
-def rollout(problem: Problem, controls, dt, ops=None) -> list:
-    """States x_0..x_K (a list) of the RK4 map under zero-order-hold controls."""
+def rollout(problem: Problem, controls, dt, ops=None):
+    """States x_0..x_K as one (8, K+1) array of the RK4 map under zero-order-hold controls."""
     ops = ops or ops_for(controls)
     p = problem.params
     f = lambda x, u: dynamics(x, u, p, ops)  # noqa: E731
-    x0 = torch.as_tensor(problem.x0, dtype=controls.dtype) if ops is torch_ops else problem.x0
-    states = [x0]
+    states = [ops.array(problem.x0, like=controls)]
     for k in range(controls.shape[1]):
         states.append(rk4_step(f, states[-1], controls[:, k], dt, problem.substeps))
-    return states
+    return ops.columns(states)
 
 
-def terminal_scale(problem: Problem) -> np.ndarray:
-    """The case tolerances as non-dimensional scales of x, y, θ, vx, vy, ω."""
-    tol = problem.case.tolerance
-    si = np.array(
-        [
-            tol.position_m,
-            tol.position_m,
-            math.radians(tol.pitch_deg),
-            tol.velocity_mps,
-            tol.velocity_mps,
-            math.radians(tol.pitch_rate_degps),
-        ]
-    )
-    return si / problem.scales.state_si[TERMINAL_STATES]
+def penalty_loss(states, controls, dt, problem: Problem, settings: AdamSettings, ops=None, target=None):
+    """NLP objective + terminal and path penalties (the Adam loss).
 
-
-def penalty_loss(states: list, controls, dt, problem: Problem, settings: AdamSettings, ops=None):
-    """NLP objective + terminal and path penalties (the Adam loss)."""
+    ``states`` (8, K+1) and ``controls`` (2, K) in any backend; ``target``
+    defaults to the problem's (a symbol in the parametric CasADi loss).
+    """
     ops = ops or ops_for(controls)
-    end = states[-1]
-    scale = terminal_scale(problem)
+    target = problem.target if target is None else target
+    end = states[:, -1]
+    scale = problem.terminal_scale
     terminal = 0.0
     for i in range(6):
-        terminal = terminal + ((end[i] - problem.target[i]) / scale[i]) ** 2
+        terminal = terminal + ((end[i] - target[i]) / scale[i]) ** 2
     depth_unit = scale[0]
-    mass_unit = 1e-3 * (problem.mass_bounds[1] - problem.mass_bounds[0])
-    path = 0.0
-    for x in states[1:]:
-        path = path + ops.relu((problem.height_min - x[1]) / depth_unit) ** 2
-        path = path + ops.relu((problem.mass_bounds[0] - x[6]) / mass_unit) ** 2
-    fuel_and_smoothness = objective(states[0][6], end[6], controls, dt, problem, ops)
+    m_dry, m_wet = problem.mass_bounds
+    mass_unit = 1e-3 * (m_wet - m_dry)
+    path = ops.sumsqr(ops.relu((problem.height_min - states[1, 1:]) / depth_unit))
+    path = path + ops.sumsqr(ops.relu((m_dry - states[6, 1:]) / mass_unit))
+    fuel_and_smoothness = objective(states[6, 0], end[6], controls, dt, problem, ops)
     return fuel_and_smoothness + settings.terminal_weight * terminal + settings.path_weight * path
 
 
-class CasadiLoss:
-    """``z -> (loss, dloss/dz, x_K)`` as one SX function: the fast gradient route."""
+def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX) -> ca.Function:
+    """``(z, p) -> (loss, dloss/dz, x_K)`` as one CasADi function over a folded rollout.
 
-    def __init__(self, problem: Problem, settings: AdamSettings):
-        K = problem.nodes
-        dt = problem.final_time / K
-        z = ca.SX.sym("z", 2, K)
-        u = controls_from_raw(z, problem, casadi_ops)
-        states = rollout(problem, u, dt, casadi_ops)
-        loss = penalty_loss(states, u, dt, problem, settings, casadi_ops)
-        self._fn = ca.Function("adam_loss", [z], [loss, ca.gradient(loss, z), states[-1]])
+    ``p`` is the NLP's parameter vector (:func:`~flipnlp.problem.parameter_vector`),
+    so one function serves every C_D, initial state and target of a structure.
+    With ``symbol=ca.MX`` the rollout stays a fold (small C code); ``ca.SX``
+    unrolls it into one expression graph (fastest in CasADi's VM).
+    """
+    K = problem.nodes
+    z = symbol.sym("z", 2, K)
+    p = symbol.sym("p", sum(PARAMETER_BLOCKS.values()))
+    P = split_parameters(p)
+    dt = P["final_time"] / K
+    u = controls_from_raw(z, problem, casadi_ops, thrust_max=P["model"][0])
+    step = discrete_map(problem).mapaccum("rollout", K)
+    states = ca.horzcat(P["x0"], step(P["x0"], u, dt, P["model"]))
+    loss = penalty_loss(states, u, dt, problem, settings, casadi_ops, target=P["target"])
+    return ca.Function("flipnlp_adam_loss", [z, p], [loss, ca.gradient(loss, z), states[:, -1]])
+
+
+_LOSSES: dict = {}
+
+
+class CasadiLoss:
+    """``z -> (loss, dloss/dz, x_K)`` by the CasADi route: compiled C, or the VM (an SX graph).
+
+    Built once per structure and process (:attr:`build` says how); evaluated
+    through preallocated buffers, so a call costs the arithmetic and a few µs.
+    """
+
+    def __init__(self, problem: Problem, settings: AdamSettings, compile: bool = False, cache_dir: Path | None = None):
+        key = (structure_key(problem), problem.height_min, problem.mass_bounds, settings.terminal_weight)
+        key += (settings.path_weight, compile, str(cache_dir))
+        if key not in _LOSSES:
+            t0 = time.perf_counter()
+            if compile:
+                function, build = compiled_function(casadi_loss_function(problem, settings), cache_dir)
+                build.build_time_s = time.perf_counter() - t0
+            else:
+                function = casadi_loss_function(problem, settings, ca.SX)
+                build = BuildInfo(VM, build_time_s=time.perf_counter() - t0)
+            _LOSSES[key] = (function, build)
+        function, self.build = _LOSSES[key]
+        self._shape = (2, problem.nodes)
+        self._args = [np.zeros(2 * problem.nodes), parameter_vector(problem)]
+        self._res = [np.zeros(1), np.zeros(2 * problem.nodes), np.zeros(problem.x0.size)]
+        self._buffer, self._evaluate = function.buffer()
+        for i, a in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buffer.set_res(i, memoryview(r))
 
     def __call__(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        loss, grad, end = self._fn(z)
-        return float(loss), np.asarray(grad), np.asarray(end).ravel()
+        self._args[0][:] = np.ravel(z, order="F")  # CasADi is column-major
+        self._evaluate()
+        loss, grad, end = self._res
+        return float(loss[0]), grad.reshape(self._shape, order="F").copy(), end.copy()
 
 
-class _IntervalField(torch.nn.Module):
-    """Right-hand side on one control interval; ``u`` is the interval's control."""
-
-    def __init__(self, problem: Problem, u: torch.Tensor):
-        super().__init__()
-        self.params, self.u = problem.params, u
-
-    def forward(self, t, x):
-        return dynamics(x, self.u, self.params, torch_ops)
-
-
-def adjoint_rollout(problem: Problem, controls: torch.Tensor, dt: float) -> list:
-    """States x_0..x_K integrated interval by interval with torchdiffeq's adjoint.
-
-    Each interval is one ``odeint_adjoint`` solve (fixed-grid ``rk4``, in
-    torchdiffeq the 3/8 rule, with the RK4 map's substep count), so the
-    backward pass re-integrates instead of storing the substep states.
-    """
-    from torchdiffeq import odeint_adjoint
-
-    t = torch.tensor([0.0, float(dt)], dtype=torch.float64)
-    options = {"step_size": float(dt) / problem.substeps}
-    states = [torch.as_tensor(problem.x0, dtype=torch.float64)]
-    for k in range(controls.shape[1]):
-        u = controls[:, k]
-        rhs = _IntervalField(problem, u)
-        states.append(odeint_adjoint(rhs, states[-1], t, method="rk4", options=options, adjoint_params=(u,))[-1])
-    return states
-
-
-def torch_loss(z: torch.Tensor, problem: Problem, settings: AdamSettings, route: str):
-    """Loss and terminal state by the torch routes (``torch`` or ``adjoint``)."""
-    dt = problem.final_time / problem.nodes
-    u = controls_from_raw(z, problem, torch_ops)
-    states = rollout(problem, u, dt, torch_ops) if route == "torch" else adjoint_rollout(problem, u, dt)
-    return penalty_loss(states, u, dt, problem, settings, torch_ops), states[-1]
-
-
-def loss_and_grad(problem: Problem, settings: AdamSettings):
-    """Return ``f(z) -> (loss, grad, x_K)`` for the route in ``settings.grad``."""
+def loss_and_grad(problem: Problem, settings: AdamSettings, compile: bool = False, cache_dir: Path | None = None):
+    """Return ``f(z) -> (loss, grad, x_K)`` for the route in ``settings.grad`` (``f.build``: how it is evaluated)."""
     if settings.grad == "casadi":
-        return CasadiLoss(problem, settings)
+        return CasadiLoss(problem, settings, compile, cache_dir)
+    from flipnlp.adam_torch import TorchLoss  # the paper's reference routes: torch only when asked for
 
-    def evaluate(z: np.ndarray):
-        zt = torch.tensor(z, dtype=torch.float64, requires_grad=True)
-        loss, end = torch_loss(zt, problem, settings, settings.grad)
-        loss.backward()
-        return float(loss.detach()), zt.grad.numpy(), end.detach().numpy()
+    return TorchLoss(problem, settings)
 
-    return evaluate
+
+def cosine_learning_rates(settings: AdamSettings) -> np.ndarray:
+    """The learning rate of each iteration: cosine annealing from ``lr_max`` to ``lr_min``."""
+    k = np.arange(settings.iterations)
+    return settings.lr_min + 0.5 * (settings.lr_max - settings.lr_min) * (1.0 + np.cos(np.pi * k / settings.iterations))
+
+
+class Adam:
+    """The update of ``torch.optim.Adam`` (default options), in numpy, in place on ``z``."""
+
+    EPS = 1e-8  # torch's default
+
+    def __init__(self, z: np.ndarray, betas: tuple[float, float]):
+        self.z, self.betas, self.step_count = z, betas, 0
+        self.m, self.v = np.zeros_like(z), np.zeros_like(z)
+
+    def step(self, grad: np.ndarray, lr: float) -> None:
+        b1, b2 = self.betas
+        self.step_count += 1
+        self.m += (1.0 - b1) * (grad - self.m)  # torch: exp_avg.lerp_(grad, 1 - beta1)
+        self.v *= b2
+        self.v += (1.0 - b2) * grad * grad
+        step_size = lr / (1.0 - b1**self.step_count)
+        denom = np.sqrt(self.v) / (1.0 - b2**self.step_count) ** 0.5 + self.EPS
+        self.z -= step_size * (self.m / denom)
 
 
 @dataclass
 class AdamResult:
-    """Adam's best iterate (non-dimensional) and its history."""
+    """Adam's best iterate (non-dimensional), its history and how its gradient was evaluated."""
 
     controls: np.ndarray
     states: np.ndarray
@@ -212,6 +241,7 @@ class AdamResult:
     best_iteration: int
     status: str
     solve_time_s: float
+    build: BuildInfo
     history: dict = field(repr=False, default_factory=dict)
 
     @property
@@ -224,58 +254,66 @@ def run_adam(
     settings: AdamSettings,
     z0: np.ndarray | None = None,
     progress: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
 ) -> AdamResult:
-    """Optimise the controls with Adam (torch.optim) and a cosine-annealed learning rate.
+    """Optimise the controls with Adam and a cosine-annealed learning rate.
 
     Stops early on Ctrl-C (status ``interrupted``) or a non-finite loss or
     gradient (status ``non-finite at iteration N``); the best finite iterate
-    is always returned.
+    is always returned. ``compile=True`` evaluates the CasADi route from cached C.
     """
     if z0 is None:
         z0 = raw_from_controls(simple_initial_guess(problem)[1], problem)
-    f = loss_and_grad(problem, settings)
-    z = torch.tensor(z0, dtype=torch.float64, requires_grad=True)
-    opt = torch.optim.Adam([z], lr=settings.lr_max, betas=settings.betas)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(settings.iterations, 1), eta_min=settings.lr_min)
-    scale = problem.scales.state_si
-    target = problem.target
-    history = {"loss": [], "lr": [], "position_error_m": [], "velocity_error_mps": []}
-    best = (math.inf, z0.copy(), 0)
+    f = loss_and_grad(problem, settings, compile, cache_dir)
+    lrs = cosine_learning_rates(settings)
+    adam = Adam(np.array(z0, dtype=float), settings.betas)
+    losses, ends = np.empty(settings.iterations), np.empty((settings.iterations, problem.x0.size))
+    best_loss, best_z, best_it, done = math.inf, adam.z.copy(), 0, 0
     status = "completed"
     t0 = time.perf_counter()
     with steps_progress("Adam", settings.iterations, enabled=progress, show_miss=True) as bar:
         try:
             for it in range(settings.iterations):
-                loss, grad, end = f(z.detach().numpy())
-                if not (math.isfinite(loss) and np.all(np.isfinite(grad))):
+                loss, grad, end = f(adam.z)
+                if not (math.isfinite(loss) and np.isfinite(grad).all()):
                     status = f"non-finite at iteration {it}"
                     break
-                err = (end[:6] - target) * scale[:6]
-                history["loss"].append(loss)
-                history["lr"].append(opt.param_groups[0]["lr"])
-                history["position_error_m"].append(float(np.hypot(err[0], err[1])))
-                history["velocity_error_mps"].append(float(np.hypot(err[3], err[4])))
-                if loss < best[0]:
-                    best = (loss, z.detach().numpy().copy(), it)
-                z.grad = torch.from_numpy(grad)
-                opt.step()
-                sched.step()
-                bar.update(it + 1, loss, history["position_error_m"][-1])
+                losses[it], ends[it], done = loss, end, it + 1
+                if loss < best_loss:
+                    best_loss, best_it = loss, it
+                    best_z[:] = adam.z
+                adam.step(grad, lrs[it])
+                bar.update(it + 1, loss, lambda end=end: float(_miss(problem, end[None])[0][0]))
         except KeyboardInterrupt:
             status = "interrupted"
     elapsed = time.perf_counter() - t0
-    controls = controls_from_raw(best[1], problem, numpy_ops)
+    position, velocity = _miss(problem, ends[:done])
+    history = {
+        "loss": losses[:done].tolist(),
+        "lr": lrs[:done].tolist(),
+        "position_error_m": position.tolist(),
+        "velocity_error_mps": velocity.tolist(),
+    }
+    controls = controls_from_raw(best_z, problem, numpy_ops)
     dt = problem.final_time / problem.nodes
-    states = np.stack(rollout(problem, controls, dt, numpy_ops), axis=1)
+    states = rollout(problem, controls, dt, numpy_ops)
     return AdamResult(
         controls=controls,
         states=states,
         final_time=problem.final_time,
-        loss=best[0],
+        loss=best_loss,
         objective=float(objective(states[6, 0], states[6, -1], controls, dt, problem, numpy_ops)),
-        iterations=len(history["loss"]),
-        best_iteration=best[2],
+        iterations=done,
+        best_iteration=best_it,
         status=status,
         solve_time_s=elapsed,
+        build=f.build,
         history=history,
     )
+
+
+def _miss(problem: Problem, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Terminal position [m] and velocity [m/s] errors of end states ``ends`` (N, 8)."""
+    err = (ends[:, :6] - problem.target) * problem.scales.state_si[:6]
+    return np.hypot(err[:, 0], err[:, 1]), np.hypot(err[:, 3], err[:, 4])

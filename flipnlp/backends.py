@@ -1,23 +1,29 @@
 """Array backends: the model is written once against this small namespace.
 
 Each backend exposes the same functions (``sin``, ``cos``, ``sqrt``, ``tanh``,
-``exp``, ``log``, ``abs``, ``atan2``, ``stack``, ``where``, ``sumsqr``, ``relu``,
-``dense`` for ``W @ h + b``) so that :mod:`flipnlp.model` evaluates with
-numpy (verification), torch (Adam) and CasADi (Ipopt) from one definition.
-Model code never branches in Python on a value; it uses ``where``.
+``exp``, ``log``, ``abs``, ``atan2``, ``stack``, ``columns``, ``where``,
+``sumsqr``, ``relu``, ``dense`` for ``W @ h + b``, ``array(values, like)`` for
+a constant in ``like``'s backend and precision) so that :mod:`flipnlp.model`
+evaluates with numpy (verification), torch (Adam) and CasADi (Ipopt) from one
+definition. Model code never branches in Python on a value; it uses ``where``.
+``torch_ops`` imports torch on first use only: the CasADi and numpy paths never
+pay for it.
 """
 
 from __future__ import annotations
 
+import sys
 from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
-import torch
 
 
 def _np_stack(items):
-    return np.stack(np.broadcast_arrays(*items))
+    try:
+        return np.array(items, dtype=float)  # scalars, or arrays of one shape: the common, fast case
+    except ValueError:  # scalars mixed with arrays (a batch): broadcast first
+        return np.stack(np.broadcast_arrays(*items))
 
 
 def _np_sumsqr(a):
@@ -29,21 +35,14 @@ def _np_dense(w, b, h):
     return out + (b if np.ndim(h) == 1 else np.asarray(b)[:, None])
 
 
-def _torch_dense(w, b, h):
-    w, b = torch.as_tensor(w, dtype=h.dtype), torch.as_tensor(b, dtype=h.dtype)
-    return w @ h + (b if h.ndim == 1 else b[:, None])
-
-
 def _casadi_dense(w, b, h):
     return ca.mtimes(ca.DM(w), h) + ca.DM(b)
 
 
-def _torch_stack(items):
-    return torch.stack(torch.broadcast_tensors(*[torch.as_tensor(i) for i in items]))
-
-
 numpy_ops = SimpleNamespace(
     name="numpy",
+    array=lambda values, like: np.asarray(values, dtype=float),
+    columns=lambda items: np.stack(items, axis=1),
     sin=np.sin,
     cos=np.cos,
     sqrt=np.sqrt,
@@ -59,25 +58,10 @@ numpy_ops = SimpleNamespace(
     dense=_np_dense,
 )
 
-torch_ops = SimpleNamespace(
-    name="torch",
-    sin=torch.sin,
-    cos=torch.cos,
-    sqrt=torch.sqrt,
-    tanh=torch.tanh,
-    exp=torch.exp,
-    atan2=torch.atan2,
-    stack=_torch_stack,
-    where=torch.where,
-    sumsqr=lambda a: torch.sum(a * a),
-    relu=torch.relu,
-    abs=torch.abs,
-    log=torch.log,
-    dense=_torch_dense,
-)
-
 casadi_ops = SimpleNamespace(
     name="casadi",
+    array=lambda values, like: ca.DM(values),
+    columns=lambda items: ca.horzcat(*items),
     sin=ca.sin,
     cos=ca.cos,
     sqrt=ca.sqrt,
@@ -94,10 +78,45 @@ casadi_ops = SimpleNamespace(
 )
 
 
+def _torch_namespace() -> SimpleNamespace:
+    import torch
+
+    def dense(w, b, h):
+        w, b = torch.as_tensor(w, dtype=h.dtype), torch.as_tensor(b, dtype=h.dtype)
+        return w @ h + (b if h.ndim == 1 else b[:, None])
+
+    return SimpleNamespace(
+        name="torch",
+        array=lambda values, like: torch.as_tensor(values, dtype=like.dtype),
+        columns=lambda items: torch.stack(items, dim=1),
+        sin=torch.sin,
+        cos=torch.cos,
+        sqrt=torch.sqrt,
+        tanh=torch.tanh,
+        exp=torch.exp,
+        atan2=torch.atan2,
+        stack=lambda items: torch.stack(torch.broadcast_tensors(*[torch.as_tensor(i) for i in items])),
+        where=torch.where,
+        sumsqr=lambda a: torch.sum(a * a),
+        relu=torch.relu,
+        abs=torch.abs,
+        log=torch.log,
+        dense=dense,
+    )
+
+
+def __getattr__(name: str):
+    if name == "torch_ops":  # built (and torch imported) on first access
+        globals()["torch_ops"] = _torch_namespace()
+        return globals()["torch_ops"]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def ops_for(value) -> SimpleNamespace:
     """Return the backend namespace that matches the type of ``value``."""
-    if isinstance(value, torch.Tensor):
-        return torch_ops
+    torch = sys.modules.get("torch")  # a tensor exists only once torch is imported
+    if torch is not None and isinstance(value, torch.Tensor):
+        return globals().get("torch_ops") or __getattr__("torch_ops")
     if isinstance(value, (ca.SX, ca.MX, ca.DM)):
         return casadi_ops
     return numpy_ops

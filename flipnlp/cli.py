@@ -2,6 +2,8 @@
 
 Exit codes: 0 verified success, 1 a solver ran but its result did not verify,
 2 bad input (a one-line message naming the field; nothing is written).
+Heavy libraries (scipy, matplotlib, torch) are imported inside the commands,
+so ``--help`` answers at once.
 """
 
 from __future__ import annotations
@@ -11,21 +13,13 @@ import math
 import sys
 from pathlib import Path
 
-from rich.markup import escape
-from rich.table import Table
-
-from flipnlp.adam import GRAD_ROUTES, AdamSettings, run_adam
+from flipnlp import __version__
+from flipnlp.adam import GRAD_ROUTES, AdamSettings
 from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, resolve_case_path, with_overrides
-from flipnlp.crosscheck import adam_solution, run_crosscheck
 from flipnlp.mlp import ACTIVATIONS
-from flipnlp.plots import plot_run, plot_sweep
 from flipnlp.problem import build_problem
-from flipnlp.report import print_table, summary_rows, summary_table
-from flipnlp.solution import save_solution, write_json
-from flipnlp.surrogate import SURROGATE_DIR, train_and_save
-from flipnlp.sweep import draw_samples, run_sweep, summarize
+from flipnlp.surrogate import SURROGATE_DIR
 from flipnlp.transcription import TRANSCRIPTIONS
-from flipnlp.warmstart import load_warm_start, save_warm_start
 
 EXAMPLES = """\
 examples:
@@ -63,6 +57,33 @@ def _add_case_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
     group.add_argument("--cd", type=float, help="override the constant drag coefficient C_D [-] (case 1)")
     group.add_argument("--nodes", type=_integer, help="number of control intervals K (default: case file, 90)")
+
+
+def _add_compile_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("evaluation (docs/benchmarks.md)")
+    group.add_argument(
+        "--no-compile",
+        action="store_true",
+        help="evaluate in CasADi's virtual machine instead of generated C (the default compiles each new "
+        "structure once with the system C compiler, then loads it from the cache)",
+    )
+    group.add_argument(
+        "--cache-dir",
+        type=Path,
+        metavar="DIR",
+        help="compiled-code cache (default: $FLIPNLP_CACHE_DIR, else ~/.cache/flipnlp)",
+    )
+
+
+def _compile_options(args: argparse.Namespace) -> dict:
+    return {"compile": not args.no_compile, "cache_dir": args.cache_dir}
+
+
+def _notify_fallback(solutions) -> None:
+    """One line on stderr when code generation was asked for but could not run."""
+    notices = {s.build.get("notice") for s in solutions} - {None}
+    for notice in sorted(notices):
+        _warn(f"flipnlp: notice: {notice}")
 
 
 def _add_adam_arguments(parser: argparse.ArgumentParser) -> None:
@@ -113,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"flipnlp {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     solve = sub.add_parser(
         "solve",
@@ -138,8 +160,11 @@ def build_parser() -> argparse.ArgumentParser:
     nlp.add_argument("--warm-start", type=Path, metavar="FILE", help="warm-start Ipopt from a file instead of Adam")
     nlp.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     _add_adam_arguments(solve)
+    _add_compile_arguments(solve)
     solve.add_argument("--out", type=Path, help="run directory (default: runs/<case>-cd<C_D>/)")
-    solve.add_argument("--no-plots", action="store_true", help="skip the figures (see 'flipnlp plot')")
+    solve.add_argument(
+        "--no-plots", action="store_true", help="skip the figures (PNG; 'flipnlp plot RUN_DIR' redraws them, with SVG)"
+    )
     solve.set_defaults(func=cmd_solve)
 
     warm = sub.add_parser(
@@ -152,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_case_arguments(warm)
     _add_adam_arguments(warm)
+    _add_compile_arguments(warm)
     warm.add_argument("--out", type=Path, required=True, metavar="FILE", help="warm-start file to write (.json)")
     warm.set_defaults(func=cmd_warmstart)
 
@@ -204,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=_integer, help="local worker processes (default: all cores)")
     sweep.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
     sweep.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished samples")
+    _add_compile_arguments(sweep)
     sweep.add_argument("--out", type=Path, required=True, help="sweep directory")
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sweep.set_defaults(func=cmd_sweep)
@@ -219,7 +246,19 @@ def _warn(message: str) -> None:
     print(message, file=sys.stderr)
 
 
+def _headless() -> None:
+    """Draw without a display (the CLI writes files; a notebook keeps its own backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
+    from flipnlp.crosscheck import run_crosscheck
+    from flipnlp.report import print_table, summary_rows, summary_table
+    from flipnlp.solution import save_solution, write_json
+    from flipnlp.warmstart import load_warm_start
+
     case, problem = _problem(args)
     out = args.out or default_out_dir(case)
     warm = load_warm_start(args.warm_start, problem, args.free_time, warn=_warn) if args.warm_start else None
@@ -232,7 +271,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         warm_start=warm,
         verbose=args.verbose,
         progress=not args.no_progress,
+        **_compile_options(args),
     )
+    _notify_fallback(check.solutions.values())
     reference = check.reference
     written = [save_solution(reference, problem, out / "solution_ipopt.json")]
     if "adam" in check.solutions:
@@ -246,7 +287,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     }
     written.append(write_json(out / "report.json", report))
     if not args.no_plots:
-        written += [p for p in plot_run(out) if p.suffix == ".png"]
+        _headless()
+        from flipnlp.plots import plot_run
+
+        written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
     title = f"{case.name}  ({problem.nodes} intervals, {args.transcription})"
     print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
     if not reference.success:
@@ -265,10 +309,15 @@ def _comparison_rows(check) -> dict:
 
 
 def cmd_warmstart(args: argparse.Namespace) -> int:
+    from flipnlp.adam import run_adam
+    from flipnlp.crosscheck import adam_solution
+    from flipnlp.warmstart import save_warm_start
+
     _, problem = _problem(args)
     settings = _adam_settings(args, problem)
-    result = run_adam(problem, settings, progress=not args.no_progress)
+    result = run_adam(problem, settings, progress=not args.no_progress, **_compile_options(args))
     solution = adam_solution(problem, result, settings)
+    _notify_fallback([solution])
     path = save_warm_start(args.out, problem, result.states, result.controls, result.final_time, solution.method)
     v = solution.verification
     print(
@@ -281,11 +330,18 @@ def cmd_warmstart(args: argparse.Namespace) -> int:
 
 
 def cmd_train_surrogate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+
     if args.epochs < 1 or any(w < 1 for w in args.widths):
         raise CaseError("--epochs and --widths: must be >= 1")
     validation = args.validation
     if validation is None and args.data.resolve() == (SURROGATE_DIR / "aero_table.csv").resolve():
         validation = SURROGATE_DIR / "aero_validation.csv"
+    _headless()
+    from flipnlp.training import train_and_save
+
     _, report, paths = train_and_save(
         args.data,
         args.out,
@@ -317,6 +373,13 @@ def _cd_list(text: str) -> list[float]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+    from flipnlp.solution import write_json
+    from flipnlp.sweep import draw_samples, run_sweep, summarize
+
     case = load_case(args.case)
     cds = args.cd or [None]
     for cd in cds:
@@ -326,7 +389,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.adam_iterations is not None and args.adam_iterations < 1:
         raise CaseError("--adam-iterations: must be >= 1")
     case_ref = str(resolve_case_path(args.case).resolve())
-    samples = draw_samples(case, case_ref, cds, args.dispersions, args.seed, args.adam_iterations)
+    samples = draw_samples(
+        case, case_ref, cds, args.dispersions, args.seed, args.adam_iterations, **_compile_options(args)
+    )
     rows = run_sweep(
         samples,
         args.out,
@@ -337,6 +402,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
     summary = summarize(rows)
     write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})
+    _headless()
+    from flipnlp.plots import plot_sweep
+
     plot_sweep(rows, args.out / "sweep")
     table = Table(title=f"sweep: {len(rows)} samples, seed {args.seed}", title_justify="left")
     for col in (
@@ -368,6 +436,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    _headless()
+    from flipnlp.plots import plot_run
+
     for path in plot_run(args.run_dir):
         print(f"wrote {path}")
     return 0

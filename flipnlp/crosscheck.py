@@ -8,12 +8,13 @@ measured), and compares the controls with the Ipopt optimum.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from flipnlp.adam import AdamResult, AdamSettings, run_adam
 from flipnlp.ipopt import solution_from_nlp
-from flipnlp.nlp import FlipNlp, Guess
+from flipnlp.nlp import Guess, shared_nlp
 from flipnlp.problem import Problem
 from flipnlp.solution import Solution, controls_from_si, make_solution
 
@@ -33,6 +34,7 @@ def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) 
         iterations=result.iterations,
         solve_time_s=result.solve_time_s,
         history=history,
+        build=result.build.to_dict(),
     )
 
 
@@ -66,17 +68,22 @@ def run_crosscheck(
     warm_start: Guess | None = None,
     verbose: bool = False,
     progress: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
 ) -> CrossCheck:
-    """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified."""
-    nlp = FlipNlp(problem, transcription, free_time=free_time)
+    """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified.
+
+    ``compile=True`` evaluates Adam's gradient and the NLP from cached, compiled C.
+    """
+    nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
     solutions: dict[str, Solution] = {}
     if adam is not None and warm_start is None:
-        result = run_adam(problem, adam, progress=progress)
+        result = run_adam(problem, adam, progress=progress, compile=compile, cache_dir=cache_dir)
         solutions["adam"] = adam_solution(problem, result, adam)
         warm_start = Guess(result.states, result.controls, result.final_time)
     if warm_start is not None:
-        solutions["ipopt (warm)"] = solution_from_nlp(problem, nlp.solve(warm_start, verbose=verbose))
-    solutions["ipopt (cold)"] = solution_from_nlp(problem, nlp.solve(verbose=verbose))
+        solutions["ipopt (warm)"] = solution_from_nlp(problem, nlp.solve(warm_start, verbose=verbose, problem=problem))
+    solutions["ipopt (cold)"] = solution_from_nlp(problem, nlp.solve(verbose=verbose, problem=problem))
     check = CrossCheck(solutions=solutions)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from flipnlp.nlp import FlipNlp, Guess, NlpResult
+from pathlib import Path
+
+from flipnlp.nlp import Guess, NlpResult, shared_nlp
 from flipnlp.problem import Problem
 from flipnlp.solution import Solution, make_solution
 
@@ -21,6 +23,7 @@ def solution_from_nlp(problem: Problem, result: NlpResult, label: str = "ipopt")
         iterations=result.iterations,
         solve_time_s=result.solve_time_s,
         history=result.history,
+        build=result.build.to_dict(),
     )
 
 
@@ -31,10 +34,15 @@ def solve_ipopt(
     free_time: bool = False,
     guess: Guess | None = None,
     verbose: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
 ) -> tuple[Solution, NlpResult]:
     """Solve the NLP with Ipopt and verify the optimum by re-simulation.
 
-    Returns the SI solution and the raw non-dimensional result (for warm starts).
+    The solver is built once per structure and process (:func:`~flipnlp.nlp.shared_nlp`);
+    ``compile=True`` evaluates it from cached, compiled C. Returns the SI solution
+    and the raw non-dimensional result (for warm starts).
     """
-    result = FlipNlp(problem, transcription, free_time=free_time).solve(guess, verbose=verbose)
+    nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    result = nlp.solve(guess, verbose=verbose, problem=problem)
     return solution_from_nlp(problem, result), result

@@ -15,10 +15,9 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import torch
 from safetensors.numpy import load_file, save_file
 
-from flipnlp.backends import casadi_ops, ops_for, torch_ops
+from flipnlp.backends import casadi_ops, ops_for
 from flipnlp.case import CaseError
 
 ACTIVATIONS = ("tanh", "sigmoid", "softplus", "silu")
@@ -84,31 +83,6 @@ def random_weights(widths: list[int], activation_name: str = "tanh", seed: int =
         ws.append(rng.uniform(-limit, limit, size=(n_out, n_in)))
         bs.append(rng.uniform(-0.1, 0.1, size=n_out))
     return MlpWeights(tuple(ws), tuple(bs), activation_name, np.zeros(N_OUTPUTS), np.ones(N_OUTPUTS))
-
-
-class TorchMlp(torch.nn.Module):
-    """The same forward function with trainable torch parameters (float64)."""
-
-    def __init__(self, init: MlpWeights):
-        super().__init__()
-        self.activation = init.activation
-        self.w = torch.nn.ParameterList([torch.nn.Parameter(torch.tensor(w)) for w in init.weights])
-        self.b = torch.nn.ParameterList([torch.nn.Parameter(torch.tensor(b)) for b in init.biases])
-        self.register_buffer("mean", torch.tensor(init.output_mean))
-        self.register_buffer("std", torch.tensor(init.output_std))
-
-    def as_weights(self) -> MlpWeights:
-        return MlpWeights(
-            tuple(p.detach().numpy().copy() for p in self.w),
-            tuple(p.detach().numpy().copy() for p in self.b),
-            self.activation,
-            self.mean.numpy().copy(),
-            self.std.numpy().copy(),
-        )
-
-    def forward(self, sin_a: torch.Tensor, cos_a: torch.Tensor) -> torch.Tensor:
-        view = MlpWeights(tuple(self.w), tuple(self.b), self.activation, self.mean, self.std)
-        return torch.stack(mlp_forward(view, sin_a, cos_a, torch_ops))
 
 
 def casadi_function(weights: MlpWeights) -> ca.Function:

@@ -11,9 +11,10 @@ positive gimbal deflection gives a counter-clockwise (positive) torque.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 from flipnlp.backends import ops_for
 
@@ -24,6 +25,8 @@ N_CONTROLS = len(CONTROL_NAMES)
 
 
 class AeroModel(Protocol):
+    factor_field: ClassVar[str]  # the field that scales every aerodynamic force (an NLP parameter)
+
     def __call__(self, x, ops) -> tuple:
         """Return aerodynamic force ``(fx, fy)`` and moment about the CG ``m``."""
 
@@ -42,6 +45,7 @@ class ConstantDrag:
     drag_factor: float
     cp_arm: float
     speed_floor: float
+    factor_field: ClassVar[str] = "drag_factor"
 
     def __call__(self, x, ops):
         vx, vy = x[3], x[4]
@@ -67,6 +71,22 @@ class ModelParams:
     engine_arm: float
     gimbal_time_constant: float
     aero: AeroModel
+
+
+MODEL_PARAMETERS = ("thrust_max", "exhaust_velocity", "inertia", "aero_factor")
+"""The vehicle numbers that enter a built solver as parameters, not constants (in this order)."""
+
+
+def model_parameter_values(p: ModelParams) -> list[float]:
+    """The values of :data:`MODEL_PARAMETERS` in ``p`` (non-dimensional)."""
+    return [p.thrust_max, p.exhaust_velocity, p.inertia, getattr(p.aero, p.aero.factor_field)]
+
+
+def with_model_parameters(p: ModelParams, theta) -> ModelParams:
+    """``p`` with the :data:`MODEL_PARAMETERS` taken from ``theta`` (numbers or symbols)."""
+    thrust_max, exhaust_velocity, inertia, aero_factor = (theta[i] for i in range(len(MODEL_PARAMETERS)))
+    aero = dataclasses.replace(p.aero, **{p.aero.factor_field: aero_factor})
+    return dataclasses.replace(p, thrust_max=thrust_max, exhaust_velocity=exhaust_velocity, inertia=inertia, aero=aero)
 
 
 def dynamics(x, u, p: ModelParams, ops=None):

@@ -1,23 +1,42 @@
 """The CasADi NLP with hard constraints, solved by Ipopt.
 
-Hard constraints: throttle and gimbal bounds, ``m >= m_dry``, the initial state
-and the terminal position, velocity, pitch and pitch rate. They are variable
-bounds, so Ipopt keeps every iterate inside the actuator limits.
+Hard constraints: throttle and gimbal bounds, ``m >= m_dry`` and "never below
+the pad" as variable bounds (so Ipopt keeps every iterate inside the actuator
+limits), the initial state and the terminal position, velocity, pitch and
+pitch rate as equality constraints on the NLP's parameters.
+
+The NLP is parametric (:data:`~flipnlp.problem.PARAMETER_BLOCKS`): the initial
+state, the target, a fixed t_f and the vehicle's model parameters are inputs,
+so one built solver serves every C_D of a sweep, every dispersed sample and
+every re-plan. :func:`shared_nlp` keeps one solver per structure in a process;
+``compile=True`` evaluates it from generated C (:mod:`flipnlp.codegen`).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from flipnlp.codegen import COMPILED, VM, BuildInfo, CompileError, compile_source, generate
 from flipnlp.model import N_CONTROLS, N_STATES
-from flipnlp.problem import TERMINAL_STATES, Problem, objective, simple_initial_guess
+from flipnlp.problem import (
+    PARAMETER_BLOCKS,
+    TERMINAL_STATES,
+    Problem,
+    objective,
+    parameter_vector,
+    simple_initial_guess,
+    split_parameters,
+    structure_key,
+)
 from flipnlp.transcription import TRANSCRIPTIONS
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+NLP_FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
 
 
 @dataclass
@@ -41,7 +60,7 @@ class NlpResult:
     status: str
     iterations: int
     solve_time_s: float
-    build_time_s: float
+    build: BuildInfo
     transcription: str
     multipliers: dict = field(repr=False, default_factory=dict)
     history: dict = field(repr=False, default_factory=dict)
@@ -52,19 +71,21 @@ class NlpResult:
 
 
 class FlipNlp:
-    """Build once, solve many times (different guesses).
+    """Build once, solve many times (other guesses, other parameter values).
 
     Parameters
     ----------
-    problem : the scaled problem (its ``nodes`` sets K).
+    problem : the scaled problem; its structure (K, substeps, aero model,
+        bounds...) is fixed, its parameters are only defaults for :meth:`solve`.
     transcription : ``"multiple-shooting"`` or ``"collocation"``.
     free_time : optimise ``t_f`` within the case's bounds instead of fixing it.
-    expand : expand the whole NLP to one SX graph. Faster Ipopt iterations,
-        but building it grows to tens of seconds at K = 1440; the default
-        keeps the MX graph of mapped SX interval functions (see
-        ``docs/benchmarks.md``).
+    expand : expand the whole NLP to one SX graph (VM only; slow to build at large K).
     ipopt_options : extra Ipopt options (e.g. ``{"mu_strategy": "adaptive"}``),
         applied over flipnlp's defaults.
+    compile : evaluate the NLP's functions from generated C, compiled once and
+        cached on disk; falls back to the VM, with :attr:`build` ``.notice``, when
+        there is no C compiler.
+    cache_dir : where compiled libraries live (default :func:`flipnlp.codegen.default_cache_dir`).
     """
 
     def __init__(
@@ -74,11 +95,14 @@ class FlipNlp:
         free_time: bool = False,
         expand: bool = False,
         ipopt_options: dict | None = None,
+        compile: bool = False,
+        cache_dir: Path | None = None,
     ):
         if transcription not in TRANSCRIPTIONS:
             raise ValueError(f"transcription: expected one of {sorted(TRANSCRIPTIONS)}, got {transcription!r}")
         t0 = time.perf_counter()
         self.problem, self.free_time, self.expand = problem, free_time, expand
+        self.structure = structure_key(problem)
         self.ipopt_options = dict(ipopt_options or {})
         self.method = TRANSCRIPTIONS[transcription](problem)
         K = problem.nodes
@@ -87,15 +111,32 @@ class FlipNlp:
             shapes["tf"] = (1, 1)
         self._shapes = shapes
         sym = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
-        tf = sym["tf"] if free_time else problem.final_time
+        p = ca.MX.sym("p", sum(PARAMETER_BLOCKS.values()))
+        P = split_parameters(p)
+        tf = sym["tf"] if free_time else P["final_time"]
         dt = tf / K
         X, U = sym["X"], sym["U"]
-        g = ca.veccat(*self.method.defects(X, U, dt, sym))
+        boundary = [X[:, 0] - P["x0"], X[TERMINAL_STATES, K] - P["target"]]
+        g = ca.veccat(*self.method.defects(X, U, dt, P["model"], sym), *boundary)
         J = objective(X[6, 0], X[6, K], U, dt, problem)
-        nlp = {"x": ca.veccat(*sym.values()), "f": J, "g": g}
+        self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
         self._solvers: dict = {}
-        self._nlp = nlp
-        self.build_time_s = time.perf_counter() - t0
+        self._library = None
+        self.build = BuildInfo(VM)
+        if compile:
+            self._compile(cache_dir)
+        self.build.build_time_s = time.perf_counter() - t0
+
+    def _compile(self, cache_dir: Path | None) -> None:
+        base = ca.nlpsol("nlp", "ipopt", self._nlp, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}})
+        functions = [base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)]
+        try:
+            library, hit, seconds = compile_source(generate(functions), "flipnlp_nlp", cache_dir)
+        except CompileError as exc:
+            self.build.notice = f"{exc}; Ipopt evaluates the NLP in CasADi's VM"
+            return
+        self._library = str(library)
+        self.build = BuildInfo(COMPILED, "hit" if hit else "miss", 0.0, seconds, self._library)
 
     def _solver(self, verbose: bool, warm: bool, max_iter: int):
         key = (verbose, warm, max_iter)
@@ -109,21 +150,20 @@ class FlipNlp:
                     mu_init=1e-9,
                 )
             ipopt.update(self.ipopt_options)
-            opts = {"expand": self.expand, "print_time": False, "ipopt": ipopt}
-            self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, opts)
+            opts = {"print_time": False, "ipopt": ipopt}
+            if self._library is not None:
+                self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._library, opts)
+            else:
+                self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, {**opts, "expand": self.expand})
         return self._solvers[key]
 
-    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        p, K = self.problem, self.problem.nodes
+    def _bounds(self, p: Problem) -> tuple[np.ndarray, np.ndarray]:
         lo = {n: np.full(s, -np.inf) for n, s in self._shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self._shapes.items()}
         for row, lower, upper in ((6, *p.mass_bounds), (1, p.height_min, np.inf)):
             for name in ("X", "Xc"):
                 if name in lo:
                     lo[name][row, :], hi[name][row, :] = lower, upper
-        for b in (lo, hi):
-            b["X"][:, 0] = p.x0
-            b["X"][TERMINAL_STATES, K] = p.target
         lo["U"][:] = p.control_lower[:, None]
         hi["U"][:] = p.control_upper[:, None]
         if self.free_time:
@@ -141,22 +181,30 @@ class FlipNlp:
             i += n
         return out
 
-    def initial_guess(self) -> Guess:
-        """The documented cold start of :func:`simple_initial_guess`."""
-        states, controls = simple_initial_guess(self.problem)
-        return Guess(states, controls, self.problem.final_time)
+    def solve(
+        self, guess: Guess | None = None, verbose: bool = False, max_iter: int = 3000, problem: Problem | None = None
+    ) -> NlpResult:
+        """Run Ipopt from ``guess`` (the simple cold start of ``problem`` when ``None``).
 
-    def solve(self, guess: Guess | None = None, verbose: bool = False, max_iter: int = 3000) -> NlpResult:
-        """Run Ipopt from ``guess`` (the simple cold start when ``None``)."""
-        guess = guess or self.initial_guess()
-        dt = guess.final_time / self.problem.nodes
+        ``problem`` supplies the parameter values (initial state, target, t_f,
+        vehicle numbers) and the mass, height and t_f bounds; it defaults to the
+        problem the NLP was built for and must share its structure
+        (:func:`~flipnlp.problem.structure_key`).
+        """
+        problem = problem or self.problem
+        if problem is not self.problem and structure_key(problem) != self.structure:
+            raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
+        if guess is None:
+            states, controls = simple_initial_guess(problem)
+            guess = Guess(states, controls, problem.final_time)
+        dt = guess.final_time / problem.nodes
         parts = {"X": guess.states, "U": guess.controls}
         parts.update(self.method.extra_guess(guess.states, guess.controls, dt))
         if self.free_time:
             parts["tf"] = np.array([[guess.final_time]])
-        lbx, ubx = self._bounds()
+        lbx, ubx = self._bounds(problem)
         x0 = np.clip(self._flatten(parts), lbx, ubx)
-        args = dict(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         warm = guess.multipliers is not None
         if warm:
             args.update(lam_x0=guess.multipliers["lam_x"], lam_g0=guess.multipliers["lam_g"])
@@ -170,13 +218,35 @@ class FlipNlp:
         return NlpResult(
             states=w["X"],
             controls=w["U"],
-            final_time=float(w["tf"][0, 0]) if self.free_time else self.problem.final_time,
+            final_time=float(w["tf"][0, 0]) if self.free_time else problem.final_time,
             objective=float(sol["f"]),
             status=stats["return_status"],
             iterations=int(stats["iter_count"]),
             solve_time_s=elapsed,
-            build_time_s=self.build_time_s,
+            build=self.build,
             transcription=self.method.name,
-            multipliers={"lam_x": np.asarray(sol["lam_x"]).ravel(), "lam_g": np.asarray(sol["lam_g"]).ravel()},
+            multipliers={k: np.asarray(sol[k]).ravel() for k in ("lam_x", "lam_g", "lam_p")},
             history=history,
         )
+
+
+_SHARED: dict = {}
+
+
+def shared_nlp(
+    problem: Problem,
+    transcription: str = "multiple-shooting",
+    *,
+    free_time: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+) -> FlipNlp:
+    """The process's one :class:`FlipNlp` for this structure (built on first use).
+
+    Problems that differ only in their parameters (C_D, initial state, target,
+    t_f, thrust, I_sp, J_z) get the same object: nothing is rebuilt.
+    """
+    key = (structure_key(problem), transcription, free_time, compile, str(cache_dir))
+    if key not in _SHARED:
+        _SHARED[key] = FlipNlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    return _SHARED[key]

@@ -1,12 +1,13 @@
-"""Figures (matplotlib, Agg): SI units on every axis, Adam and Ipopt overlaid."""
+"""Figures (matplotlib): SI units on every axis, Adam and Ipopt overlaid.
+
+Importing this module leaves matplotlib's backend alone (inline figures in a
+notebook keep working); the CLI selects the headless Agg backend itself.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -215,7 +216,7 @@ FIGURES = {
 
 
 def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
-    """Write every figure of a run directory (PNG and SVG) and return the paths."""
+    """Write every figure of a run directory in ``formats`` and return the paths."""
     runs = load_run(run_dir)
     written = []
     for name, make in FIGURES.items():

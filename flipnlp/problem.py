@@ -7,15 +7,26 @@ Reference quantities follow the paper: length ``L`` (vehicle length), velocity
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 
 from flipnlp.backends import ops_for
 from flipnlp.case import Case, ConstantDragAero
-from flipnlp.model import ConstantDrag, ModelParams
+from flipnlp.model import (
+    MODEL_PARAMETERS,
+    N_STATES,
+    ConstantDrag,
+    ModelParams,
+    model_parameter_values,
+    with_model_parameters,
+)
 
 TERMINAL_STATES = slice(0, 6)  # x, y, theta, vx, vy, omega are fixed at t_f
+PARAMETER_BLOCKS = {"x0": N_STATES, "target": 6, "final_time": 1, "model": len(MODEL_PARAMETERS)}
+"""What a built solver takes as parameters (non-dimensional), in this order; everything else is structure."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +90,8 @@ class Problem:
     mass_bounds: tuple[float, float]
     height_min: float
     smoothness_weight: float
+    collocation_degree: int
+    terminal_scale: np.ndarray
 
     @property
     def control_range(self) -> np.ndarray:
@@ -92,6 +105,49 @@ class Problem:
     @property
     def control_upper(self) -> np.ndarray:
         return np.array([self.throttle_bounds[1], self.gimbal_max])
+
+
+def parameter_vector(problem: Problem) -> np.ndarray:
+    """The problem's values of :data:`PARAMETER_BLOCKS`, one flat vector (non-dimensional)."""
+    model = model_parameter_values(problem.params)
+    return np.concatenate([problem.x0, problem.target, [problem.final_time], model]).astype(float)
+
+
+def split_parameters(p) -> dict:
+    """The blocks of a parameter vector ``p`` (numbers or a CasADi symbol) by name."""
+    out, i = {}, 0
+    for name, size in PARAMETER_BLOCKS.items():
+        out[name] = p[i : i + size]
+        i += size
+    return out
+
+
+def structure_key(problem: Problem) -> str:
+    """A hash of everything a built NLP cannot change: equal keys share one solver.
+
+    Left out: the parameters (:data:`PARAMETER_BLOCKS`) and the mass, height and
+    t_f bounds, which are solver inputs too.
+    """
+    varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "final_time_bounds")
+    neutral = dataclasses.replace(
+        problem,
+        **dict.fromkeys(varying),
+        params=with_model_parameters(problem.params, [0.0] * len(MODEL_PARAMETERS)),
+    )
+    return hashlib.sha256(repr(_canonical(neutral)).encode()).hexdigest()[:16]
+
+
+def _canonical(value):
+    """A repr-able, exact description: arrays by their bytes, floats by ``repr``, dataclasses by field."""
+    if dataclasses.is_dataclass(value):
+        fields = dataclasses.fields(value)
+        return (type(value).__name__, tuple((f.name, _canonical(getattr(value, f.name))) for f in fields))
+    if isinstance(value, np.ndarray):
+        digest = hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()
+        return ("array", value.shape, str(value.dtype), digest)
+    if isinstance(value, (tuple, list)):
+        return tuple(_canonical(v) for v in value)
+    return repr(value)
 
 
 def build_problem(case: Case) -> Problem:
@@ -138,7 +194,17 @@ def build_problem(case: Case) -> Problem:
         mass_bounds=(v.mass_dry_kg / s.mass_kg, v.mass_wet_kg / s.mass_kg),
         height_min=(tgt.position_m[1] - case.path.max_below_target_m) / L,
         smoothness_weight=case.objective.smoothness_weight_s / scales.time_s,
+        collocation_degree=t.collocation_degree,
+        terminal_scale=_terminal_scale(case, scales),
     )
+
+
+def _terminal_scale(case: Case, scales: Scales) -> np.ndarray:
+    """The case tolerances as non-dimensional scales of x, y, θ, vx, vy, ω (Adam's penalty units)."""
+    tol = case.tolerance
+    pos, vel = tol.position_m, tol.velocity_mps
+    si = np.array([pos, pos, np.radians(tol.pitch_deg), vel, vel, np.radians(tol.pitch_rate_degps)])
+    return si / scales.state_si[TERMINAL_STATES]
 
 
 def objective(mass_initial, mass_final, controls, dt, problem: Problem, ops=None):

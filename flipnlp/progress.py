@@ -13,9 +13,11 @@ class _Bar:
     def __init__(self, progress: Progress | None, task, total: int):
         self._progress, self._task, self._total = progress, task, total
 
-    def update(self, done: int, loss: float, miss_m: float = float("nan")) -> None:
+    def update(self, done: int, loss: float, miss_m=float("nan")) -> None:
+        """``miss_m`` [m] may be a callable, evaluated only when the bar is redrawn."""
         if self._progress is not None and (done % UPDATE_EVERY == 0 or done == self._total):
-            self._progress.update(self._task, completed=done, loss=loss, miss=miss_m)
+            miss = miss_m() if callable(miss_m) else miss_m
+            self._progress.update(self._task, completed=done, loss=loss, miss=miss)
 
 
 @contextmanager

@@ -23,8 +23,18 @@ ROWS = (
     ("max bound violation [-]", "max_bound_violation", lambda s: s.verification.max_bound_violation),
     ("flip time [s]", "flip_time_s", lambda s: s.verification.flip_time_s),
     ("iterations", "iterations", lambda s: s.iterations),
-    ("wall time [s]", "solve_time_s", lambda s: s.solve_time_s),
+    ("evaluation", "evaluation", lambda s: evaluation(s.build)),
+    ("build + compile [s]", "build_time_s", lambda s: s.build.get("build_time_s", math.nan)),
+    ("solve time [s]", "solve_time_s", lambda s: s.solve_time_s),
 )
+
+
+def evaluation(build: dict) -> str:
+    """How a solution's solver was evaluated, e.g. ``compiled C (cache hit)`` or ``CasADi VM``."""
+    if not build:
+        return "—"
+    cache = build.get("cache", "off")
+    return build["evaluation"] + (f" (cache {cache})" if cache != "off" else "")
 
 
 def _fmt(value) -> str:

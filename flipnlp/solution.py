@@ -50,6 +50,7 @@ class Solution:
     solve_time_s: float
     verification: Verification
     history: dict = field(default_factory=dict)
+    build: dict = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -77,6 +78,7 @@ class Solution:
             final_time_s=self.final_time_s,
             verification=self.verification.to_dict(),
             history=self.history,
+            build=self.build,
             case=problem.case.to_dict(),
         )
         return out
@@ -105,6 +107,7 @@ def make_solution(
     iterations: int,
     solve_time_s: float,
     history: dict | None = None,
+    build: dict | None = None,
 ) -> Solution:
     """Convert a non-dimensional result to SI and verify it by re-simulation."""
     K = controls.shape[1]
@@ -120,6 +123,7 @@ def make_solution(
         solve_time_s=float(solve_time_s),
         verification=verify(problem, controls, final_time, states),
         history=history or {},
+        build=build or {},
     )
 
 

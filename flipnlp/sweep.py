@@ -37,10 +37,24 @@ class Sample:
     offsets: dict
     adam_iterations: int | None = None
     transcription: str = "multiple-shooting"
+    compile: bool = False
+    cache_dir: str | None = None
 
 
-def draw_samples(case: Case, case_ref: str, cds: list[float | None], n: int, seed: int, adam_iterations=None):
-    """``n`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded)."""
+def draw_samples(
+    case: Case,
+    case_ref: str,
+    cds: list[float | None],
+    n: int,
+    seed: int,
+    adam_iterations: int | None = None,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+) -> list[Sample]:
+    """``n`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
+
+    ``compile`` and ``cache_dir`` say how the workers evaluate (see :mod:`flipnlp.codegen`).
+    """
     rng = np.random.default_rng(seed)
     w = case.sweep
     half = np.array([w.speed_mps, w.flight_path_deg, w.pitch_deg, w.pitch_rate_degps, w.position_m, w.position_m])
@@ -49,7 +63,8 @@ def draw_samples(case: Case, case_ref: str, cds: list[float | None], n: int, see
         for i in range(n):
             offsets = dict(zip(DISPERSIONS, (rng.uniform(-1.0, 1.0, 6) * half).tolist(), strict=True))
             label = f"cd{cd:g}-{i:04d}" if cd is not None else f"{i:04d}"
-            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations))
+            cache = None if cache_dir is None else str(cache_dir)
+            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations, compile=compile, cache_dir=cache))
     return samples
 
 
@@ -85,18 +100,17 @@ def _metrics(prefix: str, solution) -> dict:
 
 def solve_sample(sample: Sample) -> dict:
     """Solve one sample by the three methods; never raises (errors become a row)."""
-    import torch
-
     from flipnlp.adam import AdamSettings
     from flipnlp.crosscheck import run_crosscheck
     from flipnlp.problem import build_problem
 
-    torch.set_num_threads(1)
     row = {"id": sample.id, "cd": sample.cd, **sample.offsets}
     try:
         problem = build_problem(dispersed_case(sample))
         adam = AdamSettings.from_case(problem, iterations=sample.adam_iterations)
-        check = run_crosscheck(problem, sample.transcription, adam=adam)
+        check = run_crosscheck(
+            problem, sample.transcription, adam=adam, compile=sample.compile, cache_dir=sample.cache_dir
+        )
         for prefix, label in zip(METHODS, ("ipopt (cold)", "adam", "ipopt (warm)"), strict=True):
             row.update(_metrics(prefix, check.solutions[label]))
     except Exception as exc:  # a crashed sample is a failed row, not a failed sweep

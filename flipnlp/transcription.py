@@ -2,7 +2,9 @@
 
 Each transcription is a small strategy object with two duties (after rockit):
 declare its extra decision variables and return the defect constraints that
-tie states to controls. Both use the model of :mod:`flipnlp.model`.
+tie states to controls. Both use the model of :mod:`flipnlp.model`, with the
+vehicle's :data:`~flipnlp.model.MODEL_PARAMETERS` as a symbolic input ``theta``
+so that one built NLP serves every value of them.
 """
 
 from __future__ import annotations
@@ -11,23 +13,28 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.backends import casadi_ops
-from flipnlp.model import N_CONTROLS, N_STATES, dynamics, rk4_step
+from flipnlp.model import MODEL_PARAMETERS, N_CONTROLS, N_STATES, dynamics, rk4_step, with_model_parameters
 from flipnlp.problem import Problem
 
 
 def continuous_rhs(problem: Problem) -> ca.Function:
-    """``f(x, u) -> dx/dt`` as an SX function."""
-    x, u = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS)
-    xdot = dynamics(x, u, problem.params, casadi_ops)
-    return ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
+    """``f(x, u, theta) -> dx/dt`` as an SX function; ``theta`` are the :data:`MODEL_PARAMETERS`."""
+    x, u, theta = _symbols()
+    xdot = dynamics(x, u, with_model_parameters(problem.params, theta), casadi_ops)
+    return ca.Function("f", [x, u, theta], [xdot], ["x", "u", "theta"], ["xdot"])
 
 
 def discrete_map(problem: Problem) -> ca.Function:
-    """``F(x, u, dt) -> x_next``: the RK4 map the simulator uses, as SX."""
-    f = continuous_rhs(problem)
-    x, u, dt = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("dt")
-    x_next = rk4_step(lambda xi, ui: f(xi, ui), x, u, dt, problem.substeps)
-    return ca.Function("F", [x, u, dt], [x_next], ["x", "u", "dt"], ["x_next"])
+    """``F(x, u, dt, theta) -> x_next``: the RK4 map the simulator uses, as SX."""
+    x, u, theta = _symbols()
+    dt = ca.SX.sym("dt")
+    params = with_model_parameters(problem.params, theta)
+    x_next = rk4_step(lambda xi, ui: dynamics(xi, ui, params, casadi_ops), x, u, dt, problem.substeps)
+    return ca.Function("F", [x, u, dt, theta], [x_next], ["x", "u", "dt", "theta"], ["x_next"])
+
+
+def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:
+    return ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("theta", len(MODEL_PARAMETERS))
 
 
 class MultipleShooting:
@@ -42,8 +49,8 @@ class MultipleShooting:
     def extra_shapes(self) -> dict[str, tuple[int, int]]:
         return {}
 
-    def defects(self, X, U, dt, extra) -> list:
-        return [X[:, 1:] - self._F(X[:, :-1], U, dt)]  # close the gaps
+    def defects(self, X, U, dt, theta, extra) -> list:
+        return [X[:, 1:] - self._F(X[:, :-1], U, dt, theta)]  # close the gaps
 
     def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
         return {}
@@ -56,7 +63,7 @@ class Collocation:
 
     def __init__(self, problem: Problem, degree: int | None = None):
         self.nodes = problem.nodes
-        self.degree = degree or problem.case.time.collocation_degree
+        self.degree = degree or problem.collocation_degree
         self.tau = np.asarray(ca.collocation_points(self.degree, "legendre"))
         self._C, self._D = _lagrange_coefficients(np.concatenate([[0.0], self.tau]))
         self._f = continuous_rhs(problem).map(problem.nodes)
@@ -68,12 +75,12 @@ class Collocation:
         d = self.degree
         return [X[:, :-1]] + [extra["Xc"][:, r::d] for r in range(d)]
 
-    def defects(self, X, U, dt, extra) -> list:
+    def defects(self, X, U, dt, theta, extra) -> list:
         pts = self._points(X, extra)
         out = []
         for j in range(1, self.degree + 1):
             slope = sum(self._C[r, j] * pts[r] for r in range(self.degree + 1))
-            out.append(slope - dt * self._f(pts[j], U))
+            out.append(slope - dt * self._f(pts[j], U, theta))
         out.append(X[:, 1:] - sum(self._D[r] * pts[r] for r in range(self.degree + 1)))
         return out
 

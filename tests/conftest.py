@@ -1,4 +1,7 @@
-"""Shared fixtures: the shipped case 1 and its scaled problem; hypothesis made reproducible."""
+"""Shared fixtures: the shipped case 1 and its scaled problem; hypothesis made reproducible; a fresh code cache."""
+
+import os
+import tempfile
 
 import pytest
 from hypothesis import settings
@@ -19,3 +22,17 @@ def case1():
 @pytest.fixture(scope="session")
 def problem1(case1):
     return build_problem(case1)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def fresh_code_cache():
+    """Compiled libraries go to a directory made for this session (inherited by CLI subprocesses):
+    no test relies on a cache left by an earlier run, and the session compiles each structure once."""
+    with tempfile.TemporaryDirectory(prefix="flipnlp-cache-") as cache:
+        previous = os.environ.get("FLIPNLP_CACHE_DIR")
+        os.environ["FLIPNLP_CACHE_DIR"] = cache
+        yield cache
+        if previous is None:
+            del os.environ["FLIPNLP_CACHE_DIR"]
+        else:
+            os.environ["FLIPNLP_CACHE_DIR"] = previous

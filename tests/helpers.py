@@ -34,8 +34,13 @@ def write_case(tmp_path: Path, table: dict, name: str = "case.toml") -> Path:
     return path
 
 
-def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """Run ``python -m flipnlp`` as a subprocess and capture its output."""
+def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run ``python -m flipnlp`` as a subprocess and capture its output (``env``: the whole environment)."""
     return subprocess.run(
-        [sys.executable, "-m", "flipnlp", *args], capture_output=True, text=True, cwd=cwd, timeout=600
+        [sys.executable, "-m", "flipnlp", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
     )
+
+
+def run_python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run a Python snippet in a fresh interpreter (a second process, as a user or a sweep worker would)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)

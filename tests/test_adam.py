@@ -27,7 +27,7 @@ def short_problem(final_time_s=1.0, nodes=5, substeps=20):
 def random_raw(problem, seed=0):
     """The cold-start controls perturbed by about 10 % of each control's range."""
     z = raw_from_controls(simple_initial_guess(problem)[1], problem)
-    return z + 0.2 * raw_scale(problem)[:, None] * np.random.default_rng(seed).normal(size=z.shape)
+    return z + 0.2 * np.asarray(raw_scale(problem))[:, None] * np.random.default_rng(seed).normal(size=z.shape)
 
 
 def test_torch_gradient_equals_casadi_gradient():
@@ -97,7 +97,8 @@ def _sabotage_loss(monkeypatch, problem, settings, after: int, sabotage):
         calls["n"] += 1
         return sabotage(real(z)) if calls["n"] > after else real(z)
 
-    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda p, s: wrapped)
+    wrapped.build = real.build
+    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda *args: wrapped)
 
 
 def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):

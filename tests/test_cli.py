@@ -46,6 +46,8 @@ def test_main_job_writes_a_verified_solution(tmp_path):
     v = data["verification"]
     assert v["passed"] and v["position_error_m"] < 0.5 and v["velocity_error_mps"] < 0.05
     assert data["iterations"] > 0 and data["solve_time_s"] > 0 and data["objective"] > 0
+    assert data["build"]["evaluation"] == "compiled C" and data["build"]["cache"] in ("hit", "miss")
+    assert data["build"]["build_time_s"] >= data["build"]["compile_time_s"] >= 0
     back = load_trajectory(out / "solution_ipopt.json")
     assert back["states"].shape == (8, K + 1) and back["controls"].shape == (2, K)
     assert v["fuel_kg"] == pytest.approx(8572.8, abs=0.5)  # docs/results.md; tolerance as in test_nlp.py

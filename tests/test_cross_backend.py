@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from flipnlp.backends import numpy_ops, torch_ops
-from flipnlp.model import dynamics, rk4_step
+from flipnlp.model import dynamics, model_parameter_values, rk4_step
 from flipnlp.transcription import continuous_rhs, discrete_map
 
 from helpers import small_problem
@@ -28,7 +28,7 @@ def test_dynamics_agree_across_backends(cd):
     for x, u in zip(xs.T, us.T, strict=True):
         ref = dynamics(x, u, problem.params, numpy_ops)
         via_torch = dynamics(torch.tensor(x), torch.tensor(u), problem.params, torch_ops).numpy()
-        via_casadi = np.asarray(f_ca(x, u)).ravel()
+        via_casadi = np.asarray(f_ca(x, u, model_parameter_values(problem.params))).ravel()
         np.testing.assert_allclose(via_torch, ref, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(via_casadi, ref, rtol=1e-12, atol=1e-15)
 
@@ -49,7 +49,8 @@ def test_rk4_map_agrees_across_backends(problem1):
         tx, tu = torch.tensor(x), torch.tensor(u)
         via_torch = rk4_step(lambda a, b: dynamics(a, b, problem1.params, torch_ops), tx, tu, dt, problem1.substeps)
         np.testing.assert_allclose(via_torch.numpy(), ref, rtol=1e-12)
-        np.testing.assert_allclose(np.asarray(F(x, u, dt)).ravel(), ref, rtol=1e-12)
+        theta = model_parameter_values(problem1.params)
+        np.testing.assert_allclose(np.asarray(F(x, u, dt, theta)).ravel(), ref, rtol=1e-12)
 
 
 def test_gradient_is_finite_at_zero_velocity(problem1):

@@ -98,7 +98,8 @@ def test_cli_on_mutated_case_files(tmp_path, mutation):
     table = mutate(case1_table(), mutation)
     assume(_representable(table))  # e.g. NaN inside a nested list is fine, None is not
     out = tmp_path / f"run-{abs(hash(str(mutation)))}"
-    result = run_cli("solve", "--no-adam", "--no-plots", "--case", str(write_case(tmp_path, table)), "--out", str(out))
+    case = str(write_case(tmp_path, table))
+    result = run_cli("solve", "--no-adam", "--no-plots", "--no-compile", "--case", case, "--out", str(out))
     assert "Traceback" not in result.stderr
     assert result.returncode in (0, 1, 2)
     if result.returncode == 2:
@@ -117,7 +118,7 @@ def test_cli_on_mutated_case_files(tmp_path, mutation):
 def test_cli_arguments_never_trace_back(tmp_path, flag, value):
     assume(_cheap(flag, value))
     out = tmp_path / "run"
-    result = run_cli("solve", "--adam-iterations", "1", "--no-plots", flag, value, "--out", str(out))
+    result = run_cli("solve", "--adam-iterations", "1", "--no-plots", "--no-compile", flag, value, "--out", str(out))
     assert "Traceback" not in result.stderr
     assert result.returncode in (0, 1, 2)
     if result.returncode == 2:

@@ -2,13 +2,12 @@
 
 import json
 
-import matplotlib
 import numpy as np
 import pytest
 
 from flipnlp.plots import FIGURES, figure_controls, figure_states, figure_trajectory, load_run, plot_run
 
-from helpers import run_cli
+from helpers import run_cli, run_python
 
 
 @pytest.fixture(scope="module")
@@ -25,8 +24,18 @@ def _line(fig, gid):
     return lines[0]
 
 
-def test_backend_is_headless():
-    assert matplotlib.get_backend().lower() == "agg"
+def test_importing_flipnlp_leaves_matplotlib_and_torch_alone():
+    code = (
+        "import sys, matplotlib; matplotlib.use('svg'); import flipnlp, flipnlp.plots; flipnlp.plot_run; "
+        "print(matplotlib.get_backend(), 'torch' in sys.modules)"
+    )
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["svg", "False"]  # a notebook's backend survives; torch only when asked for
+    bare = run_python(
+        "import sys, flipnlp; print(sorted(m for m in ('matplotlib', 'torch', 'scipy') if m in sys.modules))"
+    )
+    assert bare.stdout.strip() == "[]"
 
 
 def test_plot_writes_every_figure(run_dir):

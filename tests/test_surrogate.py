@@ -12,9 +12,10 @@ from flipnlp.adam import AdamSettings, run_adam
 from flipnlp.aero_data import engineering_coefficients, read_table, stand_in_table, write_table
 from flipnlp.backends import numpy_ops, torch_ops
 from flipnlp.ipopt import solution_from_nlp
-from flipnlp.mlp import ACTIVATIONS, TorchMlp, casadi_function, load_weights, random_weights, save_weights
-from flipnlp.model import dynamics
-from flipnlp.surrogate import SURROGATE_DIR, predict, train_and_save
+from flipnlp.mlp import ACTIVATIONS, casadi_function, load_weights, random_weights, save_weights
+from flipnlp.model import dynamics, model_parameter_values
+from flipnlp.surrogate import SURROGATE_DIR, predict
+from flipnlp.training import TorchMlp, train_and_save
 from flipnlp.transcription import continuous_rhs
 
 from helpers import run_cli
@@ -132,7 +133,8 @@ def test_case2_dynamics_agree_across_backends_and_are_finite_at_rest():
         x = problem.x0 + rng.normal(scale=0.1, size=8)
         u = np.array([rng.uniform(0.25, 1), rng.uniform(-0.17, 0.17)])
         ref = dynamics(x, u, problem.params, numpy_ops)
-        np.testing.assert_allclose(np.asarray(f(x, u)).ravel(), ref, rtol=1e-12, atol=1e-15)
+        theta = model_parameter_values(problem.params)
+        np.testing.assert_allclose(np.asarray(f(x, u, theta)).ravel(), ref, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(
             dynamics(torch.tensor(x), torch.tensor(u), problem.params, torch_ops).numpy(), ref, rtol=1e-12, atol=1e-15
         )

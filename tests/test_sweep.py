@@ -35,8 +35,8 @@ def test_local_sweep_writes_rows_summary_and_figure(tmp_path):
         assert r["ipopt_cold_status"] == "Solve_Succeeded" and r["ipopt_cold_success"] is True
         assert r["ipopt_warm_success"] is True and r["adam_iterations"] == 30
         assert {k: r[k] for k in sample.offsets} == sample.offsets
-        # the worker's row is the sample's own optimum: an independent solve here gives the same fuel (same
-        # code and build, only the process differs; 1e-6 allows for Ipopt stopping one iterate apart)
+        # the worker's row is the sample's own optimum: an independent solve here gives the same fuel (compiled C
+        # there, the VM here: the same arithmetic up to rounding; 1e-6 allows for Ipopt stopping an iterate apart)
         own, _ = solve_ipopt(build_problem(dispersed_case(sample)))
         assert r["ipopt_cold_fuel_kg"] == pytest.approx(own.verification.fuel_kg, rel=1e-6)
         assert r["ipopt_warm_fuel_kg"] == pytest.approx(own.verification.fuel_kg, abs=0.5)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from flipnlp import solve_ipopt, verify
-from flipnlp.verify import flip_time, resimulate
+from flipnlp import solve_ipopt
+from flipnlp.verify import flip_time, resimulate, verify
 
 from helpers import small_problem
 

@@ -38,9 +38,9 @@ def test_other_grid_is_resampled_and_ipopt_converges_from_it(tmp_path, optimum):
     cold = FlipNlp(fine).solve()
     assert warm.converged and cold.converged
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)  # one optimum, within Ipopt's tolerance
-    # Iteration counts (19 vs 23 here) are too close to order robustly across machines; the head start is
-    # clear in the constraint violation: after two iterations warm is at 8e-5, cold still at 0.2 (25x margin).
-    assert warm.history["inf_pr"][2] < 1e-2 * cold.history["inf_pr"][2]
+    # Iteration counts (22 vs 25 here) are too close to order robustly across machines; the head start is
+    # clear in the constraint violation after Ipopt's first step: warm 0.0024, cold 0.23 (100x; 10x asserted).
+    assert warm.history["inf_pr"][1] < 0.1 * cold.history["inf_pr"][1]
 
 
 def _write(tmp_path, problem, raw, edit):

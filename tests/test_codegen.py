@@ -1,0 +1,175 @@
+"""Compiled solvers: generated C equals the VM, one built solver serves every parameter, the cache is safe."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from flipnlp import FlipNlp, build_problem, load_case, with_overrides
+from flipnlp.adam import AdamSettings, loss_and_grad, run_adam
+from flipnlp.codegen import compile_source, compiled_function, generate
+from flipnlp.ipopt import solution_from_nlp
+from flipnlp.nlp import NLP_FUNCTIONS, shared_nlp
+from flipnlp.problem import parameter_vector
+
+from helpers import run_cli, run_python, small_problem
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return build_problem(load_case(1))
+
+
+@pytest.fixture(scope="module")
+def nlps(problem):
+    """The K = 90 NLP in the VM and compiled (the CLI's structure: the session cache compiles it once)."""
+    return FlipNlp(problem), FlipNlp(problem, compile=True)
+
+
+def _random_point(nlp, problem, seed):
+    rng = np.random.default_rng(seed)
+    n_x, n_g = nlp._nlp["x"].numel(), nlp._nlp["g"].numel()
+    return [rng.normal(size=n_x), parameter_vector(problem), 1.0, rng.normal(size=n_g)]
+
+
+def test_every_generated_nlp_function_equals_the_vm(problem, nlps):
+    vm, compiled = nlps
+    assert compiled.build.compiled and compiled.build.cache in ("hit", "miss")
+    base = ca.nlpsol("ref", "ipopt", vm._nlp, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}})
+    for name in NLP_FUNCTIONS:
+        reference, generated = base.get_function(name), ca.external(name, compiled.build.library)
+        for seed in range(3):
+            point = _random_point(vm, problem, seed)
+            args = point[: reference.n_in()]
+            for a, b in zip(reference.call(args), generated.call(args), strict=True):
+                a, b = np.asarray(ca.densify(a)), np.asarray(ca.densify(b))
+                np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a).max()), err_msg=name)
+
+
+def test_compiled_and_vm_ipopt_reach_the_same_verified_optimum(problem, nlps):
+    vm, compiled = (nlp.solve() for nlp in nlps)
+    assert vm.converged and compiled.converged
+    assert compiled.objective == pytest.approx(vm.objective, rel=1e-8)  # Ipopt's tolerance, scaled
+    np.testing.assert_allclose(compiled.controls, vm.controls, atol=1e-6)
+    for result in (vm, compiled):
+        assert solution_from_nlp(problem, result).success
+    assert compiled.build.evaluation == "compiled C" and vm.build.evaluation == "CasADi VM"
+
+
+def test_compiled_adam_loss_equals_the_vm():
+    problem = small_problem(nodes=12, substeps=8)
+    settings = AdamSettings.from_case(problem)
+    vm, compiled = loss_and_grad(problem, settings), loss_and_grad(problem, settings, compile=True)
+    assert compiled.build.compiled and not vm.build.compiled
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        z = rng.normal(scale=0.5, size=(2, problem.nodes))
+        (loss_a, grad_a, end_a), (loss_b, grad_b, end_b) = vm(z), compiled(z)
+        assert loss_b == pytest.approx(loss_a, rel=1e-12)
+        np.testing.assert_allclose(grad_b, grad_a, rtol=1e-11, atol=1e-12 * np.abs(grad_a).max())
+        np.testing.assert_allclose(end_b, end_a, rtol=1e-12)
+    short = dataclasses.replace(settings, iterations=50)
+    a, b = run_adam(problem, short), run_adam(problem, short, compile=True)
+    np.testing.assert_allclose(b.controls, a.controls, rtol=1e-9)  # 50 steps amplify 1e-16 differences a little
+
+
+def test_parameters_change_without_a_rebuild(problem):
+    cases = {
+        "cd": with_overrides(load_case(1), drag_coefficient=1.5),
+        "initial": _edited(load_case(1), "initial", velocity_mps=(-20.0, -105.0)),
+        "target": _edited(load_case(1), "target", position_m=(-350.0, -1200.0)),
+    }
+    nlp = shared_nlp(problem)
+    for label, case in cases.items():
+        other = build_problem(case)
+        assert shared_nlp(other) is nlp, label  # the same built solver: nothing rebuilt
+        shared = nlp.solve(problem=other)
+        fresh = FlipNlp(other).solve()  # built for these values as if they were constants
+        assert shared.converged and fresh.converged, label
+        assert shared.objective == pytest.approx(fresh.objective, rel=1e-8), label
+        assert solution_from_nlp(other, shared).success, label
+    fuel = solution_from_nlp(build_problem(cases["cd"]), nlp.solve(problem=build_problem(cases["cd"])))
+    assert fuel.verification.fuel_kg == pytest.approx(7570.0, abs=0.5)  # docs/results.md, C_D = 1.5
+    different = small_problem(nodes=30)
+    with pytest.raises(ValueError, match="structure"):
+        nlp.solve(problem=different)
+
+
+def _edited(case, section, **values):
+    return dataclasses.replace(case, **{section: dataclasses.replace(getattr(case, section), **values)})
+
+
+SNIPPET = """
+import casadi as ca, json, sys
+from flipnlp.codegen import compiled_function
+x = ca.SX.sym("x", 3)
+f = ca.Function("flipnlp_test_fn", [x], [ca.sin(x) * ca.sumsqr(x)])
+g, info = compiled_function(f, sys.argv[1] if len(sys.argv) > 1 else None)
+print(json.dumps({"cache": info.cache, "compiled": info.compiled, "value": float(g([1, 2, 3])[0]),
+                  "notice": info.notice}))
+"""
+
+
+def _snippet(cache_dir, env=None):
+    code = SNIPPET.replace("sys.argv[1] if len(sys.argv) > 1 else None", repr(str(cache_dir)))
+    result = run_python(code, env=env)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+def test_cache_misses_then_hits_across_processes(tmp_path):
+    first, second = _snippet(tmp_path), _snippet(tmp_path)
+    assert (first["cache"], second["cache"]) == ("miss", "hit")
+    assert first["compiled"] and second["compiled"]
+    assert first["value"] == second["value"] == pytest.approx(np.sin(1.0) * 14.0, rel=1e-15)
+
+
+def test_two_processes_racing_on_one_key_both_succeed(tmp_path):
+    code = SNIPPET.replace("sys.argv[1] if len(sys.argv) > 1 else None", repr(str(tmp_path)))
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    outputs = [json.loads(p.communicate(timeout=300)[0]) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert all(o["compiled"] and o["value"] == pytest.approx(np.sin(1.0) * 14.0) for o in outputs)
+    assert _snippet(tmp_path)["cache"] == "hit"  # what they left is whole
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left behind
+
+
+def test_corrupt_or_truncated_library_is_rebuilt_never_loaded(tmp_path):
+    source = generate([ca.Function("flipnlp_test_corrupt", [x := ca.SX.sym("x")], [2 * x])])
+    library, hit, _ = compile_source(source, "flipnlp_test_corrupt", tmp_path)
+    assert not hit
+    whole = library.read_bytes()
+    for damaged in (whole[: len(whole) // 2], b"\x7fELF not a library"):
+        library.write_bytes(damaged)
+        again, hit, seconds = compile_source(source, "flipnlp_test_corrupt", tmp_path)
+        assert again == library and not hit and seconds > 0  # detected by its checksum and rebuilt
+        assert float(ca.external("flipnlp_test_corrupt", str(again))(3.0)) == 6.0
+    assert compile_source(source, "flipnlp_test_corrupt", tmp_path)[1]  # and then hit
+
+
+def test_no_compiler_falls_back_to_the_vm_with_a_notice(tmp_path):
+    env = dict(os.environ, PATH=str(tmp_path), CC="")  # no cc, no gcc
+    out = _snippet(tmp_path / "cache", env=env)
+    assert not out["compiled"] and out["cache"] == "off"
+    assert out["value"] == pytest.approx(np.sin(1.0) * 14.0, rel=1e-15)
+    assert "no C compiler" in out["notice"]
+    run = tmp_path / "run"
+    result = run_cli("solve", "--no-adam", "--no-plots", "--out", str(run), env=env)
+    assert result.returncode == 0, result.stderr
+    notices = [line for line in result.stderr.splitlines() if "notice" in line]
+    assert len(notices) == 1 and "no C compiler" in notices[0] and "VM" in notices[0]
+    data = json.loads((run / "solution_ipopt.json").read_text())
+    assert data["build"]["evaluation"] == "CasADi VM" and data["success"] is True
+
+
+def test_compiled_function_keeps_the_interface():
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("flipnlp_test_iface", [x], [x * 2, ca.sum1(x)], ["x"], ["twice", "total"])
+    g, info = compiled_function(f)
+    assert info.compiled and g.name_out() == ["twice", "total"]
+    np.testing.assert_array_equal(np.asarray(g(np.array([1.0, 2.0]))[0]).ravel(), [2.0, 4.0])
