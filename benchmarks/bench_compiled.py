@@ -13,7 +13,6 @@ subprocess with a warm cache, and with ``--no-compile``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import statistics
 import subprocess
 import sys
@@ -81,14 +80,15 @@ def main_job(repeats: int, cache: Path) -> list[list[str]]:
     out = Path(tempfile.mkdtemp())
     base = [sys.executable, "-m", "flipnlp", "solve", "--case", "1", "--cd", "1.0", "--no-progress"]
     rows = {}
-    for label, extra in (("compiled, warm cache", ["--cache-dir", str(cache)]), ("VM (--no-compile)", ["--no-compile"])):
-        subprocess.run([*base, *extra, "--out", str(out / "warm-up")], check=True, capture_output=True)
+    modes = {"compiled, warm cache": ["--cache-dir", str(cache)], "VM (--no-compile)": ["--no-compile"]}
+    for label, extra in modes.items():
         walls = []
-        for i in range(repeats):
+        for i in range(repeats + 1):  # the first run warms the cache and the file system: not timed
             t0 = time.perf_counter()
-            subprocess.run([*base, *extra, "--out", str(out / f"r{i}")], check=True, capture_output=True)
+            run_dir = out / f"{extra[0].strip('-')}-{i}"
+            subprocess.run([*base, *extra, "--out", str(run_dir)], check=True, capture_output=True)
             walls.append(time.perf_counter() - t0)
-        rows[label] = _median(walls)
+        rows[label] = _median(walls[1:])
     ratio = rows["VM (--no-compile)"] / rows["compiled, warm cache"]
     return [[label, f"{wall:.2f}", f"{ratio:.1f}x" if "compiled" in label else ""] for label, wall in rows.items()]
 

@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from flipnlp import build_problem, load_case, save_solution, with_overrides
+from flipnlp import build_problem, load_case, with_overrides
 from flipnlp.adam import AdamSettings
 from flipnlp.crosscheck import run_crosscheck
 from flipnlp.report import ROWS, summary_rows
-from flipnlp.solution import write_json
+from flipnlp.run import prepare_run_dir, save_run, write_manifest
 
 COLUMNS = ("adam", "ipopt (warm)", "ipopt (cold)")
 
@@ -44,12 +44,11 @@ def main() -> None:
         if cd is not None:
             case = with_overrides(case, drag_coefficient=cd)
         problem = build_problem(case)
-        check = run_crosscheck(problem, adam=AdamSettings.from_case(problem))
+        check = run_crosscheck(problem, adam=AdamSettings.from_case(problem), compile=True)
         rows = summary_rows(check.solutions, check.comparison)
-        out = args.out / (f"{case.name}-cd{cd:g}" if cd is not None else case.name)
-        for label, solution in check.solutions.items():
-            save_solution(solution, problem, out / f"solution_{label.replace(' ', '_').strip('()')}.json")
-        write_json(out / "report.json", {"solutions": rows})
+        out = prepare_run_dir(args.out / (f"{case.name}-cd{cd:g}" if cd is not None else case.name), case, True)
+        written = save_run(out, problem, check, transcription="multiple-shooting", free_time=False)
+        write_manifest(out, case, written)  # the same run directory as `flipnlp solve` writes
         print(f"\n### {title}\n")
         print("| | " + " | ".join(COLUMNS) + " |")
         print("|---|" + "---:|" * len(COLUMNS))

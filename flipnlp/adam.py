@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.backends import casadi_ops, numpy_ops, ops_for
+from flipnlp.case import CaseError
 from flipnlp.codegen import VM, BuildInfo, compiled_function
 from flipnlp.model import dynamics, rk4_step
 from flipnlp.problem import (
@@ -59,6 +60,22 @@ class AdamSettings:
     path_weight: float
     grad: str = "casadi"
 
+    def __post_init__(self):
+        """Refuse impossible settings with a one-line :class:`~flipnlp.case.CaseError` naming the field."""
+        b1, b2 = self.betas
+        checks = (
+            ("iterations", isinstance(self.iterations, int) and self.iterations >= 1, "must be an integer >= 1"),
+            ("lr_max", 0 < self.lr_max < math.inf, "must be a positive number"),
+            ("lr_min", 0 < self.lr_min <= self.lr_max, "must be positive and <= lr_max"),
+            ("betas", 0 <= b1 < 1 and 0 <= b2 < 1, "must lie in [0, 1)"),
+            ("terminal_weight", 0 < self.terminal_weight < math.inf, "must be a positive number"),
+            ("path_weight", 0 <= self.path_weight < math.inf, "must be a non-negative number"),
+            ("grad", self.grad in GRAD_ROUTES, f"expected one of {GRAD_ROUTES}, got {self.grad!r}"),
+        )
+        for name, ok, message in checks:
+            if not ok:
+                raise CaseError(f"adam.{name}: {message}")
+
     @classmethod
     def from_case(cls, problem: Problem, **overrides) -> AdamSettings:
         a = problem.case.adam
@@ -71,8 +88,6 @@ class AdamSettings:
             path_weight=a.path_weight,
         )
         values.update({k: v for k, v in overrides.items() if v is not None})
-        if values.get("grad", "casadi") not in GRAD_ROUTES:
-            raise ValueError(f"grad: expected one of {GRAD_ROUTES}, got {values['grad']!r}")
         return cls(**values)
 
 

@@ -19,7 +19,8 @@ import typing
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
+DATA_DIR = Path(__file__).resolve().parent / "data"  # cases/ and surrogate/ (links to the repository's folders)
+CASES_DIR = DATA_DIR / "cases"
 
 
 class CaseError(ValueError):
@@ -296,11 +297,22 @@ def parse_case(data: dict, source: str = "<dict>") -> Case:
     return validate(Case(name=name, aero=aero, source=source, **sections))
 
 
+SHIPPED_CASES = ("1", "2")
+
+
 def resolve_case_path(case: str | Path) -> Path:
-    """Map ``1``/``2`` to the shipped case files; anything else is a path."""
+    """Map ``1``/``2`` to the shipped case files; anything else is a path.
+
+    Raises
+    ------
+    CaseError
+        A number that is not a shipped case.
+    """
     text = str(case)
-    if text.isdigit():
+    if text in SHIPPED_CASES:
         return CASES_DIR / f"case{text}.toml"
+    if text.isdigit():
+        raise CaseError(f"--case: {text} is not a shipped case: use {' or '.join(SHIPPED_CASES)}, or a TOML path")
     return Path(text)
 
 

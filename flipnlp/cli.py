@@ -9,7 +9,6 @@ so ``--help`` answers at once.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -38,11 +37,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def default_out_dir(case: Case) -> Path:
-    """``runs/<case>-cd<C_D>/`` for constant-drag cases, ``runs/<case>/`` otherwise."""
+def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
+    """``runs/<case>[-cd<C_D>]-<transcription>-K<nodes>[-free][-warm-<file>|-noadam|-<grad>][-adam<N>]/``.
+
+    One directory per kind of run, so runs of different settings never share one.
+    """
+    parts = [case.name]
     if isinstance(case.aero, ConstantDragAero):
-        return Path("runs") / f"{case.name}-cd{case.aero.drag_coefficient:g}"
-    return Path("runs") / case.name
+        parts.append(f"cd{case.aero.drag_coefficient:g}")
+    parts += [args.transcription.replace("multiple-", ""), f"K{case.time.nodes}"]
+    if args.free_time:
+        parts.append("free")
+    if args.warm_start:
+        parts.append(f"warm-{args.warm_start.stem}")
+    elif args.no_adam:
+        parts.append("noadam")
+    else:
+        parts += [args.grad] if args.grad != "casadi" else []
+        parts += [f"adam{args.adam_iterations}"] if args.adam_iterations is not None else []
+    return Path("runs") / "-".join(parts)
 
 
 def _integer(text: str) -> int:
@@ -103,27 +116,26 @@ def _add_adam_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
+ADAM_FLAGS = {
+    "iterations": "--adam-iterations",
+    "lr_max": "--lr-max",
+    "lr_min": "--lr-min",
+    "terminal_weight": "--terminal-weight",
+    "path_weight": "--path-weight",
+    "grad": "--grad",
+}
+
+
 def _adam_settings(args: argparse.Namespace, problem) -> AdamSettings:
-    settings = AdamSettings.from_case(
-        problem,
-        iterations=args.adam_iterations,
-        lr_max=args.lr_max,
-        lr_min=args.lr_min,
-        terminal_weight=args.terminal_weight,
-        path_weight=args.path_weight,
-        grad=args.grad,
-    )
-    checks = (
-        ("--adam-iterations", settings.iterations >= 1, "must be >= 1"),
-        ("--lr-max", 0 < settings.lr_max < math.inf, "must be a positive number"),
-        ("--lr-min", 0 < settings.lr_min <= settings.lr_max, "must be positive and <= the maximum rate"),
-        ("--terminal-weight", 0 < settings.terminal_weight < math.inf, "must be a positive number"),
-        ("--path-weight", 0 <= settings.path_weight < math.inf, "must be a non-negative number"),
-    )
-    for flag, ok, message in checks:
-        if not ok:
-            raise CaseError(f"{flag}: {message}")
-    return settings
+    """The case's [adam] table with the command line's overrides; the library validates, errors name the flag."""
+    overrides = {name: getattr(args, flag[2:].replace("-", "_")) for name, flag in ADAM_FLAGS.items()}
+    try:
+        return AdamSettings.from_case(problem, **overrides)
+    except CaseError as exc:
+        message = str(exc)
+        for name, flag in ADAM_FLAGS.items():
+            message = message.replace(f"adam.{name}:", f"{flag}:")
+        raise CaseError(message) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,7 +173,15 @@ def build_parser() -> argparse.ArgumentParser:
     nlp.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     _add_adam_arguments(solve)
     _add_compile_arguments(solve)
-    solve.add_argument("--out", type=Path, help="run directory (default: runs/<case>-cd<C_D>/)")
+    solve.add_argument(
+        "--out",
+        type=Path,
+        help="run directory (default: runs/<case>-cd<C_D>-<transcription>-K<nodes>[-free]..., named by the "
+        "settings); one run per directory, described by its run.json; re-running the same command replaces it",
+    )
+    solve.add_argument(
+        "--overwrite", action="store_true", help="replace another run in --out (its files only, nothing else)"
+    )
     solve.add_argument(
         "--no-plots", action="store_true", help="skip the figures (PNG; 'flipnlp plot RUN_DIR' redraws them, with SVG)"
     )
@@ -255,14 +275,15 @@ def _headless() -> None:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from flipnlp.crosscheck import run_crosscheck
-    from flipnlp.report import print_table, summary_rows, summary_table
-    from flipnlp.solution import save_solution, write_json
+    from flipnlp.report import print_table, summary_table
+    from flipnlp.run import prepare_run_dir, save_run, write_manifest
     from flipnlp.warmstart import load_warm_start
 
     case, problem = _problem(args)
-    out = args.out or default_out_dir(case)
+    out = args.out or default_out_dir(case, args)
     warm = load_warm_start(args.warm_start, problem, args.free_time, warn=_warn) if args.warm_start else None
     adam = None if (args.no_adam or warm is not None) else _adam_settings(args, problem)
+    prepare_run_dir(out, case, args.overwrite)  # refuse a file or another run's directory before any work
     check = run_crosscheck(
         problem,
         args.transcription,
@@ -275,22 +296,13 @@ def cmd_solve(args: argparse.Namespace) -> int:
     )
     _notify_fallback(check.solutions.values())
     reference = check.reference
-    written = [save_solution(reference, problem, out / "solution_ipopt.json")]
-    if "adam" in check.solutions:
-        written.append(save_solution(check.solutions["adam"], problem, out / "solution_adam.json"))
-    report = {
-        "case": case.to_dict(),
-        "transcription": args.transcription,
-        "free_time": args.free_time,
-        "reference": next(k for k, v in check.solutions.items() if v is reference),
-        "solutions": summary_rows(check.solutions, check.comparison),
-    }
-    written.append(write_json(out / "report.json", report))
+    written = save_run(out, problem, check, transcription=args.transcription, free_time=args.free_time)
     if not args.no_plots:
         _headless()
         from flipnlp.plots import plot_run
 
         written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
+    written.append(write_manifest(out, case, written))
     title = f"{case.name}  ({problem.nodes} intervals, {args.transcription})"
     print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
     if not reference.success:
@@ -315,6 +327,10 @@ def cmd_warmstart(args: argparse.Namespace) -> int:
 
     _, problem = _problem(args)
     settings = _adam_settings(args, problem)
+    if args.out.is_dir():
+        raise CaseError(f"--out: {args.out} is a directory; give a file name such as ws.json")
+    if args.out.parent.exists() and not args.out.parent.is_dir():
+        raise CaseError(f"--out: {args.out.parent} is a file, not a directory")
     result = run_adam(problem, settings, progress=not args.no_progress, **_compile_options(args))
     solution = adam_solution(problem, result, settings)
     _notify_fallback([solution])

@@ -53,10 +53,14 @@ class CrossCheck:
     comparison: dict[str, dict] = field(default_factory=dict)
 
     @property
-    def reference(self) -> Solution:
-        """The Ipopt optimum the others are compared with (warm if it verified)."""
+    def reference_label(self) -> str:
+        """Which Ipopt optimum the others are compared with: the warm one if it verified, else the cold one."""
         warm = self.solutions.get("ipopt (warm)")
-        return warm if warm is not None and warm.success else self.solutions["ipopt (cold)"]
+        return "ipopt (warm)" if warm is not None and warm.success else "ipopt (cold)"
+
+    @property
+    def reference(self) -> Solution:
+        return self.solutions[self.reference_label]
 
 
 def run_crosscheck(

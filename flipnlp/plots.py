@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flipnlp.case import CaseError
+from flipnlp.run import FIGURE_NAMES, add_files, read_solution, run_files
 
 STYLE = {
     "ipopt": {"color": "#1f5fa8", "lw": 2.0, "label": "Ipopt (optimum)"},
@@ -54,15 +55,19 @@ def plot_surrogate_fit(path: Path, table, alpha_dense: np.ndarray, dense: np.nda
 
 
 def load_run(run_dir: Path) -> dict[str, dict]:
-    """The solution files of a run directory: ``{"ipopt": data, "adam": data}`` (those present)."""
-    import json
+    """The solution files of a run directory: ``{"ipopt": data, "adam": data}`` (those the run wrote).
 
+    With a ``run.json`` only the files it lists are read (a stray file of another run is never
+    overlaid); every file goes through :func:`flipnlp.run.read_solution` (one-line errors).
+    """
+    run_dir = Path(run_dir)
+    listed = {p.name for p in run_files(run_dir)}
     out = {}
     for key in ("ipopt", "adam"):
-        path = Path(run_dir) / f"solution_{key}.json"
-        if path.is_file():
-            out[key] = json.loads(path.read_text())
-    if "ipopt" not in out and "adam" not in out:
+        name = f"solution_{key}.json"
+        if name in listed:
+            out[key] = read_solution(run_dir / name)
+    if not out:
         raise CaseError(f"plot: no solution_ipopt.json or solution_adam.json in {run_dir}")
     return out
 
@@ -207,12 +212,7 @@ def figure_history(runs: dict):
     return fig
 
 
-FIGURES = {
-    "controls": figure_controls,
-    "trajectory": figure_trajectory,
-    "states": figure_states,
-    "convergence": figure_history,
-}
+FIGURES = dict(zip(FIGURE_NAMES, (figure_controls, figure_trajectory, figure_states, figure_history), strict=True))
 
 
 def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
@@ -221,6 +221,7 @@ def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
     written = []
     for name, make in FIGURES.items():
         written += _save(make(runs), Path(run_dir) / name, formats)
+    add_files(run_dir, written)
     return written
 
 

@@ -21,6 +21,7 @@ ROWS = (
     ("pitch error [deg]", "pitch_error_deg", lambda s: s.verification.pitch_error_deg),
     ("pitch-rate error [deg/s]", "pitch_rate_error_degps", lambda s: s.verification.pitch_rate_error_degps),
     ("max bound violation [-]", "max_bound_violation", lambda s: s.verification.max_bound_violation),
+    ("path below pad [m]", "below_pad_m", lambda s: s.verification.below_pad_m),
     ("flip time [s]", "flip_time_s", lambda s: s.verification.flip_time_s),
     ("iterations", "iterations", lambda s: s.iterations),
     ("evaluation", "evaluation", lambda s: evaluation(s.build)),

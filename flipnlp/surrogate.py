@@ -13,12 +13,11 @@ from typing import ClassVar
 
 import numpy as np
 
-from flipnlp.case import CaseError
+from flipnlp.case import CASES_DIR, DATA_DIR, CaseError
 from flipnlp.mlp import MlpWeights, load_weights, mlp_forward
 from flipnlp.model import moment_about_cg
 
-REPO = Path(__file__).resolve().parent.parent
-SURROGATE_DIR = REPO / "surrogate"
+SURROGATE_DIR = DATA_DIR / "surrogate"  # the shipped weights and tables
 
 
 @dataclass(frozen=True)
@@ -68,7 +67,7 @@ def resolve_weights_dir(weights: str, case_source: str = "") -> Path:
     path = Path(weights)
     if path.is_absolute():
         return path
-    base = Path(case_source).parent if case_source else REPO / "cases"
+    base = Path(case_source).parent if case_source else CASES_DIR
     return (base / path).resolve()
 
 

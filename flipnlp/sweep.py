@@ -10,6 +10,7 @@ stopped without re-solving or duplicating a sample.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -121,18 +122,36 @@ def solve_sample(sample: Sample) -> dict:
 
 
 def read_rows(path: Path) -> list[dict]:
-    """Rows already written; a truncated last line (a killed writer) is dropped and the file repaired."""
+    """Rows already written; a truncated or foreign line (a killed writer, a stray edit) is dropped and
+    the file repaired."""
     if not path.exists():
         return []
     rows, lines, damaged = [], path.read_text().splitlines(), False
     for line in lines:
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
+            row = None
+        if isinstance(row, dict) and isinstance(row.get("id"), str):
+            rows.append(row)
+        else:
             damaged = True
     if damaged:
         write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
     return rows
+
+
+SWEEP_MANIFEST = "sweep.json"
+
+
+def sweep_identity(samples: list[Sample]) -> str:
+    """A hash of what the samples are (case file contents, C_D, offsets, settings), not how they run."""
+    described = []
+    for s in samples:
+        text = Path(s.case).read_text() if Path(s.case).is_file() else s.case
+        described.append([s.id, hashlib.sha256(text.encode()).hexdigest(), s.cd, s.offsets, s.adam_iterations])
+        described[-1].append(s.transcription)
+    return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 
 def _append(path: Path, row: dict) -> None:
@@ -156,10 +175,22 @@ def run_sweep(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows_path = out / "rows.jsonl"
+    rows_path, manifest = out / "rows.jsonl", out / SWEEP_MANIFEST
     done = read_rows(rows_path)
     if done and not resume:
         raise CaseError(f"--out: {rows_path} already holds {len(done)} rows; pass --resume to continue it")
+    identity = sweep_identity(samples)
+    if done:
+        try:
+            recorded = json.loads(manifest.read_text()).get("sweep_sha256")
+        except (OSError, json.JSONDecodeError, AttributeError):
+            recorded = None
+        if recorded != identity:
+            raise CaseError(
+                f"--resume: {out} holds another sweep (its case, C_D, seed, dispersions or Adam iterations "
+                "differ, or it has no sweep.json); continue it with the same arguments, or choose another --out"
+            )
+    write_text_atomic(manifest, json.dumps({"sweep_sha256": identity, "samples": len(samples)}) + "\n")
     finished = {r["id"] for r in done}
     todo = [s for s in samples if s.id not in finished]
     with steps_progress("sweep", len(samples), enabled=progress) as bar:

@@ -4,7 +4,9 @@ The solver's own states are ignored. The controls (zero-order hold) are
 integrated from the initial state with ``scipy.integrate.solve_ivp`` (DOP853,
 ``rtol = 1e-10``), interval by interval so the integrator never steps across
 a control switch, and the result is compared with the case's target and
-bounds in SI units.
+bounds in SI units. Bounds on states (the mass floor, the gimbal, "never
+below the pad") are checked along the whole path, between the nodes too,
+from the integrator's dense output.
 """
 
 from __future__ import annotations
@@ -20,6 +22,45 @@ from flipnlp.model import STATE_NAMES, dynamics
 from flipnlp.problem import Problem
 
 RTOL, ATOL = 1e-10, 1e-12
+PATH_SAMPLES = 16  # dense-output samples per control interval for the path checks
+
+
+def resimulate_path(
+    problem: Problem, controls: np.ndarray, final_time: float, samples: int = PATH_SAMPLES
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate non-dimensional ``controls`` (2, K) over ``[0, final_time]``, densely.
+
+    Returns times (K·samples+1,) and states (8, K·samples+1), non-dimensional:
+    ``samples`` points per interval from the integrator's dense output, the
+    nodes (every ``samples``-th column) from its step endpoints. After a
+    non-finite control or an integrator failure the rest is NaN.
+    """
+    K = controls.shape[1]
+    dt = final_time / K
+    p = problem.params
+    t = np.linspace(0.0, final_time, K * samples + 1)
+    states = np.full((problem.x0.size, K * samples + 1), np.nan)
+    states[:, 0] = problem.x0
+    local = np.linspace(0.0, dt, samples + 1)[1:-1]
+    for k in range(K):
+        u = controls[:, k]
+        if not np.all(np.isfinite(u)):
+            break
+        start = states[:, k * samples]
+        sol = solve_ivp(
+            lambda _t, x, u=u: dynamics(x, u, p, numpy_ops),
+            (0.0, dt),
+            start,
+            method="DOP853",
+            rtol=RTOL,
+            atol=ATOL,
+            dense_output=True,
+        )
+        if not sol.success:
+            break
+        states[:, k * samples + 1 : (k + 1) * samples] = sol.sol(local)
+        states[:, (k + 1) * samples] = sol.y[:, -1]
+    return t, states
 
 
 def resimulate(problem: Problem, controls: np.ndarray, final_time: float) -> np.ndarray:
@@ -27,29 +68,7 @@ def resimulate(problem: Problem, controls: np.ndarray, final_time: float) -> np.
 
     Returns the non-dimensional states (8, K+1) at the control switch times.
     """
-    K = controls.shape[1]
-    dt = final_time / K
-    p = problem.params
-    states = np.empty((problem.x0.size, K + 1))
-    states[:, 0] = problem.x0
-    for k in range(K):
-        u = controls[:, k]
-        if not np.all(np.isfinite(u)):
-            states[:, k + 1 :] = np.nan
-            break
-        sol = solve_ivp(
-            lambda _t, x, u=u: dynamics(x, u, p, numpy_ops),
-            (0.0, dt),
-            states[:, k],
-            method="DOP853",
-            rtol=RTOL,
-            atol=ATOL,
-        )
-        if not sol.success:
-            states[:, k + 1 :] = np.nan
-            break
-        states[:, k + 1] = sol.y[:, -1]
-    return states
+    return resimulate_path(problem, controls, final_time)[1][:, ::PATH_SAMPLES]
 
 
 @dataclass
@@ -62,6 +81,8 @@ class Verification:
     pitch_rate_error_degps: float
     max_bound_violation: float
     bound_violations: dict
+    below_pad_m: float
+    below_pad_time_s: float
     fuel_kg: float
     final_mass_kg: float
     flip_time_s: float
@@ -74,7 +95,10 @@ class Verification:
 
 
 def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray) -> dict:
-    """Largest violation of each bound as a fraction of that bound's range (0 = none, ``inf`` = not finite)."""
+    """Largest violation of each bound as a fraction of that bound's range (0 = none, ``inf`` = not finite).
+
+    ``states`` may be the nodes or the dense path (every sample is checked).
+    """
     lo, hi = problem.control_lower, problem.control_upper
     span = problem.control_range
     m_lo, m_hi = problem.mass_bounds
@@ -90,6 +114,20 @@ def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray)
         "gimbal": excess(states[7], lo[1], hi[1], span[1]),
         "mass": excess(states[6], m_lo, np.inf, m_hi - m_lo),
     }
+
+
+def below_pad(problem: Problem, t: np.ndarray, states: np.ndarray) -> tuple[float, float]:
+    """Deepest point of the path below the lowest allowed height [m], and when [s].
+
+    ``(0, nan)`` when the path never goes below; ``(inf, nan)`` when it is not finite.
+    """
+    if not np.all(np.isfinite(states[1])):
+        return math.inf, math.nan
+    depth = (problem.height_min - states[1]) * problem.scales.length_m
+    deepest = int(np.argmax(depth))
+    if depth[deepest] <= 0.0:
+        return 0.0, math.nan
+    return float(depth[deepest]), float(t[deepest] * problem.scales.time_s)
 
 
 def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> float:
@@ -121,7 +159,8 @@ def verify(
     solver_states : optional (8, K+1) states the solver claims; their largest
         gap to the re-simulation is reported per state in SI.
     """
-    sim = resimulate(problem, controls, final_time)
+    t_path, path = resimulate_path(problem, controls, final_time)
+    sim = path[:, ::PATH_SAMPLES]
     scale = problem.scales.state_si
     sim_si = sim * scale[:, None]
     tol = problem.case.tolerance
@@ -139,11 +178,14 @@ def verify(
         "pitch_error_deg": tol.pitch_deg,
         "pitch_rate_error_degps": tol.pitch_rate_degps,
     }
-    violations = bound_violations(problem, sim, controls)
+    violations = bound_violations(problem, path, controls)
     worst = max(violations.values())
+    depth_m, depth_time_s = below_pad(problem, t_path, path)
     failures = [f"{k} {v:.3g} > {limits[k]:g}" for k, v in errors.items() if not v <= limits[k]]
     if not worst <= tol.bound_relative:
         failures.append(f"bound violation {worst:.3g} > {tol.bound_relative:g}")
+    if not depth_m <= tol.position_m:  # the path may graze the pad limit by the touchdown tolerance, no more
+        failures.append(f"path {depth_m:.3g} m below the pad limit at t = {depth_time_s:.3g} s")
     gaps = {}
     if solver_states is not None:
         diff = np.abs(solver_states - sim) * scale[:, None]
@@ -154,6 +196,8 @@ def verify(
         **errors,
         max_bound_violation=worst,
         bound_violations=violations,
+        below_pad_m=depth_m,
+        below_pad_time_s=depth_time_s,
         fuel_kg=float(sim_si[6, 0] - end[6]),
         final_mass_kg=float(end[6]),
         flip_time_s=flip_time(t_s, sim[2], c.initial.pitch_deg, c.target.pitch_deg, c.flip.pitch_band_deg),

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case
-from flipnlp.adam import AdamSettings, controls_from_raw, loss_and_grad, raw_from_controls, raw_scale, run_adam
+from flipnlp.adam import Adam, AdamSettings, controls_from_raw, loss_and_grad, raw_from_controls, raw_scale, run_adam
 from flipnlp.backends import numpy_ops
 from flipnlp.crosscheck import adam_solution
 from flipnlp.problem import simple_initial_guess
@@ -134,3 +134,22 @@ def test_run_adam_follows_the_papers_cosine_schedule():
     cosine = settings.lr_min + 0.5 * (settings.lr_max - settings.lr_min) * (1 + np.cos(np.pi * k / settings.iterations))
     np.testing.assert_allclose(lr, cosine, rtol=1e-9)  # the learning rate each step used, not torch's own schedule
     assert lr[0] == settings.lr_max and lr[-1] == pytest.approx(settings.lr_min, rel=0.01)
+
+
+def test_numpy_adam_step_is_torch_optim_adam():
+    import torch
+
+    rng = np.random.default_rng(5)
+    z0 = rng.normal(size=(2, 7))
+    ours = Adam(z0.copy(), (0.9, 0.999))
+    reference = torch.tensor(z0.copy(), requires_grad=True)
+    opt = torch.optim.Adam([reference], lr=1e-3, betas=(0.9, 0.999))
+    for k in range(30):
+        grad = rng.normal(scale=10.0 ** rng.uniform(-6, 2), size=z0.shape)
+        lr = 1e-3 * (0.5 + 0.5 * np.cos(0.1 * k))
+        opt.param_groups[0]["lr"] = lr
+        reference.grad = torch.tensor(grad)
+        opt.step()
+        ours.step(grad, lr)
+    # the same IEEE operations in the same order as torch's single-tensor Adam: equal to rounding
+    np.testing.assert_allclose(ours.z, reference.detach().numpy(), rtol=1e-13, atol=1e-15)

@@ -1,5 +1,6 @@
 """The independent re-simulation accepts the optimum and catches corrupted controls."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -85,3 +86,27 @@ def test_flip_time_reads_the_rotation_phase():
     pitch = np.radians([170, 170, 160, 140, 120, 100, 94, 91, 90, 90, 90])
     assert flip_time(t, pitch, 170, 90, 5) == pytest.approx(4.0)  # leaves 170±5 at 2 s, enters 90±5 at 6 s
     assert np.isnan(flip_time(t, np.radians(np.full(11, 170.0)), 170, 90, 5))
+
+
+def test_a_path_that_dips_below_the_pad_between_nodes_is_caught(problem1):
+    # Upright, 1 m above the pad limit, falling at 20 m/s, full thrust (net +7.2 m/s² up): the vehicle stops
+    # 27 m below the limit after 2.8 s and climbs back, so both nodes of a 6 s interval lie above the pad.
+    s = problem1.scales
+    x0 = problem1.x0.copy()
+    x0[1] = problem1.height_min + 1.0 / s.length_m
+    x0[2], x0[3], x0[4], x0[5] = np.pi / 2, 0.0, -20.0 / s.velocity_mps, 0.0
+    start = dataclasses.replace(problem1, x0=x0)
+    controls = np.array([[1.0, 1.0], [0.0, 0.0]])
+    final_time = 12.0 / s.time_s
+    nodes = resimulate(start, controls, final_time)
+    assert np.all(nodes[1] > start.height_min)  # every node is above the pad: a node check passes
+    v = verify(start, controls, final_time)
+    assert v.below_pad_m == pytest.approx(26.7, abs=1.5)  # 20²/(2·7.2) − 1 m, less a little drag
+    assert v.below_pad_time_s == pytest.approx(2.8, abs=0.3)
+    assert not v.passed and any("below the pad limit" in f for f in v.failures)
+
+
+def test_the_optimum_stays_above_the_pad_between_nodes(optimum):
+    problem, raw = optimum
+    v = verify(problem, raw.controls, raw.final_time)
+    assert v.below_pad_m <= problem.case.tolerance.position_m and v.passed

@@ -1,0 +1,183 @@
+"""A run directory that describes itself: ``run.json`` beside the files it lists.
+
+``run.json`` records the flipnlp version, the git commit when the package
+lives in a git checkout, the command line, the UTC time, the platform, the
+versions of CasADi, numpy, scipy and torch, a hash of the effective case, and
+the files the run wrote. :func:`prepare_run_dir` refuses a directory that
+holds another run (unless told to replace it, which removes that run's files
+and nothing else) before any work is done; :func:`read_solution` is the one
+reader of a run's solution files, with a one-line error for a missing,
+truncated or foreign file.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import platform
+import subprocess
+import sys
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from flipnlp import __version__
+from flipnlp.case import Case, CaseError
+from flipnlp.solution import write_json
+
+MANIFEST = "run.json"
+SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json")
+FIGURE_NAMES = ("controls", "trajectory", "states", "convergence")
+LEGACY_FILES = (*SOLUTION_FILES, "report.json", *(f"{n}.{e}" for n in FIGURE_NAMES for e in ("png", "svg")))
+REQUIRED_KEYS = ("t", "x", "y", "theta", "vx", "vy", "omega", "mass", "gimbal", "thrust", "gimbal_cmd", "case")
+
+
+def run_files(out: Path) -> list[Path]:
+    """The files of the run in ``out``: those its manifest lists, the manifest, and flipnlp's known names."""
+    out = Path(out)
+    names = set(LEGACY_FILES)
+    manifest = out / MANIFEST
+    if manifest.is_file():
+        names.add(MANIFEST)
+        try:
+            names.update(str(n) for n in json.loads(manifest.read_text()).get("files", []))
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+            pass  # a damaged manifest still marks the directory as a run
+    return sorted(out / n for n in names if (out / n).is_file() and "/" not in n)
+
+
+def prepare_run_dir(out: Path, case: Case, overwrite: bool = False) -> Path:
+    """Make ``out`` ready for a new run, or refuse it with a one-line error, before any work.
+
+    A directory holding an earlier run of the very same command and case is
+    replaced; one holding any other run is refused unless ``overwrite``.
+
+    Raises
+    ------
+    CaseError
+        ``out`` is a file, or holds another run and ``overwrite`` is false.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CaseError(f"--out: {out} is a file, not a directory")
+    previous = run_files(out) if out.is_dir() else []
+    if previous and not (overwrite or _same_run(out, case)):
+        raise CaseError(
+            f"--out: {out} holds another run ({len(previous)} files, e.g. {previous[0].name}); "
+            "pass --overwrite to replace it, or choose another directory"
+        )
+    for path in previous:
+        path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _same_run(out: Path, case: Case) -> bool:
+    """Whether ``out/run.json`` records this command (arguments) on this effective case."""
+    try:
+        manifest = json.loads((out / MANIFEST).read_text())
+        return manifest["command"][1:] == sys.argv[1:] and manifest["case_sha256"] == case_sha256(case)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+        return False
+
+
+def case_sha256(case: Case) -> str:
+    """A hash of every effective case parameter (after overrides)."""
+    return hashlib.sha256(json.dumps(case.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        done = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for package in ("casadi", "numpy", "scipy", "torch"):
+        try:
+            out[package] = version(package)
+        except PackageNotFoundError:
+            out[package] = None
+    return out
+
+
+def write_manifest(out: Path, case: Case, files: list[Path], command: list[str] | None = None) -> Path:
+    """Write ``out/run.json`` describing this run and listing ``files``."""
+    out = Path(out)
+    manifest = {
+        "flipnlp": __version__,
+        "git_commit": _git_commit(),
+        "command": list(sys.argv if command is None else command),
+        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "platform": platform.platform(),
+        "versions": _versions(),
+        "case": case.name,
+        "case_sha256": case_sha256(case),
+        "files": sorted({Path(f).name for f in files}),
+    }
+    return write_json(out / MANIFEST, manifest)
+
+
+def add_files(out: Path, files: list[Path]) -> None:
+    """List more files (e.g. figures drawn later) in an existing manifest."""
+    manifest = Path(out) / MANIFEST
+    if not manifest.is_file():
+        return
+    data = json.loads(manifest.read_text())
+    data["files"] = sorted(set(data.get("files", [])) | {Path(f).name for f in files})
+    write_json(manifest, data)
+
+
+def read_solution(path: Path) -> dict:
+    """Read one solution file of a run.
+
+    Raises
+    ------
+    CaseError
+        Missing, unreadable, truncated or not a flipnlp solution (one line naming the file).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise CaseError(f"run: {path}: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CaseError(f"run: {path} is not valid JSON (truncated?): {exc}") from None
+    if not isinstance(data, dict):
+        raise CaseError(f"run: {path} is not a flipnlp solution file (not a JSON object)")
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise CaseError(f"run: {path} is not a flipnlp solution file (missing {', '.join(missing)})")
+    n = len(data["t"]) if isinstance(data["t"], list) else -1
+    for key in REQUIRED_KEYS[1:-3]:
+        if not isinstance(data[key], list) or len(data[key]) != n:
+            raise CaseError(f"run: {path}: '{key}' must be a list as long as 't' ({n})")
+    for key in ("thrust", "gimbal_cmd"):
+        if not isinstance(data[key], list) or len(data[key]) != n - 1:
+            raise CaseError(f"run: {path}: '{key}' must be a list one shorter than 't' ({n - 1})")
+    return data
+
+
+def save_run(out: Path, problem, check, *, transcription: str, free_time: bool) -> list[Path]:
+    """Write a cross-check's files into ``out``: ``solution_ipopt.json`` (the reference optimum),
+    ``solution_adam.json`` (when Adam ran) and ``report.json``; return their paths."""
+    from flipnlp.report import summary_rows
+    from flipnlp.solution import save_solution
+
+    out = Path(out)
+    written = [save_solution(check.reference, problem, out / "solution_ipopt.json")]
+    if "adam" in check.solutions:
+        written.append(save_solution(check.solutions["adam"], problem, out / "solution_adam.json"))
+    report = {
+        "case": problem.case.to_dict(),
+        "transcription": transcription,
+        "free_time": free_time,
+        "reference": check.reference_label,
+        "solutions": summary_rows(check.solutions, check.comparison),
+    }
+    written.append(write_json(out / "report.json", report))
+    return written

@@ -1,0 +1,91 @@
+"""Run directories never mix runs; bad --out fails before any work; readers refuse broken files in one line."""
+
+import json
+import time
+
+import pytest
+
+from flipnlp.sweep import read_rows
+
+from helpers import run_cli
+
+FAST = ("--no-plots", "--no-progress")
+
+
+def _one_line_error(result, *fragments):
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and all(f in lines[0] for f in fragments), result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_a_run_directory_holds_one_run(tmp_path):
+    out = tmp_path / "Z"
+    first = run_cli("solve", "--adam-iterations", "200", *FAST, "--out", str(out))
+    assert first.returncode in (0, 1), first.stderr
+    manifest = json.loads((out / "run.json").read_text())
+    assert set(manifest["files"]) == {"solution_ipopt.json", "solution_adam.json", "report.json"}
+    assert manifest["command"][1:] == ["solve", "--adam-iterations", "200", *FAST, "--out", str(out)]
+    assert len(manifest["case_sha256"]) == 64 and manifest["versions"]["casadi"]
+    (out / "notes.txt").write_text("mine")
+    other = run_cli("solve", "--no-adam", "--free-time", *FAST, "--out", str(out))
+    _one_line_error(other, "--out", "holds another run", "--overwrite")
+    assert json.loads((out / "run.json").read_text()) == manifest  # untouched
+    again = run_cli("solve", "--adam-iterations", "200", *FAST, "--out", str(out))  # the same command: replaced
+    assert again.returncode == first.returncode, again.stderr
+    replaced = run_cli("solve", "--no-adam", "--free-time", "--overwrite", *FAST, "--out", str(out))
+    assert replaced.returncode == 0, replaced.stderr
+    assert not (out / "solution_adam.json").exists()  # the old run's Adam file is gone ...
+    assert (out / "notes.txt").read_text() == "mine"  # ... and nothing that was not the run's
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["solutions"]) == {"ipopt (cold)"} and report["free_time"] is True
+    plotted = run_cli("plot", str(out))
+    assert plotted.returncode == 0, plotted.stderr
+    assert "controls.svg" in json.loads((out / "run.json").read_text())["files"]
+
+
+def test_default_directories_encode_the_settings(tmp_path):
+    result = run_cli("solve", "--no-adam", "--free-time", "--nodes", "90", *FAST, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "runs" / "case1-cd1-shooting-K90-free-noadam" / "run.json").is_file()
+
+
+def test_bad_out_is_refused_before_any_work(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    t0 = time.perf_counter()
+    result = run_cli("solve", "--out", str(afile), "--no-progress")  # 5000 Adam iterations would follow
+    _one_line_error(result, "--out", "is a file")
+    assert result.stdout == "" and time.perf_counter() - t0 < 30  # nothing solved, nothing printed
+    warm = run_cli("warmstart", "--out", str(tmp_path), "--no-progress")
+    _one_line_error(warm, "--out", "is a directory")
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [('{"t": [0, 1], "x": [0', "not valid JSON"), ('{"t": [0, 1]}', "missing x, y"), ("42", "not a JSON object")],
+)
+def test_plot_refuses_broken_solution_files_in_one_line(tmp_path, content, fragment):
+    (tmp_path / "solution_ipopt.json").write_text(content)
+    _one_line_error(run_cli("plot", str(tmp_path)), "solution_ipopt.json", fragment)
+
+
+def test_sweep_resume_refuses_another_sweep_and_survives_foreign_lines(tmp_path):
+    out = tmp_path / "sweep"
+    args = ("sweep", "--cd", "1.0", "--adam-iterations", "20", "--dispersions", "1", "--workers", "1", "--no-progress")
+    first = run_cli(*args, "--seed", "1", "--out", str(out))
+    assert first.returncode == 0, first.stderr
+    _one_line_error(run_cli(*args, "--seed", "2", "--resume", "--out", str(out)), "--resume", "another sweep")
+    with open(out / "rows.jsonl", "a") as fh:
+        fh.write("42\n")  # valid JSON, not a row
+    assert [r["id"] for r in read_rows(out / "rows.jsonl")] == ["cd1-0000"]
+    resumed = run_cli(*args, "--seed", "1", "--resume", "--out", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+
+
+def test_version_and_help_answer_at_once():
+    version = run_cli("--version")
+    assert version.returncode == 0 and version.stdout.startswith("flipnlp ")
+    t0 = time.perf_counter()
+    assert run_cli("solve", "--help").returncode == 0
+    assert time.perf_counter() - t0 < 5  # 0.26 s measured; no torch, scipy or matplotlib at start-up
