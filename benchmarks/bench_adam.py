@@ -22,7 +22,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case, with_overrides
-from flipnlp.adam import AdamSettings, loss_and_grad, raw_from_controls, run_adam
+from flipnlp.adam import AdamSettings, loss_and_grad, run_adam
+from flipnlp.loss import raw_from_controls
 from flipnlp.problem import simple_initial_guess
 
 

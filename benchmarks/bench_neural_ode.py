@@ -37,7 +37,8 @@ def _status_kib(field: str) -> int:
 def measure(route: str, nodes: int, repeats: int) -> dict:
     """Run inside a subprocess: time and peak memory of one loss+gradient."""
     from flipnlp import build_problem, load_case, with_overrides
-    from flipnlp.adam import AdamSettings, loss_and_grad, raw_from_controls
+    from flipnlp.adam import AdamSettings, loss_and_grad
+    from flipnlp.loss import raw_from_controls
     from flipnlp.problem import simple_initial_guess
 
     problem = build_problem(with_overrides(load_case(1), nodes=nodes))

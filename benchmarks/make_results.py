@@ -15,10 +15,11 @@ from pathlib import Path
 from flipnlp import build_problem, load_case, with_overrides
 from flipnlp.adam import AdamSettings
 from flipnlp.crosscheck import run_crosscheck
+from flipnlp.methods import Method
 from flipnlp.report import ROWS, summary_rows
 from flipnlp.run import prepare_run_dir, save_run, write_manifest
 
-COLUMNS = ("adam", "ipopt (warm)", "ipopt (cold)")
+COLUMNS = (Method.ADAM, Method.IPOPT_WARM, Method.IPOPT_COLD)
 
 
 def _cell(value) -> str:

@@ -8,14 +8,19 @@ substep states. Imported only when one of them is asked for.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
-from flipnlp.adam import AdamSettings, controls_from_raw, penalty_loss, rollout
 from flipnlp.backends import torch_ops
 from flipnlp.codegen import BuildInfo
+from flipnlp.loss import controls_from_raw, penalty_loss, rollout
 from flipnlp.model import dynamics
 from flipnlp.problem import Problem
+
+if TYPE_CHECKING:
+    from flipnlp.adam import AdamSettings
 
 
 class _IntervalField(torch.nn.Module):

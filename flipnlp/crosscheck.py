@@ -14,6 +14,7 @@ import numpy as np
 
 from flipnlp.adam import AdamResult, AdamSettings, run_adam
 from flipnlp.ipopt import solution_from_nlp
+from flipnlp.methods import Method
 from flipnlp.nlp import Guess, shared_nlp
 from flipnlp.problem import Problem
 from flipnlp.solution import Solution, controls_from_si, make_solution
@@ -49,14 +50,14 @@ def control_mae_percent(problem: Problem, solution: Solution, reference: Solutio
 class CrossCheck:
     """Verified solutions by label and their control differences to the Ipopt optimum."""
 
-    solutions: dict[str, Solution]
+    solutions: dict[Method, Solution]
     comparison: dict[str, dict] = field(default_factory=dict)
 
     @property
-    def reference_label(self) -> str:
+    def reference_label(self) -> Method:
         """Which Ipopt optimum the others are compared with: the warm one if it verified, else the cold one."""
-        warm = self.solutions.get("ipopt (warm)")
-        return "ipopt (warm)" if warm is not None and warm.success else "ipopt (cold)"
+        warm = self.solutions.get(Method.IPOPT_WARM)
+        return Method.IPOPT_WARM if warm is not None and warm.success else Method.IPOPT_COLD
 
     @property
     def reference(self) -> Solution:
@@ -80,14 +81,15 @@ def run_crosscheck(
     ``compile=True`` evaluates Adam's gradient and the NLP from cached, compiled C.
     """
     nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
-    solutions: dict[str, Solution] = {}
+    solutions: dict[Method, Solution] = {}
     if adam is not None and warm_start is None:
         result = run_adam(problem, adam, progress=progress, compile=compile, cache_dir=cache_dir)
-        solutions["adam"] = adam_solution(problem, result, adam)
+        solutions[Method.ADAM] = adam_solution(problem, result, adam)
         warm_start = Guess(result.states, result.controls, result.final_time)
     if warm_start is not None:
-        solutions["ipopt (warm)"] = solution_from_nlp(problem, nlp.solve(warm_start, verbose=verbose, problem=problem))
-    solutions["ipopt (cold)"] = solution_from_nlp(problem, nlp.solve(verbose=verbose, problem=problem))
+        warm = nlp.solve(warm_start, verbose=verbose, problem=problem)
+        solutions[Method.IPOPT_WARM] = solution_from_nlp(problem, warm)
+    solutions[Method.IPOPT_COLD] = solution_from_nlp(problem, nlp.solve(verbose=verbose, problem=problem))
     check = CrossCheck(solutions=solutions)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}

@@ -6,18 +6,27 @@ notebook keep working); the CLI selects the headless Agg backend itself.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from flipnlp.case import CaseError
+from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.run import FIGURE_NAMES, add_files, read_solution, run_files
 
-STYLE = {
-    "ipopt": {"color": "#1f5fa8", "lw": 2.0, "label": "Ipopt (optimum)"},
-    "adam": {"color": "#d9641c", "lw": 1.6, "ls": "--", "label": "Adam (paper's method)"},
-}
+
+def method_style(method: Method) -> dict:
+    """Line style of a method in every figure: its colour, dash and legend from :class:`Method`."""
+    return {
+        "color": method.color,
+        "lw": 2.0 if method.is_ipopt else 1.6,
+        "ls": method.linestyle,
+        "label": method.legend,
+    }
+
+
 BOUND = {"color": "0.45", "lw": 0.9, "ls": ":"}
 
 
@@ -44,7 +53,7 @@ def plot_surrogate_fit(path: Path, table, alpha_dense: np.ndarray, dense: np.nda
     for i, (ax, name) in enumerate(zip(axes, ("C_L", "C_D", "C_M"), strict=True)):
         ax.plot(alpha_dense[order], dense[i, order], color="0.6", lw=3, alpha=0.6, label="stand-in model (held out)")
         ax.plot(table.alpha_deg, table.coefficients[i], "o", color="k", ms=4, label="training table")
-        ax.plot(grid, fit[i], color=STYLE["ipopt"]["color"], lw=1.5, label="MLP surrogate")
+        ax.plot(grid, fit[i], color=Method.IPOPT_COLD.color, lw=1.5, label="MLP surrogate")
         ax.set_xlabel("angle of attack α [deg]")
         ax.set_ylabel(f"${name}$ [-]")
         ax.set_xticks(range(0, 361, 90))
@@ -54,22 +63,33 @@ def plot_surrogate_fit(path: Path, table, alpha_dense: np.ndarray, dense: np.nda
     return _save(fig, path, ("png",))[0]
 
 
-def load_run(run_dir: Path) -> dict[str, dict]:
-    """The solution files of a run directory: ``{"ipopt": data, "adam": data}`` (those the run wrote).
+def load_run(run_dir: Path) -> dict[Method, dict]:
+    """The solution files of a run directory by method (those the run wrote).
 
-    With a ``run.json`` only the files it lists are read (a stray file of another run is never
-    overlaid); every file goes through :func:`flipnlp.run.read_solution` (one-line errors).
+    ``solution_adam.json`` is :attr:`Method.ADAM`; ``solution_ipopt.json`` is the
+    run's reference optimum, warm or cold as its ``report.json`` says (cold when
+    it does not). With a ``run.json`` only the files it lists are read (a stray
+    file of another run is never overlaid); every file goes through
+    :func:`flipnlp.run.read_solution` (one-line errors).
     """
     run_dir = Path(run_dir)
     listed = {p.name for p in run_files(run_dir)}
     out = {}
-    for key in ("ipopt", "adam"):
-        name = f"solution_{key}.json"
-        if name in listed:
-            out[key] = read_solution(run_dir / name)
+    if "solution_ipopt.json" in listed:
+        out[reference_method(run_dir)] = read_solution(run_dir / "solution_ipopt.json")
+    if "solution_adam.json" in listed:
+        out[Method.ADAM] = read_solution(run_dir / "solution_adam.json")
     if not out:
         raise CaseError(f"plot: no solution_ipopt.json or solution_adam.json in {run_dir}")
     return out
+
+
+def reference_method(run_dir: Path) -> Method:
+    """Which Ipopt run ``solution_ipopt.json`` holds, from ``report.json`` (cold when unknown)."""
+    try:
+        return Method(json.loads((Path(run_dir) / "report.json").read_text())["reference"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return Method.IPOPT_COLD
 
 
 def _steps(t, u):
@@ -95,9 +115,10 @@ def derived(data: dict) -> dict:
 
 
 def _each(runs: dict):
-    for key in ("ipopt", "adam"):
-        if key in runs:
-            yield key, runs[key], STYLE[key]
+    """``(slug, data, style)`` for each method present, Ipopt first (Adam drawn on top)."""
+    for method in (Method.IPOPT_WARM, Method.IPOPT_COLD, Method.ADAM):
+        if method in runs:
+            yield method.slug, runs[method], method_style(method)
 
 
 def figure_controls(runs: dict):
@@ -191,16 +212,17 @@ def figure_states(runs: dict):
 def figure_history(runs: dict):
     """Adam's loss and terminal miss per iteration; Ipopt's infeasibilities per iteration."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    if "adam" in runs:
-        h = runs["adam"]["history"]
+    if Method.ADAM in runs:
+        h = runs[Method.ADAM]["history"]
         it = np.arange(len(h["loss"]))
-        axes[0].semilogy(it, h["loss"], color=STYLE["adam"]["color"], label="loss", gid="adam-loss")
+        axes[0].semilogy(it, h["loss"], color=Method.ADAM.color, label="loss", gid="adam-loss")
         axes[0].semilogy(it, h["position_error_m"], color="0.3", lw=1, label="terminal miss [m]", gid="adam-miss")
         axes[0].set_xlabel("Adam iteration")
         axes[0].legend(fontsize=8)
     axes[0].set_title("Adam", fontsize=10)
-    if "ipopt" in runs and runs["ipopt"]["history"].get("inf_pr"):
-        h = runs["ipopt"]["history"]
+    ipopt = next((runs[m] for m in runs if m.is_ipopt), None)
+    if ipopt is not None and ipopt["history"].get("inf_pr"):
+        h = ipopt["history"]
         axes[1].semilogy(h["inf_pr"], "o-", ms=3, label="primal infeasibility", gid="ipopt-inf_pr")
         axes[1].semilogy(h["inf_du"], "s-", ms=3, label="dual infeasibility", gid="ipopt-inf_du")
         axes[1].set_xlabel("Ipopt iteration")
@@ -227,27 +249,26 @@ def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
 
 def figure_sweep(rows: list[dict]):
     """Success map over the dispersed speed and flight-path angle, per method, and the fuel spread."""
-    from flipnlp.sweep import METHODS
-
-    names = {"ipopt_cold": "Ipopt cold", "adam": "Adam", "ipopt_warm": "Ipopt warm from Adam"}
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
     speed = np.array([r["d_speed_mps"] for r in rows])
     gamma = np.array([r["d_flight_path_deg"] for r in rows])
-    for ax, m in zip(axes[:3], METHODS, strict=True):
+    for ax, method in zip(axes[:3], SWEEP_ORDER, strict=True):
+        m = method.slug
         ok = np.array([bool(r.get(f"{m}_success")) for r in rows])
         ax.scatter(speed[ok], gamma[ok], s=14, color="#2a9d3c", label=f"verified ({ok.sum()})", gid=f"ok-{m}")
         ax.scatter(
             speed[~ok], gamma[~ok], s=22, marker="x", color="#c0392b", label=f"not ({(~ok).sum()})", gid=f"fail-{m}"
         )
-        ax.set_title(f"{names[m]}: {100 * ok.mean():.1f} % verified", fontsize=10)
+        ax.set_title(f"{method.legend}: {100 * ok.mean():.1f} % verified", fontsize=10)
         ax.set_xlabel("initial speed offset [m/s]")
         ax.set_ylabel("flight-path angle offset [deg]")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    for m in METHODS:
+    for method in SWEEP_ORDER:
+        m = method.slug
         fuel = [r[f"{m}_fuel_kg"] / 1e3 for r in rows if r.get(f"{m}_success")]
         if fuel:
-            axes[3].hist(fuel, bins=20, alpha=0.5, label=names[m])
+            axes[3].hist(fuel, bins=20, alpha=0.5, label=method.legend)
     axes[3].set_xlabel("fuel of verified landings [t]")
     axes[3].set_ylabel("samples")
     axes[3].legend(fontsize=8)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flipnlp.backends import ops_for
-from flipnlp.case import Case, ConstantDragAero
+from flipnlp.case import Case, ConstantDragAero, Tolerance
 from flipnlp.model import (
     MODEL_PARAMETERS,
     N_STATES,
@@ -92,6 +92,8 @@ class Problem:
     smoothness_weight: float
     collocation_degree: int
     terminal_scale: np.ndarray
+    tolerance: Tolerance
+    flip_band_deg: float
 
     @property
     def control_range(self) -> np.ndarray:
@@ -126,9 +128,10 @@ def structure_key(problem: Problem) -> str:
     """A hash of everything a built NLP cannot change: equal keys share one solver.
 
     Left out: the parameters (:data:`PARAMETER_BLOCKS`) and the mass, height and
-    t_f bounds, which are solver inputs too.
+    t_f bounds, which are solver inputs too, and the verdict's tolerances.
     """
     varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "final_time_bounds")
+    varying += ("tolerance", "flip_band_deg")  # the verdict's, not the NLP's
     neutral = dataclasses.replace(
         problem,
         **dict.fromkeys(varying),
@@ -196,6 +199,8 @@ def build_problem(case: Case) -> Problem:
         smoothness_weight=case.objective.smoothness_weight_s / scales.time_s,
         collocation_degree=t.collocation_degree,
         terminal_scale=_terminal_scale(case, scales),
+        tolerance=case.tolerance,
+        flip_band_deg=case.flip.pitch_band_deg,
     )
 
 

@@ -23,13 +23,12 @@ from pathlib import Path
 
 from flipnlp import __version__
 from flipnlp.case import Case, CaseError
-from flipnlp.solution import write_json
+from flipnlp.solution import read_trajectory, write_json
 
 MANIFEST = "run.json"
 SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json")
 FIGURE_NAMES = ("controls", "trajectory", "states", "convergence")
 LEGACY_FILES = (*SOLUTION_FILES, "report.json", *(f"{n}.{e}" for n in FIGURE_NAMES for e in ("png", "svg")))
-REQUIRED_KEYS = ("t", "x", "y", "theta", "vx", "vy", "omega", "mass", "gimbal", "thrust", "gimbal_cmd", "case")
 
 
 def run_files(out: Path) -> list[Path]:
@@ -133,45 +132,30 @@ def add_files(out: Path, files: list[Path]) -> None:
 
 
 def read_solution(path: Path) -> dict:
-    """Read one solution file of a run.
+    """Read one solution file of a run (the checked trajectory reader, plus its ``case``).
 
     Raises
     ------
     CaseError
         Missing, unreadable, truncated or not a flipnlp solution (one line naming the file).
     """
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise CaseError(f"run: {path}: {exc.strerror or exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CaseError(f"run: {path} is not valid JSON (truncated?): {exc}") from None
-    if not isinstance(data, dict):
-        raise CaseError(f"run: {path} is not a flipnlp solution file (not a JSON object)")
-    missing = [k for k in REQUIRED_KEYS if k not in data]
-    if missing:
-        raise CaseError(f"run: {path} is not a flipnlp solution file (missing {', '.join(missing)})")
-    n = len(data["t"]) if isinstance(data["t"], list) else -1
-    for key in REQUIRED_KEYS[1:-3]:
-        if not isinstance(data[key], list) or len(data[key]) != n:
-            raise CaseError(f"run: {path}: '{key}' must be a list as long as 't' ({n})")
-    for key in ("thrust", "gimbal_cmd"):
-        if not isinstance(data[key], list) or len(data[key]) != n - 1:
-            raise CaseError(f"run: {path}: '{key}' must be a list one shorter than 't' ({n - 1})")
+    data = read_trajectory(path, "run")["data"]
+    if not isinstance(data.get("case"), dict):
+        raise CaseError(f"run {path}: not a flipnlp solution file (missing key 'case')")
     return data
 
 
 def save_run(out: Path, problem, check, *, transcription: str, free_time: bool) -> list[Path]:
     """Write a cross-check's files into ``out``: ``solution_ipopt.json`` (the reference optimum),
     ``solution_adam.json`` (when Adam ran) and ``report.json``; return their paths."""
+    from flipnlp.methods import Method
     from flipnlp.report import summary_rows
     from flipnlp.solution import save_solution
 
     out = Path(out)
     written = [save_solution(check.reference, problem, out / "solution_ipopt.json")]
-    if "adam" in check.solutions:
-        written.append(save_solution(check.solutions["adam"], problem, out / "solution_adam.json"))
+    if Method.ADAM in check.solutions:
+        written.append(save_solution(check.solutions[Method.ADAM], problem, out / "solution_adam.json"))
     report = {
         "case": problem.case.to_dict(),
         "transcription": transcription,

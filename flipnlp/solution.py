@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flipnlp.case import CaseError
 from flipnlp.model import STATE_NAMES
 from flipnlp.problem import Problem
 from flipnlp.verify import Verification, verify
@@ -62,10 +63,7 @@ class Solution:
         return float(self.t[-1])
 
     def to_dict(self, problem: Problem) -> dict:
-        out = {"t": self.t.tolist()}
-        out.update({name: self.states[i].tolist() for i, name in enumerate(STATE_NAMES)})
-        out["thrust"] = self.controls[0].tolist()
-        out["gimbal_cmd"] = self.controls[1].tolist()
+        out = trajectory_dict(self.t, self.states, self.controls)
         out.update(
             units=UNITS,
             method=self.method,
@@ -86,12 +84,17 @@ class Solution:
 
 def controls_to_si(problem: Problem, controls: np.ndarray) -> np.ndarray:
     """Throttle [-] and gimbal [rad] (2, K) to thrust [N] and gimbal [rad]."""
-    return np.vstack([controls[0] * problem.case.vehicle.thrust_max_n, controls[1]])
+    return np.vstack([controls[0] * thrust_max_n(problem), controls[1]])
 
 
 def controls_from_si(problem: Problem, controls_si: np.ndarray) -> np.ndarray:
     """Inverse of :func:`controls_to_si`."""
-    return np.vstack([controls_si[0] / problem.case.vehicle.thrust_max_n, controls_si[1]])
+    return np.vstack([controls_si[0] / thrust_max_n(problem), controls_si[1]])
+
+
+def thrust_max_n(problem: Problem) -> float:
+    """The problem's full thrust [N] (a parameter of the NLP: it may differ from the case file's)."""
+    return float(problem.params.thrust_max * problem.scales.force_n)
 
 
 def make_solution(
@@ -168,12 +171,65 @@ def save_solution(solution: Solution, problem: Problem, path: Path) -> Path:
     return write_json(path, solution.to_dict(problem))
 
 
-def load_trajectory(path: Path) -> dict:
-    """Read a solution file back as arrays: ``t``, ``states`` (8, K+1), ``controls`` (2, K)."""
-    data = json.loads(Path(path).read_text())
+def trajectory_dict(t: np.ndarray, states: np.ndarray, controls: np.ndarray) -> dict:
+    """The trajectory keys of every flipnlp file (SI): ``t``, the eight states, ``thrust``, ``gimbal_cmd``."""
+    out = {"t": np.asarray(t).tolist()}
+    out.update({name: np.asarray(states[i]).tolist() for i, name in enumerate(STATE_NAMES)})
+    out.update(thrust=np.asarray(controls[0]).tolist(), gimbal_cmd=np.asarray(controls[1]).tolist(), units=UNITS)
+    return out
+
+
+def read_trajectory(path: Path, what: str = "solution", finite: bool = False) -> dict:
+    """Read any flipnlp trajectory file (solution or warm start), checked: the one reader.
+
+    Returns ``t`` (K+1,) [s], ``states`` (8, K+1) and ``controls`` (2, K) in SI,
+    and the parsed ``data``. ``finite=True`` also refuses NaN and infinite values
+    (written as ``null``), as a warm start must; a failed solution may hold them.
+
+    Raises
+    ------
+    CaseError
+        Unreadable or invalid JSON, a missing key, a wrong length, a non-number,
+        a time grid that does not start at 0 and increase (one line, naming ``what``
+        and the file).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise CaseError(f"{what} {path}: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CaseError(f"{what} {path}: invalid JSON (truncated?): {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("t"), list):
+        raise CaseError(f"{what} {path}: missing key 't' (a list of times)")
+    n = len(data["t"])
+    if n < 3:
+        raise CaseError(f"{what} {path}: 't' needs at least 3 samples, got {n}")
+
+    def series(key: str, length: int) -> np.ndarray:
+        if key not in data:
+            raise CaseError(f"{what} {path}: missing key '{key}'")
+        raw = data[key]
+        if not isinstance(raw, list) or not all(v is None or isinstance(v, (int, float)) for v in raw):
+            raise CaseError(f"{what} {path}: '{key}' must be a list of numbers")
+        values = np.array([np.nan if v is None else v for v in raw], dtype=float)
+        if values.shape != (length,):
+            raise CaseError(f"{what} {path}: '{key}' has shape {values.shape}, expected ({length},)")
+        if finite and not np.all(np.isfinite(values)):
+            raise CaseError(f"{what} {path}: '{key}' contains NaN or infinite values")
+        return values
+
+    t = series("t", n)
+    if t[0] != 0.0 or np.any(np.diff(t) <= 0):
+        raise CaseError(f"{what} {path}: 't' must start at 0 and increase strictly")
     return {
-        "t": np.asarray(data["t"], float),
-        "states": np.asarray([data[name] for name in STATE_NAMES], float),
-        "controls": np.asarray([data[name] for name in ("thrust", "gimbal_cmd")], float),
+        "t": t,
+        "states": np.stack([series(name, n) for name in STATE_NAMES]),
+        "controls": np.stack([series(key, n - 1) for key in ("thrust", "gimbal_cmd")]),
         "data": data,
     }
+
+
+def load_trajectory(path: Path) -> dict:
+    """Read a solution file back as arrays: ``t``, ``states`` (8, K+1), ``controls`` (2, K) [SI]."""
+    return read_trajectory(path)

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp.case import Case, CaseError, load_case, with_overrides
+from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.solution import json_safe, write_text_atomic
 
-METHODS = ("ipopt_cold", "adam", "ipopt_warm")
 DISPERSIONS = ("d_speed_mps", "d_flight_path_deg", "d_pitch_deg", "d_pitch_rate_degps", "d_x_m", "d_y_m")
 
 
@@ -112,12 +112,12 @@ def solve_sample(sample: Sample) -> dict:
         check = run_crosscheck(
             problem, sample.transcription, adam=adam, compile=sample.compile, cache_dir=sample.cache_dir
         )
-        for prefix, label in zip(METHODS, ("ipopt (cold)", "adam", "ipopt (warm)"), strict=True):
-            row.update(_metrics(prefix, check.solutions[label]))
+        for method in SWEEP_ORDER:
+            row.update(_metrics(method.slug, check.solutions[method]))
     except Exception as exc:  # a crashed sample is a failed row, not a failed sweep
-        for prefix in METHODS:
-            row.setdefault(f"{prefix}_status", f"error: {type(exc).__name__}: {exc}")
-            row.setdefault(f"{prefix}_success", False)
+        for method in SWEEP_ORDER:
+            row.setdefault(f"{method.slug}_status", f"error: {type(exc).__name__}: {exc}")
+            row.setdefault(f"{method.slug}_success", False)
     return row
 
 
@@ -199,7 +199,7 @@ def run_sweep(
             _append(rows_path, row)
             done.append(row)
             count += 1
-            bar.update(count, float(sum(bool(r.get("ipopt_warm_success")) for r in done)))
+            bar.update(count, float(sum(bool(r.get(f"{Method.IPOPT_WARM.slug}_success")) for r in done)))
     order = {s.id: i for i, s in enumerate(samples)}
     return sorted((r for r in done if r["id"] in order), key=lambda r: order[r["id"]])
 
@@ -228,7 +228,7 @@ def summarize(rows: list[dict]) -> dict:
     for cd in sorted({r["cd"] for r in rows}, key=lambda c: -1 if c is None else c):
         group = [r for r in rows if r["cd"] == cd]
         per = {}
-        for m in METHODS:
+        for m in (method.slug for method in SWEEP_ORDER):
             ok = [r for r in group if r.get(f"{m}_success")]
             fuel = [r[f"{m}_fuel_kg"] for r in ok]
             per[m] = {

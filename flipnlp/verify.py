@@ -163,7 +163,7 @@ def verify(
     sim = path[:, ::PATH_SAMPLES]
     scale = problem.scales.state_si
     sim_si = sim * scale[:, None]
-    tol = problem.case.tolerance
+    tol = problem.tolerance
     end = sim_si[:, -1]
     tgt = problem.target * scale[:6]
     errors = {
@@ -191,7 +191,7 @@ def verify(
         diff = np.abs(solver_states - sim) * scale[:, None]
         gaps = {name: float(np.max(diff[i])) for i, name in enumerate(STATE_NAMES)}
     t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
-    c = problem.case
+    start_deg, end_deg = np.degrees(problem.x0[2]), np.degrees(problem.target[2])
     return Verification(
         **errors,
         max_bound_violation=worst,
@@ -200,7 +200,7 @@ def verify(
         below_pad_time_s=depth_time_s,
         fuel_kg=float(sim_si[6, 0] - end[6]),
         final_mass_kg=float(end[6]),
-        flip_time_s=flip_time(t_s, sim[2], c.initial.pitch_deg, c.target.pitch_deg, c.flip.pitch_band_deg),
+        flip_time_s=flip_time(t_s, sim[2], start_deg, end_deg, problem.flip_band_deg),
         max_state_gap=gaps,
         passed=not failures,
         failures=failures,

@@ -8,47 +8,26 @@ plus ``source`` and ``case``. A solution file is also a valid warm start.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from flipnlp.case import CaseError
-from flipnlp.model import STATE_NAMES
 from flipnlp.nlp import Guess
 from flipnlp.problem import Problem
-from flipnlp.solution import UNITS, controls_from_si, controls_to_si, write_json
+from flipnlp.solution import controls_from_si, controls_to_si, read_trajectory, trajectory_dict, write_json
 
 
 def warm_start_dict(problem: Problem, states: np.ndarray, controls: np.ndarray, final_time: float, source: str) -> dict:
     """Serialise non-dimensional ``states`` (8, K+1) and ``controls`` (2, K) in SI."""
-    K = controls.shape[1]
-    si_states = states * problem.scales.state_si[:, None]
-    si_controls = controls_to_si(problem, controls)
-    out = {"t": np.linspace(0.0, final_time * problem.scales.time_s, K + 1).tolist()}
-    out.update({name: si_states[i].tolist() for i, name in enumerate(STATE_NAMES)})
-    out.update(thrust=si_controls[0].tolist(), gimbal_cmd=si_controls[1].tolist())
-    out.update(units=UNITS, source=source, case=problem.case.to_dict())
+    t = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
+    out = trajectory_dict(t, states * problem.scales.state_si[:, None], controls_to_si(problem, controls))
+    out.update(source=source, case=problem.case.to_dict())
     return out
 
 
 def save_warm_start(path: Path, problem: Problem, states, controls, final_time: float, source: str) -> Path:
     return write_json(path, warm_start_dict(problem, states, controls, final_time, source))
-
-
-def _series(data: dict, key: str, length: int, path: Path) -> np.ndarray:
-    if key not in data:
-        raise CaseError(f"warm start {path}: missing key '{key}'")
-    try:
-        values = np.asarray(data[key], dtype=float)
-    except (TypeError, ValueError):
-        raise CaseError(f"warm start {path}: '{key}' must be a list of numbers") from None
-    if values.shape != (length,):
-        raise CaseError(f"warm start {path}: '{key}' has shape {values.shape}, expected ({length},)")
-    if not np.all(np.isfinite(values)):
-        raise CaseError(f"warm start {path}: '{key}' contains NaN or infinite values")
-    return values
 
 
 def load_warm_start(path: Path, problem: Problem, free_time: bool = False, warn=print) -> Guess:
@@ -66,22 +45,8 @@ def load_warm_start(path: Path, problem: Problem, free_time: bool = False, warn=
         Missing file or key, wrong shapes, NaN/Inf values, a bad time grid.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise CaseError(f"warm start {path}: {exc.strerror or exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CaseError(f"warm start {path}: invalid JSON ({exc})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("t"), list):
-        raise CaseError(f"warm start {path}: missing key 't' (a list of times)")
-    n = len(data["t"])
-    if n < 3:
-        raise CaseError(f"warm start {path}: 't' needs at least 3 samples, got {n}")
-    t = _series(data, "t", n, path)
-    if t[0] != 0.0 or np.any(np.diff(t) <= 0):
-        raise CaseError(f"warm start {path}: 't' must start at 0 and increase strictly")
-    states_si = np.stack([_series(data, name, n, path) for name in STATE_NAMES])
-    controls_si = np.stack([_series(data, key, n - 1, path) for key in ("thrust", "gimbal_cmd")])
+    trajectory = read_trajectory(path, "warm start", finite=True)
+    t, states_si, controls_si = trajectory["t"], trajectory["states"], trajectory["controls"]
     controls = controls_from_si(problem, controls_si)
     lo, hi = problem.control_lower[:, None], problem.control_upper[:, None]
     outside = int(np.sum((controls < lo - 1e-9) | (controls > hi + 1e-9)))

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case
-from flipnlp.adam import Adam, AdamSettings, controls_from_raw, loss_and_grad, raw_from_controls, raw_scale, run_adam
+from flipnlp.adam import Adam, AdamSettings, loss_and_grad, run_adam
 from flipnlp.backends import numpy_ops
 from flipnlp.crosscheck import adam_solution
+from flipnlp.loss import controls_from_raw, raw_from_controls, raw_scale
 from flipnlp.problem import simple_initial_guess
 
 from helpers import small_problem

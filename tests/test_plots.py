@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from flipnlp.methods import Method
 from flipnlp.plots import FIGURES, figure_controls, figure_states, figure_trajectory, load_run, plot_run
 
 from helpers import run_cli, run_python
@@ -46,9 +47,10 @@ def test_plot_writes_every_figure(run_dir):
 
 def test_controls_figure_draws_the_file_data(run_dir):
     runs = load_run(run_dir)
+    assert set(runs) == {Method.IPOPT_WARM, Method.ADAM}  # report.json names the warm start as the reference
     fig = figure_controls(runs)
-    for key in ("ipopt", "adam"):
-        d = runs[key]
+    for method, d in runs.items():
+        key = method.slug
         thrust = _line(fig, f"thrust-{key}")
         np.testing.assert_allclose(thrust.get_xdata(), d["t"])
         np.testing.assert_allclose(thrust.get_ydata()[:-1], np.asarray(d["thrust"]) / 1e3)
@@ -59,12 +61,14 @@ def test_controls_figure_draws_the_file_data(run_dir):
 def test_trajectory_and_states_draw_the_file_data(run_dir):
     runs = load_run(run_dir)
     fig = figure_trajectory(runs)
-    path = _line(fig, "path-ipopt")
-    np.testing.assert_allclose(path.get_xdata(), runs["ipopt"]["x"])
-    np.testing.assert_allclose(path.get_ydata(), runs["ipopt"]["y"])
+    ipopt, adam = runs[Method.IPOPT_WARM], runs[Method.ADAM]
+    path = _line(fig, "path-ipopt_warm")
+    np.testing.assert_allclose(path.get_xdata(), ipopt["x"])
+    np.testing.assert_allclose(path.get_ydata(), ipopt["y"])
+    assert path.get_color() == Method.IPOPT_WARM.color and path.get_label() == Method.IPOPT_WARM.legend
     states = figure_states(runs)
-    np.testing.assert_allclose(_line(states, "mass-adam").get_ydata(), np.asarray(runs["adam"]["mass"]) / 1e3)
-    np.testing.assert_allclose(_line(states, "pitch-ipopt").get_ydata(), np.degrees(runs["ipopt"]["theta"]))
+    np.testing.assert_allclose(_line(states, "mass-adam").get_ydata(), np.asarray(adam["mass"]) / 1e3)
+    np.testing.assert_allclose(_line(states, "pitch-ipopt_warm").get_ydata(), np.degrees(ipopt["theta"]))
 
 
 def test_solve_writes_figures_by_default_and_plot_command_works(tmp_path):

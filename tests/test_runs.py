@@ -63,7 +63,12 @@ def test_bad_out_is_refused_before_any_work(tmp_path):
 
 @pytest.mark.parametrize(
     ("content", "fragment"),
-    [('{"t": [0, 1], "x": [0', "not valid JSON"), ('{"t": [0, 1]}', "missing x, y"), ("42", "not a JSON object")],
+    [
+        ('{"t": [0, 1], "x": [0', "invalid JSON"),
+        ('{"t": [0, 1, 2]}', "missing key 'x'"),
+        ("42", "missing key 't'"),
+        ('{"t": [0, 1, 2], "x": ["a"]}', "'x' must be a list of numbers"),
+    ],
 )
 def test_plot_refuses_broken_solution_files_in_one_line(tmp_path, content, fragment):
     (tmp_path / "solution_ipopt.json").write_text(content)
