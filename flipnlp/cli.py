@@ -30,11 +30,29 @@ examples:
 """
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the examples' layout and shows every option's default (when it has one)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if "default" in text or default in (None, False, argparse.SUPPRESS) or action.option_strings == []:
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, list) else default
+        return f"{text} (default: {shown})"
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage mistake in one line, exit code 2."""
+    """argparse that reports a usage mistake in one line, exit code 2, with flipnlp's one prefix."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f" ({command})" if command else ""
+        self.exit(2, f"flipnlp: error{where}: {message} (see --help)\n")
 
 
 def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
@@ -144,7 +162,6 @@ def build_parser() -> argparse.ArgumentParser:
         description="Trajectory optimisation of a Starship-like flip-and-landing: the paper's Adam "
         "method and an Ipopt optimum with hard constraints, side by side, every answer re-simulated.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"flipnlp {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -157,7 +174,6 @@ def build_parser() -> argparse.ArgumentParser:
         "solution_ipopt.json and report.json (SI units) into the run directory. "
         "Exit code 0 when the Ipopt optimum verified, 1 when it did not, 2 for bad input.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_case_arguments(solve)
     nlp = solve.add_argument_group("NLP")
@@ -193,7 +209,6 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's Adam optimiser and write time grid, states and controls (SI, JSON; "
         "docs/solution-format.md) for Ipopt or any other solver. Load it with "
         "'flipnlp solve --warm-start FILE' (any K: it is resampled).",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_case_arguments(warm)
     _add_adam_arguments(warm)
@@ -208,7 +223,6 @@ def build_parser() -> argparse.ArgumentParser:
         "'# key = value' lines for reference_area_m2, reference_length_m, moment_ref_from_nose_m; see "
         "docs/aero.md), report train and held-out errors, and write mlp.safetensors, mlp.json and fit.png. "
         "Point a case's aero.weights at the output folder to use it.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     train.add_argument("--data", type=Path, default=SURROGATE_DIR / "aero_table.csv", help="training table (CSV)")
     train.add_argument(
@@ -240,7 +254,6 @@ def build_parser() -> argparse.ArgumentParser:
         "C_D by Ipopt cold, Adam and Ipopt warm-started from Adam; verify each; append one row per sample to "
         "OUT/rows.jsonl as it finishes; write summary.json and sweep.png. Runs on a local process pool, or on "
         "a Dask cluster with --dask. An interrupted sweep continues with --resume.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sweep.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
     sweep.add_argument("--cd", type=_cd_list, help="comma-separated drag coefficients, e.g. 0.5,1.0,1.5 (case 1)")
@@ -397,16 +410,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from flipnlp.sweep import draw_samples, run_sweep, summarize
 
     case = load_case(args.case)
-    cds = args.cd or [None]
-    for cd in cds:
-        with_overrides(case, drag_coefficient=cd)  # refuse a bad --cd before any work
-    if args.dispersions < 1:
-        raise CaseError("--dispersions: must be >= 1")
-    if args.adam_iterations is not None and args.adam_iterations < 1:
-        raise CaseError("--adam-iterations: must be >= 1")
     case_ref = str(resolve_case_path(args.case).resolve())
-    samples = draw_samples(
-        case, case_ref, cds, args.dispersions, args.seed, args.adam_iterations, **_compile_options(args)
+    samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
+        case, case_ref, args.cd or [None], args.dispersions, args.seed, args.adam_iterations, **_compile_options(args)
     )
     rows = run_sweep(
         samples,

@@ -55,7 +55,18 @@ def draw_samples(
     """``n`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
 
     ``compile`` and ``cache_dir`` say how the workers evaluate (see :mod:`flipnlp.codegen`).
+
+    Raises
+    ------
+    CaseError
+        A C_D the case cannot take, ``n < 1`` or ``adam_iterations < 1`` (named as the CLI's flags).
     """
+    for cd in cds:
+        with_overrides(case, drag_coefficient=cd)
+    if n < 1:
+        raise CaseError(f"--dispersions: must be >= 1, got {n}")
+    if adam_iterations is not None and adam_iterations < 1:
+        raise CaseError(f"--adam-iterations: must be >= 1, got {adam_iterations}")
     rng = np.random.default_rng(seed)
     w = case.sweep
     half = np.array([w.speed_mps, w.flight_path_deg, w.pitch_deg, w.pitch_rate_degps, w.position_m, w.position_m])

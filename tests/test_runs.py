@@ -1,13 +1,17 @@
 """Run directories never mix runs; bad --out fails before any work; readers refuse broken files in one line."""
 
+import dataclasses
 import json
 import time
 
 import pytest
 
+from flipnlp import CaseError, FlipNlp
+from flipnlp.adam import AdamSettings, run_adam
 from flipnlp.sweep import read_rows
+from flipnlp.verify import verify
 
-from helpers import run_cli
+from helpers import run_cli, run_python
 
 FAST = ("--no-plots", "--no-progress")
 
@@ -88,9 +92,37 @@ def test_sweep_resume_refuses_another_sweep_and_survives_foreign_lines(tmp_path)
     assert resumed.returncode == 0, resumed.stderr
 
 
-def test_version_and_help_answer_at_once():
+def test_version_help_defaults_and_one_message_prefix():
     version = run_cli("--version")
     assert version.returncode == 0 and version.stdout.startswith("flipnlp ")
-    t0 = time.perf_counter()
-    assert run_cli("solve", "--help").returncode == 0
-    assert time.perf_counter() - t0 < 5  # 0.26 s measured; no torch, scipy or matplotlib at start-up
+    helped = run_cli("train-surrogate", "--help")
+    assert "(default: 3000)" in helped.stdout and "(default: 12 12)" in helped.stdout
+    assert "(default: 1)" in run_cli("solve", "--help").stdout  # --case
+    for args in (("solve", "--cd", "abc"), ("solve", "--cd", "-1"), ("sweep", "--dispersions", "0", "--out", "x")):
+        result = run_cli(*args)
+        assert result.returncode == 2 and result.stderr.startswith("flipnlp: error"), result.stderr
+
+
+def test_the_cli_starts_without_heavy_imports():
+    code = "import sys, flipnlp.cli; flipnlp.cli.build_parser(); "
+    code += "print([m for m in ('torch', 'scipy', 'matplotlib') if m in sys.modules])"
+    assert run_python(code).stdout.strip() == "[]"  # so --help answers at once (0.26 s measured)
+
+
+def test_library_validates_adam_settings_and_the_cli_names_the_flag(problem1):
+    with pytest.raises(CaseError, match=r"adam\.lr_max: must be a positive number"):
+        AdamSettings.from_case(problem1, lr_max=-1.0)
+    with pytest.raises(CaseError, match=r"adam\.grad: expected one of"):
+        AdamSettings.from_case(problem1, grad="finite-differences")
+    _one_line_error(run_cli("solve", "--lr-max", "nan", "--out", "unused"), "--lr-max: must be a positive number")
+
+
+def test_solvers_and_verdict_need_no_case(problem1):
+    # the non-dimensional Problem is the boundary: nothing below it reads the case file's tables
+    blind = dataclasses.replace(problem1, case=None)
+    result = FlipNlp(blind).solve()
+    assert result.converged and verify(blind, result.controls, result.final_time, result.states).passed
+    settings = AdamSettings(
+        iterations=5, lr_max=1e-3, lr_min=1e-5, betas=(0.9, 0.999), terminal_weight=1e-2, path_weight=1e-2
+    )
+    assert run_adam(blind, settings).iterations == 5
