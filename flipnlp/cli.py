@@ -187,6 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
     nlp.add_argument("--no-adam", action="store_true", help="skip Adam: Ipopt from the simple cold guess only")
     nlp.add_argument("--warm-start", type=Path, metavar="FILE", help="warm-start Ipopt from a file instead of Adam")
     nlp.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
+    nlp.add_argument(
+        "--sensitivities",
+        action="store_true",
+        help="d fuel and d objective of the optimum per unit of C_D, target x/y, t_f, thrust, I_sp, J_z "
+        "(KKT sensitivity; written to solution_ipopt.json)",
+    )
     _add_adam_arguments(solve)
     _add_compile_arguments(solve)
     solve.add_argument(
@@ -288,7 +294,7 @@ def _headless() -> None:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from flipnlp.crosscheck import run_crosscheck
-    from flipnlp.report import print_table, summary_table
+    from flipnlp.report import print_table, sensitivity_table, summary_table
     from flipnlp.run import prepare_run_dir, save_run, write_manifest
     from flipnlp.warmstart import load_warm_start
 
@@ -309,6 +315,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
     )
     _notify_fallback(check.solutions.values())
     reference = check.reference
+    if args.sensitivities and check.results[check.reference_label].converged:
+        from flipnlp.sensitivity import sensitivities
+
+        found = sensitivities(check.nlp, check.results[check.reference_label], problem)
+        reference.sensitivities = {name: s.to_dict() for name, s in found.items()}
     written = save_run(out, problem, check, transcription=args.transcription, free_time=args.free_time)
     if not args.no_plots:
         _headless()
@@ -318,6 +329,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     written.append(write_manifest(out, case, written))
     title = f"{case.name}  ({problem.nodes} intervals, {args.transcription})"
     print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
+    if reference.sensitivities:
+        print_table(sensitivity_table(reference.sensitivities, check.reference_label))
     if not reference.success:
         reasons = "; ".join(reference.verification.failures) or "Ipopt did not converge"
         print(f"flipnlp: not verified: Ipopt status {reference.status}; {reasons}", file=sys.stderr)

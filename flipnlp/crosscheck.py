@@ -15,7 +15,7 @@ import numpy as np
 from flipnlp.adam import AdamResult, AdamSettings, run_adam
 from flipnlp.ipopt import solution_from_nlp
 from flipnlp.methods import Method
-from flipnlp.nlp import Guess, shared_nlp
+from flipnlp.nlp import FlipNlp, Guess, NlpResult, shared_nlp
 from flipnlp.problem import Problem
 from flipnlp.solution import Solution, controls_from_si, make_solution
 
@@ -52,6 +52,8 @@ class CrossCheck:
 
     solutions: dict[Method, Solution]
     comparison: dict[str, dict] = field(default_factory=dict)
+    results: dict[Method, NlpResult] = field(default_factory=dict, repr=False)  # Ipopt's raw results
+    nlp: FlipNlp | None = field(default=None, repr=False)  # the built solver they came from
 
     @property
     def reference_label(self) -> Method:
@@ -86,11 +88,12 @@ def run_crosscheck(
         result = run_adam(problem, adam, progress=progress, compile=compile, cache_dir=cache_dir)
         solutions[Method.ADAM] = adam_solution(problem, result, adam)
         warm_start = Guess(result.states, result.controls, result.final_time)
+    results = {}
     if warm_start is not None:
-        warm = nlp.solve(warm_start, verbose=verbose, problem=problem)
-        solutions[Method.IPOPT_WARM] = solution_from_nlp(problem, warm)
-    solutions[Method.IPOPT_COLD] = solution_from_nlp(problem, nlp.solve(verbose=verbose, problem=problem))
-    check = CrossCheck(solutions=solutions)
+        results[Method.IPOPT_WARM] = nlp.solve(warm_start, verbose=verbose, problem=problem)
+    results[Method.IPOPT_COLD] = nlp.solve(verbose=verbose, problem=problem)
+    solutions.update({method: solution_from_nlp(problem, result) for method, result in results.items()})
+    check = CrossCheck(solutions=solutions, results=results, nlp=nlp)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
     return check

@@ -64,6 +64,7 @@ class NlpResult:
     transcription: str
     multipliers: dict = field(repr=False, default_factory=dict)
     history: dict = field(repr=False, default_factory=dict)
+    decision: np.ndarray | None = field(repr=False, default=None)  # the NLP's whole primal vector
 
     @property
     def converged(self) -> bool:
@@ -213,7 +214,8 @@ class FlipNlp:
         sol = solver(**args)
         elapsed = time.perf_counter() - t0
         stats = solver.stats()
-        w = self._unflatten(np.asarray(sol["x"]).ravel())
+        decision = np.asarray(sol["x"]).ravel()
+        w = self._unflatten(decision)
         history = {k: list(stats.get("iterations", {}).get(k, [])) for k in ("obj", "inf_pr", "inf_du")}
         return NlpResult(
             states=w["X"],
@@ -227,6 +229,7 @@ class FlipNlp:
             transcription=self.method.name,
             multipliers={k: np.asarray(sol[k]).ravel() for k in ("lam_x", "lam_g", "lam_p")},
             history=history,
+            decision=decision,
         )
 
 

@@ -71,6 +71,16 @@ def summary_table(solutions: dict[str, Solution], title: str, extra_rows: dict[s
     return table
 
 
+def sensitivity_table(sensitivities: dict, label: str) -> Table:
+    """The optimum's sensitivities, one row per parameter: kg of fuel and objective per stated unit."""
+    table = Table(title=f"sensitivities of the {label} optimum (KKT, linear)", title_justify="left")
+    for col in ("parameter", "per", "fuel [kg]", "objective [-]"):
+        table.add_column(escape(col), justify="right" if "[" in col else "left")
+    for name, s in sensitivities.items():
+        table.add_row(name, escape(s["per"]), f"{s['d_fuel_kg']:+.4g}", f"{s['d_objective']:+.4g}")
+    return table
+
+
 def print_table(table: Table) -> None:
     """Print to the terminal, or at 120 columns when the output is a file or pipe."""
     console = Console()

@@ -52,6 +52,7 @@ class Solution:
     verification: Verification
     history: dict = field(default_factory=dict)
     build: dict = field(default_factory=dict)
+    sensitivities: dict = field(default_factory=dict)  # {parameter: {"d_fuel_kg", "per", "d_objective"}}
 
     @property
     def success(self) -> bool:
@@ -79,6 +80,8 @@ class Solution:
             build=self.build,
             case=problem.case.to_dict(),
         )
+        if self.sensitivities:
+            out["sensitivities"] = self.sensitivities
         return out
 
 
