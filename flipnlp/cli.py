@@ -253,6 +253,36 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("run_dir", type=Path, metavar="RUN_DIR")
     plot.set_defaults(func=cmd_plot)
 
+    export = sub.add_parser(
+        "export",
+        help="write a run's trajectories as CSV (or .mat) for other tools",
+        description="Write solution_ipopt.csv and solution_adam.csv (or .mat) beside the run's solution files: "
+        "one row per node time with the eight states (SI) and the controls held from that time to the next.",
+    )
+    export.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    export.add_argument("--format", choices=("csv", "mat"), default="csv", help="file format")
+    export.set_defaults(func=cmd_export)
+
+    compare = sub.add_parser(
+        "compare",
+        help="one table and one figure for several runs (C_D 0.5/1.0/1.5, shooting vs collocation...)",
+        description="Read each RUN_DIR's Ipopt optimum and report, print their numbers side by side with the "
+        "fuel difference to the first run, and draw their paths, thrust and pitch overlaid.",
+    )
+    compare.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    compare.add_argument("--out", type=Path, default=Path("runs/compare.png"), help="figure to write (PNG)")
+    compare.set_defaults(func=cmd_compare)
+
+    case = sub.add_parser(
+        "case",
+        help="show the effective case file (after --cd / --nodes), a starting point for your own",
+        description="Print the case as TOML after the overrides, every key with its value in SI units "
+        "(docs/model.md explains each). Save it, edit it, and pass it to --case.",
+    )
+    case.add_argument("action", choices=("show",), help="what to do with the case")
+    _add_case_arguments(case)
+    case.set_defaults(func=cmd_case)
+
     sweep = sub.add_parser(
         "sweep",
         help="dispersion sweep: many initial states, Ipopt cold, Adam and Ipopt warm each, verified",
@@ -476,6 +506,64 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     for path in plot_run(args.run_dir):
         print(f"wrote {path}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from flipnlp.export import export_run
+
+    for path in export_run(args.run_dir, args.format):
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+    from flipnlp.run import read_solution
+
+    runs = {}
+    for run_dir in args.run_dirs:
+        name = run_dir.resolve().name
+        if name in runs:
+            raise CaseError(f"compare: {run_dir} is given twice")
+        runs[name] = read_solution(run_dir / "solution_ipopt.json")
+    first = next(iter(runs.values()))["verification"]["fuel_kg"]
+    rows = {
+        "case": lambda d: d["case"]["name"],
+        "C_D": lambda d: d["case"]["aero"].get("drag_coefficient", "surrogate"),
+        "method": lambda d: d["method"],
+        "intervals K": lambda d: len(d["thrust"]),
+        "verified": lambda d: "yes" if d["success"] else "NO",
+        "fuel [kg]": lambda d: f"{d['verification']['fuel_kg']:.1f}",
+        "fuel vs first [%]": lambda d: f"{100 * (d['verification']['fuel_kg'] / first - 1):+.3f}",
+        "final time [s]": lambda d: f"{d['final_time_s']:.3f}",
+        "flip time [s]": lambda d: f"{d['verification']['flip_time_s'] or float('nan'):.3f}",
+        "iterations": lambda d: d["iterations"],
+        "solve time [s]": lambda d: f"{d['solve_time_s']:.3f}",
+    }
+    table = Table(title=f"{len(runs)} runs, Ipopt optima", title_justify="left")
+    table.add_column("")
+    for name in runs:
+        table.add_column(escape(name), justify="right")
+    for label, get in rows.items():
+        table.add_row(escape(label), *(escape(str(get(d))) for d in runs.values()))
+    print_table(table)
+    _headless()
+    from flipnlp.plots import plot_compare
+
+    for path in plot_compare(runs, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_case(args: argparse.Namespace) -> int:
+    from flipnlp.export import case_toml
+
+    case, _ = _problem(args)
+    print(f"# effective case: {case.source} with the command line's overrides\n" + case_toml(case), end="")
     return 0
 
 

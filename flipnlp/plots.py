@@ -247,6 +247,32 @@ def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
     return written
 
 
+def figure_compare(runs: dict[str, dict]):
+    """Several runs' optima overlaid (named by their run directories): path, thrust and pitch."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    colors = plt.get_cmap("tab10").colors
+    for (name, d), color in zip(runs.items(), colors, strict=False):
+        axes[0].plot(d["x"], d["y"], color=color, lw=1.8, label=name, gid=f"path-{name}")
+        axes[1].plot(*_steps(d["t"], np.asarray(d["thrust"]) / 1e3), drawstyle="steps-post", color=color, lw=1.5)
+        axes[2].plot(d["t"], np.degrees(d["theta"]), color=color, lw=1.5)
+    target = next(iter(runs.values()))["case"]["target"]["position_m"]
+    axes[0].plot(*target, marker="*", color="k", ms=12, ls="none", label="landing target")
+    axes[0].set_aspect("equal", adjustable="datalim")
+    labels = (("x [m]", "y [m]"), ("time [s]", "thrust [kN]"), ("time [s]", "pitch [deg]"))
+    for ax, (xlabel, ylabel) in zip(axes, labels, strict=True):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle("Ipopt optima of the compared runs")
+    fig.tight_layout()
+    return fig
+
+
+def plot_compare(runs: dict[str, dict], path: Path) -> list[Path]:
+    return _save(figure_compare(runs), path, ("png",))
+
+
 def figure_sweep(rows: list[dict]):
     """Success map over the dispersed speed and flight-path angle, per method, and the fuel spread."""
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
