@@ -357,7 +357,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
         written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
     written.append(write_manifest(out, case, written))
-    title = f"{case.name}  ({problem.nodes} intervals, {args.transcription})"
+    drag = f"C_D {case.aero.drag_coefficient:g}, " if isinstance(case.aero, ConstantDragAero) else "surrogate aero, "
+    horizon = "t_f free" if args.free_time else f"t_f {case.time.final_time_s:g} s"
+    title = f"{case.name}: {drag}{problem.nodes} intervals, {args.transcription}, {horizon}"
     print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
     if reference.sensitivities:
         print_table(sensitivity_table(reference.sensitivities, check.reference_label))
@@ -370,9 +372,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _comparison_rows(check) -> dict:
+    """Control differences to the reference optimum, for every other column (the reference shows —)."""
+    others = {k: v for k, v in check.comparison.items() if k != check.reference_label}
     return {
-        "throttle MAE vs Ipopt [%]": {k: v["throttle_mae_pct"] for k, v in check.comparison.items()},
-        "gimbal MAE vs Ipopt [%]": {k: v["gimbal_mae_pct"] for k, v in check.comparison.items()},
+        f"throttle MAE vs {check.reference_label} [% range]": {k: v["throttle_mae_pct"] for k, v in others.items()},
+        f"gimbal MAE vs {check.reference_label} [% range]": {k: v["gimbal_mae_pct"] for k, v in others.items()},
     }
 
 

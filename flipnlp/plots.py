@@ -98,20 +98,40 @@ def _steps(t, u):
     return np.asarray(t, float), np.append(u, u[-1])
 
 
+MEANINGFUL_SPEED_MPS = 5.0  # below it (the last metres of touchdown) α and ω L / 2|v| are ratios of noise
+
+
 def derived(data: dict) -> dict:
-    """Engine torque [N m], angle of attack [deg] and reduced frequency [-] from a solution file."""
+    """Engine torque [N m], angle of attack [deg] and reduced frequency [-] from a solution file.
+
+    The angle of attack and the reduced frequency are NaN (not drawn) where the speed is below
+    :data:`MEANINGFUL_SPEED_MPS`.
+    """
     case = data["case"]
     arm = case["vehicle"]["engine_from_nose_m"] - case["vehicle"]["cg_from_nose_m"]
     gimbal = np.asarray(data["gimbal"][:-1])
-    vx, vy, theta = (np.asarray(data[k]) for k in ("vx", "vy", "theta"))
+    vx, vy, theta = (np.asarray(data[k], float) for k in ("vx", "vy", "theta"))
     speed = np.hypot(vx, vy)
+    slow = speed < MEANINGFUL_SPEED_MPS
+    alpha = np.degrees(np.arctan2(vy, vx) - theta) % 360.0
+    reduced = np.abs(np.asarray(data["omega"], float)) * case["vehicle"]["length_m"] / (2.0 * np.maximum(speed, 1e-9))
     return {
         "engine_torque_nm": arm * np.asarray(data["thrust"]) * np.sin(gimbal),
-        "alpha_deg": np.degrees(np.arctan2(vy, vx) - theta) % 360.0,
-        "reduced_frequency": np.abs(np.asarray(data["omega"]))
-        * case["vehicle"]["length_m"]
-        / (2.0 * np.maximum(speed, 1e-9)),
+        "alpha_deg": np.where(slow, np.nan, alpha),
+        "reduced_frequency": np.where(slow, np.nan, reduced),
     }
+
+
+def flip_interval(data: dict) -> tuple[int, int] | None:
+    """Node indices where the flip starts (pitch leaves the start band) and ends (enters the end band)."""
+    pitch = np.degrees(np.asarray(data["theta"], float))
+    band = data["case"]["flip"]["pitch_band_deg"]
+    start, end = data["case"]["initial"]["pitch_deg"], data["case"]["target"]["pitch_deg"]
+    left = np.nonzero(np.abs(pitch - start) > band)[0]
+    if left.size == 0:
+        return None
+    arrived = np.nonzero(np.abs(pitch[left[0] :] - end) < band)[0]
+    return (int(left[0]), int(left[0] + arrived[0])) if arrived.size else None
 
 
 def _each(runs: dict):
@@ -154,33 +174,47 @@ def figure_controls(runs: dict):
     return fig
 
 
-def figure_trajectory(runs: dict, every: int = 5):
-    """Like Fig. 4(b)/6(b): the x–y path with the vehicle drawn every ``every`` steps."""
-    fig, ax = plt.subplots(figsize=(7, 9))
+def _poses(x: np.ndarray, y: np.ndarray, count: int) -> np.ndarray:
+    """Node indices about evenly spaced along the path (not in time: no pile-up near touchdown)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    return np.unique(np.searchsorted(arc, np.linspace(0.0, arc[-1], count)))
+
+
+def figure_trajectory(runs: dict, poses: int = 16):
+    """Like Fig. 4(b)/6(b): the x–y path, the vehicle drawn at ``poses`` points evenly spaced along it,
+    the flip (pitch between the start and end bands) drawn bold, the start and the pad marked."""
+    fig, ax = plt.subplots(figsize=(7.5, 9))
     for key, d, style in _each(runs):
         v = d["case"]["vehicle"]
-        x, y, theta = (np.asarray(d[k]) for k in ("x", "y", "theta"))
+        x, y, theta = (np.asarray(d[k], float) for k in ("x", "y", "theta"))
         nose, base = v["cg_from_nose_m"], v["length_m"] - v["cg_from_nose_m"]
         ax.plot(x, y, gid=f"path-{key}", **style)
-        for k in range(0, len(x), every):
+        flip = flip_interval(d)
+        if flip is not None:
+            k0, k1 = flip
+            t = np.asarray(d["t"], float)
+            ax.plot(x[k0 : k1 + 1], y[k0 : k1 + 1], color=style["color"], lw=6, alpha=0.25, solid_capstyle="round",
+                    label=f"{style['label'].split()[0]} flip, {t[k1] - t[k0]:.1f} s", gid=f"flip-{key}")  # fmt: skip
+        chosen = _poses(x, y, poses)
+        for k in chosen:
             e = np.array([np.cos(theta[k]), np.sin(theta[k])])
             tip, tail = np.array([x[k], y[k]]) + nose * e, np.array([x[k], y[k]]) - base * e
-            ax.plot(
-                [tail[0], tip[0]], [tail[1], tip[1]], color=style["color"], lw=2.4, alpha=0.55, solid_capstyle="round"
-            )
+            ax.plot([tail[0], tip[0]], [tail[1], tip[1]], color=style["color"], lw=2.4, alpha=0.55,
+                    solid_capstyle="round")  # fmt: skip
             ax.plot(*tail, "s", color=style["color"], ms=3)
-        ax.plot(x[::every], y[::every], "o", color=style["color"], ms=3.5, gid=f"cg-{key}")
-    target = next(iter(runs.values()))["case"]["target"]["position_m"]
-    ax.plot(*target, marker="*", color="k", ms=12, ls="none", label="landing target")
-    ax.set_aspect("equal")
+        ax.plot(x[chosen], y[chosen], "o", color=style["color"], ms=3.5, gid=f"cg-{key}")
+    first = next(iter(runs.values()))
+    (tx, ty), (sx, sy) = first["case"]["target"]["position_m"], (first["x"][0], first["y"][0])
+    ax.plot(sx, sy, marker="o", mfc="white", mec="k", ms=9, ls="none", label="start", gid="start")
+    half = 0.6 * first["case"]["vehicle"]["length_m"]
+    ax.plot([tx - half, tx + half], [ty, ty], color="k", lw=3, label="landing pad", gid="pad")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    length = next(iter(runs.values()))["case"]["scaling"]["length_m"]
-    ax.secondary_xaxis("top", functions=(lambda m: m / length, lambda s: s * length)).set_xlabel("x / L_ref")
-    ax.secondary_yaxis("right", functions=(lambda m: m / length, lambda s: s * length)).set_ylabel("y / L_ref")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
-    ax.set_title(f"Trajectory: vehicle every {every} steps (dot: CG, square: base)", fontsize=10)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=3, frameon=False)
+    ax.set_title("Trajectory (vehicle drawn along the path; dot: CG, square: base)", fontsize=10)
+    fig.tight_layout()
     return fig
 
 
@@ -210,25 +244,37 @@ def figure_states(runs: dict):
 
 
 def figure_history(runs: dict):
-    """Adam's loss and terminal miss per iteration; Ipopt's infeasibilities per iteration."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    """Convergence: Adam's loss and its terminal miss (each on its own axes), Ipopt's infeasibilities.
+
+    Panels only for the methods the run has (no empty Adam panel after ``--no-adam``).
+    """
+    ipopt = next((runs[m] for m in runs if m.is_ipopt), None)
+    has_ipopt = ipopt is not None and bool(ipopt["history"].get("inf_pr"))
+    panels = (2 if Method.ADAM in runs else 0) + (1 if has_ipopt else 0)
+    fig, axes = plt.subplots(1, max(panels, 1), figsize=(5.2 * max(panels, 1), 4), squeeze=False)
+    axes = list(axes[0])
     if Method.ADAM in runs:
         h = runs[Method.ADAM]["history"]
         it = np.arange(len(h["loss"]))
-        axes[0].semilogy(it, h["loss"], color=Method.ADAM.color, label="loss", gid="adam-loss")
-        axes[0].semilogy(it, h["position_error_m"], color="0.3", lw=1, label="terminal miss [m]", gid="adam-miss")
-        axes[0].set_xlabel("Adam iteration")
-        axes[0].legend(fontsize=8)
-    axes[0].set_title("Adam", fontsize=10)
-    ipopt = next((runs[m] for m in runs if m.is_ipopt), None)
-    if ipopt is not None and ipopt["history"].get("inf_pr"):
-        h = ipopt["history"]
-        axes[1].semilogy(h["inf_pr"], "o-", ms=3, label="primal infeasibility", gid="ipopt-inf_pr")
-        axes[1].semilogy(h["inf_du"], "s-", ms=3, label="dual infeasibility", gid="ipopt-inf_du")
-        axes[1].set_xlabel("Ipopt iteration")
-        axes[1].legend(fontsize=8)
-    axes[1].set_title("Ipopt", fontsize=10)
-    for ax in axes:
+        loss_ax, miss_ax = axes.pop(0), axes.pop(0)
+        loss_ax.semilogy(it, h["loss"], color=Method.ADAM.color, gid="adam-loss")
+        loss_ax.set_ylabel("loss (objective + penalties) [-]")
+        loss_ax.set_title("Adam: loss", fontsize=10)
+        miss_ax.semilogy(it, h["position_error_m"], color="0.25", gid="adam-miss")
+        miss_ax.set_ylabel("terminal position miss of the rollout [m]")
+        miss_ax.set_title("Adam: terminal miss", fontsize=10)
+        for ax in (loss_ax, miss_ax):
+            ax.set_xlabel("Adam iteration")
+    if has_ipopt:
+        h, ax = ipopt["history"], axes.pop(0)
+        ax.semilogy(h["inf_pr"], "o-", ms=3, label="primal (constraint violation)", gid="ipopt-inf_pr")
+        ax.semilogy(h["inf_du"], "s-", ms=3, label="dual (optimality)", gid="ipopt-inf_du")
+        ax.set_xlabel("Ipopt iteration")
+        ax.set_ylabel("infeasibility [-]")
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.set_title("Ipopt", fontsize=10)
+        ax.legend(fontsize=8)
+    for ax in fig.axes:
         ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     return fig

@@ -6,7 +6,18 @@ import numpy as np
 import pytest
 
 from flipnlp.methods import Method
-from flipnlp.plots import FIGURES, figure_controls, figure_states, figure_trajectory, load_run, plot_run
+from flipnlp.plots import (
+    FIGURES,
+    MEANINGFUL_SPEED_MPS,
+    derived,
+    figure_controls,
+    figure_history,
+    figure_states,
+    figure_trajectory,
+    flip_interval,
+    load_run,
+    plot_run,
+)
 
 from helpers import run_cli, run_python
 
@@ -85,3 +96,35 @@ def test_plot_of_an_empty_directory_is_a_one_line_error(tmp_path):
     result = run_cli("plot", str(tmp_path))
     assert result.returncode == 2 and "no solution_ipopt.json" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_trajectory_marks_start_pad_and_flip(run_dir):
+    runs = load_run(run_dir)
+    fig = figure_trajectory(runs)
+    ipopt = runs[Method.IPOPT_WARM]
+    start = _line(fig, "start")
+    assert (start.get_xdata()[0], start.get_ydata()[0]) == (ipopt["x"][0], ipopt["y"][0])
+    pad = _line(fig, "pad")
+    assert set(pad.get_ydata()) == {ipopt["case"]["target"]["position_m"][1]}
+    k0, k1 = flip_interval(ipopt)
+    np.testing.assert_allclose(_line(fig, "flip-ipopt_warm").get_xdata(), ipopt["x"][k0 : k1 + 1])
+    flip_s = ipopt["t"][k1] - ipopt["t"][k0]
+    assert flip_s == pytest.approx(ipopt["verification"]["flip_time_s"])  # the report's measurement
+    assert len(fig.axes) == 1  # no secondary L_ref axes
+
+
+def test_states_mask_angle_of_attack_where_slow(run_dir):
+    d = load_run(run_dir)[Method.IPOPT_WARM]
+    speed = np.hypot(d["vx"], d["vy"])
+    x = derived(d)
+    assert np.all(np.isnan(x["alpha_deg"][speed < MEANINGFUL_SPEED_MPS]))
+    assert np.all(np.isfinite(x["alpha_deg"][speed >= MEANINGFUL_SPEED_MPS]))
+    assert np.isnan(x["reduced_frequency"][-1])  # touchdown at 0.1 m/s
+
+
+def test_convergence_has_no_empty_adam_panel(run_dir):
+    runs = load_run(run_dir)
+    assert len(figure_history(runs).axes) == 3  # Adam loss, Adam miss, Ipopt
+    only_ipopt = {m: d for m, d in runs.items() if m.is_ipopt}
+    fig = figure_history(only_ipopt)
+    assert len(fig.axes) == 1 and fig.axes[0].get_ylabel() == "infeasibility [-]"
