@@ -30,7 +30,7 @@ from flipnlp.case import CaseError
 from flipnlp.codegen import VM, BuildInfo, compiled_function
 from flipnlp.loss import controls_from_raw, penalty_loss, raw_from_controls, rollout
 from flipnlp.problem import (
-    PARAMETER_BLOCKS,
+    N_PARAMETERS,
     Problem,
     objective,
     parameter_vector,
@@ -97,7 +97,7 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
     """
     K = problem.nodes
     z = symbol.sym("z", 2, K)
-    p = symbol.sym("p", sum(PARAMETER_BLOCKS.values()))
+    p = symbol.sym("p", N_PARAMETERS)
     P = split_parameters(p)
     dt = P["final_time"] / K
     u = controls_from_raw(z, problem, casadi_ops, thrust_max=P["model"][0])
@@ -122,12 +122,12 @@ class CasadiLoss:
         key += (settings.path_weight, compile, str(cache_dir))
         if key not in _LOSSES:
             t0 = time.perf_counter()
+            build = BuildInfo(VM)
             if compile:
                 function, build = compiled_function(casadi_loss_function(problem, settings), cache_dir)
-                build.build_time_s = time.perf_counter() - t0
-            else:
+            if not build.compiled:  # the VM evaluates the unrolled SX graph fastest (also after a fallback)
                 function = casadi_loss_function(problem, settings, ca.SX)
-                build = BuildInfo(VM, build_time_s=time.perf_counter() - t0)
+            build.build_time_s = time.perf_counter() - t0
             _LOSSES[key] = (function, build)
         function, self.build = _LOSSES[key]
         self._shape = (2, problem.nodes)

@@ -24,7 +24,7 @@ import numpy as np
 from flipnlp.codegen import COMPILED, VM, BuildInfo, CompileError, compile_source, generate
 from flipnlp.model import N_CONTROLS, N_STATES
 from flipnlp.problem import (
-    PARAMETER_BLOCKS,
+    N_PARAMETERS,
     TERMINAL_STATES,
     Problem,
     objective,
@@ -112,7 +112,7 @@ class FlipNlp:
             shapes["tf"] = (1, 1)
         self._shapes = shapes
         sym = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
-        p = ca.MX.sym("p", sum(PARAMETER_BLOCKS.values()))
+        p = ca.MX.sym("p", N_PARAMETERS)
         P = split_parameters(p)
         tf = sym["tf"] if free_time else P["final_time"]
         dt = tf / K

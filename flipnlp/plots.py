@@ -43,23 +43,34 @@ def _save(fig, path: Path, formats=("png", "svg")) -> list[Path]:
 
 
 def plot_surrogate_fit(path: Path, table, alpha_dense: np.ndarray, dense: np.ndarray, weights) -> Path:
-    """Like the paper's Fig. 2: the surrogate against its data over 0–360°."""
+    """Like the paper's Fig. 2: the surrogate against its data over 0–360°, and below it the held-out
+    error in % of each coefficient's range against the 1 % claim."""
     from flipnlp.surrogate import predict
 
     grid = np.linspace(0.0, 360.0, 721)
     fit = predict(weights, grid)
     order = np.argsort(alpha_dense)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
-    for i, (ax, name) in enumerate(zip(axes, ("C_L", "C_D", "C_M"), strict=True)):
+    error_pct = 100 * np.abs(predict(weights, alpha_dense) - dense) / np.ptp(dense, axis=1)[:, None]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True, height_ratios=(3, 1.3))
+    for i, name in enumerate(("C_L", "C_D", "C_M")):
+        ax, err = axes[0, i], axes[1, i]
         ax.plot(alpha_dense[order], dense[i, order], color="0.6", lw=3, alpha=0.6, label="stand-in model (held out)")
         ax.plot(table.alpha_deg, table.coefficients[i], "o", color="k", ms=4, label="training table")
         ax.plot(grid, fit[i], color=Method.IPOPT_COLD.color, lw=1.5, label="MLP surrogate")
-        ax.set_xlabel("angle of attack α [deg]")
         ax.set_ylabel(f"${name}$ [-]")
-        ax.set_xticks(range(0, 361, 90))
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+        err.plot(alpha_dense[order], error_pct[i, order], color=Method.IPOPT_COLD.color, lw=1, gid=f"error-{name}")
+        err.axhline(1.0, color="#c0392b", lw=1, ls="--", label="claim: < 1 % of range")
+        err.set_ylim(0, max(1.2, 1.1 * float(np.nanmax(error_pct[i]))))
+        err.set_ylabel("|error| [% range]")
+        err.set_xlabel("angle of attack α [deg]")
+        err.set_title(f"held-out max {np.nanmax(error_pct[i]):.2f} %", fontsize=9)
+        for a in (ax, err):
+            a.set_xticks(range(0, 361, 90))
+            a.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[1, 0].legend(fontsize=7, loc="upper right")
     fig.suptitle("Aerodynamic surrogate vs data (engineering-model stand-in, not CFD)")
+    fig.tight_layout()
     return _save(fig, path, ("png",))[0]
 
 
@@ -320,30 +331,44 @@ def plot_compare(runs: dict[str, dict], path: Path) -> list[Path]:
 
 
 def figure_sweep(rows: list[dict]):
-    """Success map over the dispersed speed and flight-path angle, per method, and the fuel spread."""
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
-    speed = np.array([r["d_speed_mps"] for r in rows])
-    gamma = np.array([r["d_flight_path_deg"] for r in rows])
+    """Success map over the dispersed speed and flight-path angle per method (C_D groups coloured), and
+    the fuel of the verified landings per C_D group and method, side by side."""
+    fig, axes = plt.subplots(1, 4, figsize=(18, 4.4))
+    groups = sorted({r["cd"] for r in rows}, key=lambda c: -1 if c is None else c)
+    colors = dict(zip(groups, plt.get_cmap("viridis")(np.linspace(0.1, 0.85, len(groups))), strict=True))
+    name = {cd: "all" if cd is None else f"C_D {cd:g}" for cd in groups}
     for ax, method in zip(axes[:3], SWEEP_ORDER, strict=True):
         m = method.slug
-        ok = np.array([bool(r.get(f"{m}_success")) for r in rows])
-        ax.scatter(speed[ok], gamma[ok], s=14, color="#2a9d3c", label=f"verified ({ok.sum()})", gid=f"ok-{m}")
-        ax.scatter(
-            speed[~ok], gamma[~ok], s=22, marker="x", color="#c0392b", label=f"not ({(~ok).sum()})", gid=f"fail-{m}"
-        )
-        ax.set_title(f"{method.legend}: {100 * ok.mean():.1f} % verified", fontsize=10)
+        ok_all = np.array([bool(r.get(f"{m}_success")) for r in rows])
+        for cd in groups:
+            mine = [r for r in rows if r["cd"] == cd]
+            speed = np.array([r["d_speed_mps"] for r in mine])
+            gamma = np.array([r["d_flight_path_deg"] for r in mine])
+            ok = np.array([bool(r.get(f"{m}_success")) for r in mine])
+            ax.scatter(speed[ok], gamma[ok], s=16, color=colors[cd], label=f"{name[cd]}: {ok.sum()}/{ok.size}",
+                       gid=f"ok-{m}-{name[cd]}")  # fmt: skip
+            ax.scatter(speed[~ok], gamma[~ok], s=26, marker="x", color="#c0392b", gid=f"fail-{m}-{name[cd]}")
+        ax.set_title(f"{method.legend}: {100 * ok_all.mean():.1f} % verified (x: not)", fontsize=9)
         ax.set_xlabel("initial speed offset [m/s]")
         ax.set_ylabel("flight-path angle offset [deg]")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7, title="verified", title_fontsize=7)
         ax.grid(alpha=0.3)
-    for method in SWEEP_ORDER:
+    ax, width = axes[3], 0.8 / len(SWEEP_ORDER)
+    for j, method in enumerate(SWEEP_ORDER):
         m = method.slug
-        fuel = [r[f"{m}_fuel_kg"] / 1e3 for r in rows if r.get(f"{m}_success")]
-        if fuel:
-            axes[3].hist(fuel, bins=20, alpha=0.5, label=method.legend)
-    axes[3].set_xlabel("fuel of verified landings [t]")
-    axes[3].set_ylabel("samples")
-    axes[3].legend(fontsize=8)
+        data = [[r[f"{m}_fuel_kg"] / 1e3 for r in rows if r["cd"] == cd and r.get(f"{m}_success")] for cd in groups]
+        positions = [i + (j - (len(SWEEP_ORDER) - 1) / 2) * width for i in range(len(groups))]
+        kept = [(p, d) for p, d in zip(positions, data, strict=True) if d]
+        if kept:
+            box = ax.boxplot([d for _, d in kept], positions=[p for p, _ in kept], widths=0.85 * width,
+                             patch_artist=True, manage_ticks=False)  # fmt: skip
+            for patch in box["boxes"]:
+                patch.set(facecolor=method.color, alpha=0.35 if method is Method.IPOPT_WARM else 0.7)
+            ax.plot([], [], color=method.color, lw=6, alpha=0.6, label=method.legend)
+    ax.set_xticks(range(len(groups)), [name[cd] for cd in groups])
+    ax.set_ylabel("fuel of the verified landings [t]")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     return fig
 

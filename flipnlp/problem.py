@@ -27,6 +27,7 @@ from flipnlp.model import (
 TERMINAL_STATES = slice(0, 6)  # x, y, theta, vx, vy, omega are fixed at t_f
 PARAMETER_BLOCKS = {"x0": N_STATES, "target": 6, "final_time": 1, "model": len(MODEL_PARAMETERS)}
 """What a built solver takes as parameters (non-dimensional), in this order; everything else is structure."""
+N_PARAMETERS = sum(PARAMETER_BLOCKS.values())
 
 
 @dataclass(frozen=True)

@@ -165,6 +165,10 @@ def test_no_compiler_falls_back_to_the_vm_with_a_notice(tmp_path):
     assert len(notices) == 1 and "no C compiler" in notices[0] and "VM" in notices[0]
     data = json.loads((run / "solution_ipopt.json").read_text())
     assert data["build"]["evaluation"] == "CasADi VM" and data["success"] is True
+    ws = tmp_path / "ws.json"
+    adam = run_cli("warmstart", "--adam-iterations", "5", "--no-progress", "--out", str(ws), env=env)
+    assert adam.returncode == 0, adam.stderr
+    assert sum("no C compiler" in line for line in adam.stderr.splitlines()) == 1  # Adam falls back too
 
 
 def test_compiled_function_keeps_the_interface():
