@@ -263,6 +263,17 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--format", choices=("csv", "mat"), default="csv", help="file format")
     export.set_defaults(func=cmd_export)
 
+    animate = sub.add_parser(
+        "animate",
+        help="animate a run's optimum: the vehicle, its thrust and the pad (GIF, or MP4 with ffmpeg)",
+        description="Draw the run's Ipopt optimum frame by frame (one frame per node): the vehicle, the exhaust "
+        "(from the base, length proportional to the thrust, along the gimballed thrust line) and the path flown.",
+    )
+    animate.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    animate.add_argument("--out", type=Path, help="file to write, .gif or .mp4 (default: RUN_DIR/flip.gif)")
+    animate.add_argument("--fps", type=_integer, default=15, help="frames per second")
+    animate.set_defaults(func=cmd_animate)
+
     compare = sub.add_parser(
         "compare",
         help="one table and one figure for several runs (C_D 0.5/1.0/1.5, shooting vs collocation...)",
@@ -560,6 +571,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     for path in plot_compare(runs, args.out):
         print(f"wrote {path}")
+    return 0
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    if args.fps < 1:
+        raise CaseError("--fps: must be >= 1")
+    out = args.out or args.run_dir / "flip.gif"
+    if out.suffix not in (".gif", ".mp4"):
+        raise CaseError(f"--out: expected a .gif or .mp4 file, got {out.name}")
+    _headless()
+    from flipnlp.plots import animate_run
+    from flipnlp.run import add_files
+
+    path = animate_run(args.run_dir, out, args.fps)
+    if path.parent.resolve() == args.run_dir.resolve():
+        add_files(args.run_dir, [path])
+    print(f"wrote {path}")
     return 0
 
 

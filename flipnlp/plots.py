@@ -326,6 +326,59 @@ def figure_compare(runs: dict[str, dict]):
     return fig
 
 
+def animate_run(run_dir: Path, path: Path, fps: int = 15) -> Path:
+    """The reference optimum as an animation (GIF, or MP4 when ``path`` ends so and ffmpeg exists):
+    the vehicle, its thrust (drawn from the base, length ∝ thrust) and the path flown so far."""
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+
+    runs = load_run(run_dir)
+    method = next((m for m in runs if m.is_ipopt), Method.ADAM)
+    d = runs[method]
+    v = d["case"]["vehicle"]
+    x, y, theta = (np.asarray(d[k], float) for k in ("x", "y", "theta"))
+    thrust = np.append(np.asarray(d["thrust"], float), 0.0) / v["thrust_max_n"]
+    gimbal = np.asarray(d["gimbal"], float)
+    nose, base = v["cg_from_nose_m"], v["length_m"] - v["cg_from_nose_m"]
+    tx, ty = d["case"]["target"]["position_m"]
+    pad = 1.2 * v["length_m"]
+    xlim = (min(x.min(), tx) - pad, max(x.max(), tx) + pad)
+    ylim = (min(y.min(), ty) - pad, y.max() + pad)
+    ratio = (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
+    fig, ax = plt.subplots(figsize=(max(4.5, 7.5 * ratio + 1.5), 8), layout="constrained")
+    ax.plot(x, y, color="0.8", lw=1)
+    ax.plot([tx - 0.6 * v["length_m"], tx + 0.6 * v["length_m"]], [ty, ty], color="k", lw=3)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    (flown,) = ax.plot([], [], color=method.color, lw=1.5)
+    (body,) = ax.plot([], [], color="0.2", lw=5, solid_capstyle="round")
+    (flame,) = ax.plot([], [], color="#e8590c", lw=3)
+    label = ax.text(0.03, 0.99, "", transform=ax.transAxes, va="top", fontsize=8, family="monospace")
+
+    def draw(k: int):
+        e = np.array([np.cos(theta[k]), np.sin(theta[k])])
+        tip, tail = np.array([x[k], y[k]]) + nose * e, np.array([x[k], y[k]]) - base * e
+        jet = -np.array([np.cos(theta[k] - gimbal[k]), np.sin(theta[k] - gimbal[k])])  # exhaust opposes thrust
+        end = tail + 0.8 * v["length_m"] * thrust[k] * jet
+        flown.set_data(x[: k + 1], y[: k + 1])
+        body.set_data([tail[0], tip[0]], [tail[1], tip[1]])
+        flame.set_data([tail[0], end[0]], [tail[1], end[1]])
+        label.set_text(f"t = {d['t'][k]:5.2f} s\nthrottle {100 * thrust[k]:3.0f} %\npitch {np.degrees(theta[k]):5.1f}°")
+        return flown, body, flame, label
+
+    animation = FuncAnimation(fig, draw, frames=len(x), blit=True)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    video = path.suffix == ".mp4"
+    if video and not FFMpegWriter.isAvailable():
+        raise CaseError(f"--out: {path.name} needs ffmpeg, which is not installed; write a .gif instead")
+    animation.save(path, writer=FFMpegWriter(fps=fps) if video else PillowWriter(fps=fps), dpi=80)
+    plt.close(fig)
+    return path
+
+
 def plot_compare(runs: dict[str, dict], path: Path) -> list[Path]:
     return _save(figure_compare(runs), path, ("png",))
 

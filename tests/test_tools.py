@@ -69,3 +69,16 @@ def test_compare_tabulates_and_overlays_runs(two_runs, tmp_path):
     assert figure.stat().st_size > 10_000
     bad = run_cli("compare", str(two_runs[0]), str(tmp_path))
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_animate_writes_a_gif_with_one_frame_per_node(two_runs, tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "flip.gif"
+    result = run_cli("animate", str(two_runs[0]), "--out", str(out), "--fps", "20")
+    assert result.returncode == 0, result.stderr
+    nodes = len(json.loads((two_runs[0] / "solution_ipopt.json").read_text())["t"])
+    with Image.open(out) as gif:
+        assert gif.n_frames == nodes
+    bad = run_cli("animate", str(two_runs[0]), "--out", str(tmp_path / "flip.avi"))
+    assert bad.returncode == 2 and "--out" in bad.stderr
