@@ -33,11 +33,17 @@ def results_md_ipopt_fuel() -> dict[float, float]:
     return fuel
 
 
-def test_every_notebook_is_committed_without_outputs():
+def test_every_notebook_explains_and_is_committed_with_small_outputs():
     assert len(NOTEBOOKS) == 4
     for path in NOTEBOOKS:
         book = nbformat.read(path, as_version=4)
-        assert all(not c.get("outputs") for c in book.cells if c.cell_type == "code"), path.name
+        code = [c for c in book.cells if c.cell_type == "code"]
+        prose = [c for c in book.cells if c.cell_type == "markdown"]
+        assert len(prose) >= 2 and sum(len(c.source) for c in prose) > 800, path.name  # it explains, in words
+        assert all(c.get("outputs") for c in code[2:]), path.name  # it reads on a repository page, run
+        assert path.stat().st_size <= 1_000_000, path.name  # figures as PNG, small
+        params = [c for c in code if "parameters" in c.metadata.get("tags", [])]
+        assert params[0].source.strip().endswith("SMALL = False")  # the outputs are the full-size run's
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
