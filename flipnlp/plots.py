@@ -152,26 +152,54 @@ def _each(runs: dict):
             yield method.slug, runs[method], method_style(method)
 
 
+ACTIVE_FRACTION = 1e-4  # a control within this fraction of its range from a bound is drawn as "on the bound"
+
+
+def active_intervals(values: np.ndarray, lower: float, upper: float) -> dict[str, np.ndarray]:
+    """Which intervals sit on the lower and on the upper bound (within :data:`ACTIVE_FRACTION` of the range)."""
+    values, tol = np.asarray(values, float), ACTIVE_FRACTION * (upper - lower)
+    return {"lower": values <= lower + tol, "upper": values >= upper - tol}
+
+
+def _mark_active(ax, t, values, lower, upper, color, gid):
+    """Shade the intervals where ``values`` (one per interval) sit on a bound, in the bound's band."""
+    t = np.asarray(t, float)
+    for side, on in active_intervals(values, lower, upper).items():
+        level = lower if side == "lower" else upper
+        for k in np.nonzero(on)[0]:
+            ax.plot([t[k], t[k + 1]], [level, level], color=color, lw=5, alpha=0.35, solid_capstyle="butt",
+                    gid=f"{gid}-{side}" if k == np.nonzero(on)[0][0] else None)  # fmt: skip
+
+
 def figure_controls(runs: dict):
-    """Like Fig. 4(a)/6(a): thrust, gimbal, horizontal and vertical velocity."""
+    """Like Fig. 4(a)/6(a): thrust, gimbal, horizontal and vertical velocity; the optimum's active
+    bounds (throttle at 25 % or 100 %, gimbal at ±10°) drawn as bands on the bound lines."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     any_case = next(iter(runs.values()))["case"]["vehicle"]
     t_max_kn = any_case["thrust_max_n"] / 1e3
+    lo_kn, hi_kn = any_case["throttle_min"] * t_max_kn, any_case["throttle_max"] * t_max_kn
+    g_max = any_case["gimbal_max_deg"]
     ax = axes[0, 0]
     for key, d, style in _each(runs):
-        ax.plot(*_steps(d["t"], np.asarray(d["thrust"]) / 1e3), drawstyle="steps-post", gid=f"thrust-{key}", **style)
-    for level in (any_case["throttle_min"], any_case["throttle_max"]):
-        ax.axhline(level * t_max_kn, **BOUND)
+        thrust = np.asarray(d["thrust"]) / 1e3
+        ax.plot(*_steps(d["t"], thrust), drawstyle="steps-post", gid=f"thrust-{key}", **style)
+        if key != Method.ADAM.slug:
+            _mark_active(ax, d["t"], thrust, lo_kn, hi_kn, style["color"], f"active-thrust-{key}")
+    for level, text in ((lo_kn, f"{100 * any_case['throttle_min']:.0f} % (min)"), (hi_kn, "100 % (max)")):
+        ax.axhline(level, **BOUND)
+        ax.annotate(text, (1.0, level), xycoords=("axes fraction", "data"), xytext=(-4, 3),
+                    textcoords="offset points", ha="right", fontsize=7, color="0.35")  # fmt: skip
     ax.set_ylabel("thrust [kN]")
-    throttle = ax.secondary_yaxis("right", functions=(lambda k: 100 * k / t_max_kn, lambda p: p * t_max_kn / 100))
-    throttle.set_ylabel("throttle [%]")
     ax = axes[0, 1]
     for key, d, style in _each(runs):
-        ax.plot(*_steps(d["t"], np.degrees(d["gimbal_cmd"])), drawstyle="steps-post", gid=f"gimbal_cmd-{key}", **style)
+        command = np.degrees(d["gimbal_cmd"])
+        ax.plot(*_steps(d["t"], command), drawstyle="steps-post", gid=f"gimbal_cmd-{key}", **style)
         ax.plot(d["t"], np.degrees(d["gimbal"]), color=style["color"], lw=0.8, alpha=0.7, gid=f"gimbal-{key}")
-    for level in (-any_case["gimbal_max_deg"], any_case["gimbal_max_deg"]):
+        if key != Method.ADAM.slug:
+            _mark_active(ax, d["t"], command, -g_max, g_max, style["color"], f"active-gimbal-{key}")
+    for level in (-g_max, g_max):
         ax.axhline(level, **BOUND)
-    ax.set_ylabel("gimbal [deg]")
+    ax.set_ylabel("gimbal command and actual [deg]")
     for ax, key, name in ((axes[1, 0], "vx", "horizontal velocity"), (axes[1, 1], "vy", "vertical velocity")):
         for run, d, style in _each(runs):
             ax.plot(d["t"], d[key], gid=f"{key}-{run}", **style)
@@ -179,8 +207,12 @@ def figure_controls(runs: dict):
         ax.set_xlabel("time [s]")
     for ax in axes.flat:
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="lower right")
-    fig.suptitle("Controls (steps: commands, thin: actual gimbal, dotted: hard bounds) and velocities")
+    axes[0, 0].legend(fontsize=8, loc="center right")
+    fig.suptitle(
+        "Controls (steps: commands, thin: actual gimbal, dotted: hard bounds, bands: the optimum on a bound) "
+        "and velocities",
+        fontsize=10,
+    )
     fig.tight_layout()
     return fig
 

@@ -9,6 +9,7 @@ from flipnlp.methods import Method
 from flipnlp.plots import (
     FIGURES,
     MEANINGFUL_SPEED_MPS,
+    active_intervals,
     derived,
     figure_controls,
     figure_history,
@@ -128,3 +129,19 @@ def test_convergence_has_no_empty_adam_panel(run_dir):
     only_ipopt = {m: d for m, d in runs.items() if m.is_ipopt}
     fig = figure_history(only_ipopt)
     assert len(fig.axes) == 1 and fig.axes[0].get_ylabel() == "infeasibility [-]"
+
+
+def test_controls_figure_marks_the_optimum_on_its_bounds(run_dir):
+    runs = load_run(run_dir)
+    ipopt = runs[Method.IPOPT_WARM]
+    v = ipopt["case"]["vehicle"]
+    thrust_kn = np.asarray(ipopt["thrust"]) / 1e3
+    lo, hi = v["throttle_min"] * v["thrust_max_n"] / 1e3, v["thrust_max_n"] / 1e3
+    on = active_intervals(thrust_kn, lo, hi)
+    assert on["upper"].sum() >= 10 and on["lower"].sum() >= 5  # the late full burn and the coast (K = 90)
+    assert not np.any(on["upper"] & on["lower"])
+    fig = figure_controls(runs)
+    band = _line(fig, "active-thrust-ipopt_warm-upper")
+    assert set(band.get_ydata()) == {hi}
+    first = int(np.argmax(on["upper"]))
+    np.testing.assert_allclose(band.get_xdata(), ipopt["t"][first : first + 2])
