@@ -122,18 +122,26 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
     K = problem.nodes
     fuel_gradient = np.zeros(w_opt.size)
     fuel_gradient[6], fuel_gradient[N_STATES * K + 6] = 1.0, -1.0  # m_0 - m_K; X is stored column by column
-    out = {}
-    for name in reported(problem, nlp.free_time):
+    names = reported(problem, nlp.free_time)
+    steps, moves, rhs = [], [], []
+    for name in names:
         moved = shifted(problem, name)
         dp = parameter_vector(moved) - values  # the maps are linear: one unit step is exact
         lo, hi = nlp._bounds(moved)
         with np.errstate(invalid="ignore"):  # inf - inf where a variable has no bound: no move
             dbound = np.nan_to_num(np.where(at_upper, hi - ubx, lo - lbx), nan=0.0)
-        dw = np.zeros(w_opt.size)
-        dw[~free] = dbound[~free]  # active bounds stay active: those variables move with their bound
-        rhs = -np.concatenate([Hwp[free] @ dp + H[np.ix_(free, ~free)] @ dw[~free], Gp @ dp + A[:, ~free] @ dw[~free]])
-        dw[free] = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:nf]
+        fixed = np.where(free, 0.0, dbound)  # active bounds stay active: those variables move with their bound
+        steps.append(dp)
+        moves.append(fixed)
+        rhs.append(
+            -np.concatenate([Hwp[free] @ dp + H[:, ~free][free] @ fixed[~free], Gp @ dp + A[:, ~free] @ fixed[~free]])
+        )
+    solution = np.linalg.lstsq(kkt, np.stack(rhs, axis=1), rcond=None)[0]  # one factorisation for all parameters
+    out = {}
+    for j, name in enumerate(names):
+        dw = moves[j].copy()
+        dw[free] = solution[:nf, j]
         d_fuel = problem.scales.mass_kg * float(fuel_gradient @ dw)
-        d_objective = float(-result.multipliers["lam_p"] @ dp - result.multipliers["lam_x"][~free] @ dbound[~free])
+        d_objective = float(-result.multipliers["lam_p"] @ steps[j] - result.multipliers["lam_x"] @ moves[j])
         out[name] = Sensitivity(d_fuel, d_objective, PARAMETERS[name])
     return out
