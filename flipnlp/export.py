@@ -17,8 +17,8 @@ import tomli_w
 
 from flipnlp.case import Case, CaseError
 from flipnlp.model import STATE_NAMES
-from flipnlp.run import add_files, read_solution, run_files
-from flipnlp.solution import UNITS, read_trajectory, write_text_atomic
+from flipnlp.run import add_files, read_run_trajectory, run_files
+from flipnlp.solution import UNITS, write_text_atomic
 
 FORMATS = ("csv", "mat")
 COLUMNS = ("t", *STATE_NAMES, "thrust", "gimbal_cmd")
@@ -38,9 +38,9 @@ def case_toml(case: Case) -> str:
     return tomli_w.dumps({"name": name, **data})
 
 
-def trajectory_csv(path: Path) -> str:
-    """A solution file as CSV text: one row per node, controls held from that node to the next."""
-    trajectory = read_trajectory(path)
+def trajectory_csv(trajectory: dict) -> str:
+    """A trajectory (:func:`flipnlp.solution.read_trajectory`) as CSV text: one row per node, controls
+    held from that node to the next."""
     t, states, controls = trajectory["t"], trajectory["states"], trajectory["controls"]
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
@@ -67,14 +67,13 @@ def export_run(run_dir: Path, fmt: str) -> list[Path]:
         raise CaseError(f"export: no solution files in {run_dir}")
     written = []
     for source in sources:
-        read_solution(source)  # refuse a broken or foreign file in one line
+        trajectory = read_run_trajectory(source)  # refuses a broken or foreign file in one line
         target = source.with_suffix(f".{fmt}")
         if fmt == "csv":
-            written.append(write_text_atomic(target, trajectory_csv(source)))
+            written.append(write_text_atomic(target, trajectory_csv(trajectory)))
         else:
             from scipy.io import savemat
 
-            trajectory = read_trajectory(source)
             columns = {"t": trajectory["t"], **dict(zip(STATE_NAMES, trajectory["states"], strict=True))}
             columns.update(thrust=trajectory["controls"][0], gimbal_cmd=trajectory["controls"][1])
             savemat(target, {**columns, "units": np.array([f"{c}: {UNITS[c]}" for c in COLUMNS], dtype=object)})

@@ -158,7 +158,8 @@ class FlipNlp:
                 self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, {**opts, "expand": self.expand})
         return self._solvers[key]
 
-    def _bounds(self, p: Problem) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self, p: Problem) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the decision vector for ``p``'s mass, height, control and t_f limits."""
         lo = {n: np.full(s, -np.inf) for n, s in self._shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self._shapes.items()}
         for row, lower, upper in ((6, *p.mass_bounds), (1, p.height_min, np.inf)):
@@ -203,7 +204,7 @@ class FlipNlp:
         parts.update(self.method.extra_guess(guess.states, guess.controls, dt))
         if self.free_time:
             parts["tf"] = np.array([[guess.final_time]])
-        lbx, ubx = self._bounds(problem)
+        lbx, ubx = self.bounds(problem)
         x0 = np.clip(self._flatten(parts), lbx, ubx)
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         warm = guess.multipliers is not None

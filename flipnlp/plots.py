@@ -15,6 +15,7 @@ import numpy as np
 from flipnlp.case import CaseError
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.run import FIGURE_NAMES, add_files, read_solution, run_files
+from flipnlp.verify import flip_nodes
 
 
 def method_style(method: Method) -> dict:
@@ -134,15 +135,10 @@ def derived(data: dict) -> dict:
 
 
 def flip_interval(data: dict) -> tuple[int, int] | None:
-    """Node indices where the flip starts (pitch leaves the start band) and ends (enters the end band)."""
-    pitch = np.degrees(np.asarray(data["theta"], float))
-    band = data["case"]["flip"]["pitch_band_deg"]
-    start, end = data["case"]["initial"]["pitch_deg"], data["case"]["target"]["pitch_deg"]
-    left = np.nonzero(np.abs(pitch - start) > band)[0]
-    if left.size == 0:
-        return None
-    arrived = np.nonzero(np.abs(pitch[left[0] :] - end) < band)[0]
-    return (int(left[0]), int(left[0] + arrived[0])) if arrived.size else None
+    """Node indices where the flip starts and ends, measured as the report measures it."""
+    case = data["case"]
+    band, start, end = case["flip"]["pitch_band_deg"], case["initial"]["pitch_deg"], case["target"]["pitch_deg"]
+    return flip_nodes(np.asarray(data["theta"], float), start, end, band)
 
 
 def _each(runs: dict):

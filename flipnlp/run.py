@@ -23,7 +23,9 @@ from pathlib import Path
 
 from flipnlp import __version__
 from flipnlp.case import Case, CaseError
-from flipnlp.solution import read_trajectory, write_json
+from flipnlp.methods import Method
+from flipnlp.report import summary_rows
+from flipnlp.solution import read_trajectory, save_solution, write_json
 
 MANIFEST = "run.json"
 SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json")
@@ -131,27 +133,28 @@ def add_files(out: Path, files: list[Path]) -> None:
     write_json(manifest, data)
 
 
-def read_solution(path: Path) -> dict:
-    """Read one solution file of a run (the checked trajectory reader, plus its ``case``).
+def read_run_trajectory(path: Path) -> dict:
+    """One solution file of a run as arrays (:func:`flipnlp.solution.read_trajectory`), its ``case`` checked.
 
     Raises
     ------
     CaseError
         Missing, unreadable, truncated or not a flipnlp solution (one line naming the file).
     """
-    data = read_trajectory(path, "run")["data"]
-    if not isinstance(data.get("case"), dict):
+    trajectory = read_trajectory(path, "run")
+    if not isinstance(trajectory["data"].get("case"), dict):
         raise CaseError(f"run {path}: not a flipnlp solution file (missing key 'case')")
-    return data
+    return trajectory
+
+
+def read_solution(path: Path) -> dict:
+    """One solution file of a run as parsed JSON (see :func:`read_run_trajectory`)."""
+    return read_run_trajectory(path)["data"]
 
 
 def save_run(out: Path, problem, check, *, transcription: str, free_time: bool) -> list[Path]:
     """Write a cross-check's files into ``out``: ``solution_ipopt.json`` (the reference optimum),
     ``solution_adam.json`` (when Adam ran) and ``report.json``; return their paths."""
-    from flipnlp.methods import Method
-    from flipnlp.report import summary_rows
-    from flipnlp.solution import save_solution
-
     out = Path(out)
     written = [save_solution(check.reference, problem, out / "solution_ipopt.json")]
     if Method.ADAM in check.solutions:

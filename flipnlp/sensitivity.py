@@ -108,7 +108,7 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
     w_opt = result.decision
     values = parameter_vector(problem)
     H, Hwp, A, Gp = (np.asarray(ca.densify(m)) for m in terms(w_opt, values, result.multipliers["lam_g"]))
-    lbx, ubx = nlp._bounds(problem)
+    lbx, ubx = nlp.bounds(problem)
     distance = np.minimum(w_opt - lbx, ubx - w_opt)
     # Active where the multiplier outweighs the distance to the bound: at Ipopt's optimum active bounds have
     # multipliers ≥ 1e-3 within 1e-4 of the bound, inactive ones barrier-sized multipliers (μ/distance ≤ 1e-5).
@@ -127,7 +127,7 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
     for name in names:
         moved = shifted(problem, name)
         dp = parameter_vector(moved) - values  # the maps are linear: one unit step is exact
-        lo, hi = nlp._bounds(moved)
+        lo, hi = nlp.bounds(moved)
         with np.errstate(invalid="ignore"):  # inf - inf where a variable has no bound: no move
             dbound = np.nan_to_num(np.where(at_upper, hi - ubx, lo - lbx), nan=0.0)
         fixed = np.where(free, 0.0, dbound)  # active bounds stay active: those variables move with their bound

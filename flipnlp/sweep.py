@@ -157,11 +157,11 @@ SWEEP_MANIFEST = "sweep.json"
 
 def sweep_identity(samples: list[Sample]) -> str:
     """A hash of what the samples are (case file contents, C_D, offsets, settings), not how they run."""
-    described = []
-    for s in samples:
-        text = Path(s.case).read_text() if Path(s.case).is_file() else s.case
-        described.append([s.id, hashlib.sha256(text.encode()).hexdigest(), s.cd, s.offsets, s.adam_iterations])
-        described[-1].append(s.transcription)
+    digests = {}
+    for case in {s.case for s in samples}:
+        text = Path(case).read_text() if Path(case).is_file() else case
+        digests[case] = hashlib.sha256(text.encode()).hexdigest()
+    described = [[s.id, digests[s.case], s.cd, s.offsets, s.adam_iterations, s.transcription] for s in samples]
     return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 

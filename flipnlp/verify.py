@@ -130,20 +130,23 @@ def below_pad(problem: Problem, t: np.ndarray, states: np.ndarray) -> tuple[floa
     return float(depth[deepest]), float(t[deepest] * problem.scales.time_s)
 
 
-def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> float:
-    """Time from leaving ``start ± band`` to first entering ``end ± band`` [s].
+def flip_nodes(pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> tuple[int, int] | None:
+    """Indices where the pitch first leaves ``start ± band`` and then first enters ``end ± band``.
 
-    Returns ``nan`` when the pitch never leaves the start band or never
-    reaches the end band.
+    ``None`` when it never leaves the start band or never reaches the end band.
     """
     pitch = np.degrees(pitch_rad)
     left = np.nonzero(np.abs(pitch - start_deg) > band_deg)[0]
     if left.size == 0:
-        return float("nan")
+        return None
     arrived = np.nonzero(np.abs(pitch[left[0] :] - end_deg) < band_deg)[0]
-    if arrived.size == 0:
-        return float("nan")
-    return float(t_s[left[0] + arrived[0]] - t_s[left[0]])
+    return (int(left[0]), int(left[0] + arrived[0])) if arrived.size else None
+
+
+def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> float:
+    """Time from leaving ``start ± band`` to first entering ``end ± band`` [s] (``nan`` if it never does)."""
+    nodes = flip_nodes(pitch_rad, start_deg, end_deg, band_deg)
+    return float("nan") if nodes is None else float(t_s[nodes[1]] - t_s[nodes[0]])
 
 
 def verify(

@@ -8,25 +8,18 @@ import sys
 from helpers import ROOT
 
 
+def _pip(*args: str) -> None:
+    done = subprocess.run([sys.executable, "-m", "pip", *args], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+
+
 def test_wheel_carries_the_cases_and_the_surrogate(tmp_path):
     wheels, site = tmp_path / "wheels", tmp_path / "site"
-    build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(ROOT)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert build.returncode == 0, build.stderr
+    _pip("wheel", "-q", "--no-deps", "-w", str(wheels), str(ROOT))
     (wheel,) = wheels.glob("flipnlp-*.whl")
     # Installed without dependencies into a fresh directory that shadows the editable install: the test's
     # interpreter already has casadi, torch & co., so only flipnlp's own files come from the wheel.
-    install = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert install.returncode == 0, install.stderr
+    _pip("install", "-q", "--no-deps", "--target", str(site), str(wheel))
     env = dict(os.environ, PYTHONPATH=str(site))
     where = subprocess.run(
         [sys.executable, "-c", "import flipnlp.case as c, flipnlp.surrogate as s; print(c.CASES_DIR, s.SURROGATE_DIR)"],
