@@ -127,6 +127,57 @@ class Sweep:
 
 
 @dataclass(frozen=True)
+class Disturbance:
+    """Half-widths of the uniform draws (and spreads) of ``flipnlp closed-loop``'s truth (docs/model.md)."""
+
+    thrust_bias: float
+    thrust_drift_per_s: float
+    gimbal_misalignment_deg: float
+    gimbal_time_constant: float
+    aero_factor: float
+    truth_aero: str
+    wind_mps: float
+    gust_mps: float
+    gust_time_constant_s: float
+    gust_step_s: float
+    isp: float
+    mass_kg: float
+    initial_state: float
+    nav_position_m: float
+    nav_velocity_mps: float
+    nav_pitch_deg: float
+    nav_pitch_rate_degps: float
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """Shrinking-horizon re-planning of ``flipnlp closed-loop`` (docs/model.md)."""
+
+    replan_every_s: float
+    flyout_s: float
+    max_iterations: int
+    deadline_s: float
+    free_time_fallback: bool
+    estimate: bool
+    estimation_prior: float
+    estimation_drift: float
+    estimation_wind_mps: float
+    estimation_noise_mps: float
+    estimation_noise_kg: float
+    thrust_reserve: float
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """The closed-loop landing envelope at t_f (not the optimiser's verification tolerances)."""
+
+    position_m: float
+    velocity_mps: float
+    pitch_deg: float
+    pitch_rate_degps: float
+
+
+@dataclass(frozen=True)
 class Tolerance:
     position_m: float
     velocity_mps: float
@@ -168,6 +219,9 @@ class Case:
     objective: Objective
     adam: Adam
     sweep: Sweep
+    disturbance: Disturbance
+    guidance: Guidance
+    touchdown: Touchdown
     tolerance: Tolerance
     flip: Flip
     scaling: Scaling
@@ -199,6 +253,10 @@ def _number(value, key: str, kind: type) -> float | int:
 
 
 def _convert(value, key: str, annotation):
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise CaseError(f"{key}: expected true or false, got {value!r}")
+        return value
     if annotation is str:
         if not isinstance(value, str):
             raise CaseError(f"{key}: expected a string, got {value!r}")
@@ -235,7 +293,7 @@ def _check(condition: bool, key: str, message: str) -> None:
 def validate(case: Case) -> Case:
     """Refuse physically impossible values; return ``case`` unchanged otherwise."""
     v, t = case.vehicle, case.time
-    for prefix in ("vehicle", "environment", "adam", "tolerance", "flip", "scaling", "numerics"):
+    for prefix in ("vehicle", "environment", "adam", "tolerance", "touchdown", "flip", "scaling", "numerics"):
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
@@ -269,11 +327,35 @@ def validate(case: Case) -> Case:
     _check(t.nodes >= 2, "time.nodes", f"must be >= 2, got {t.nodes}")
     _check(t.rk4_substeps >= 1, "time.rk4_substeps", f"must be >= 1, got {t.rk4_substeps}")
     _check(1 <= t.collocation_degree <= 9, "time.collocation_degree", "must be in 1..9")
+    _validate_closed_loop(case)
     ad = case.adam
     _check(ad.lr_min <= ad.lr_max, "adam.lr_min", "must not exceed adam.lr_max")
     for name in ("beta1", "beta2"):
         _check(getattr(ad, name) < 1.0, f"adam.{name}", "must be < 1")
     return case
+
+
+def _validate_closed_loop(case: Case) -> None:
+    d, g, v = case.disturbance, case.guidance, case.vehicle
+    for f in fields(d):
+        value = getattr(d, f.name)
+        if f.name != "truth_aero":
+            _check(value >= 0, f"disturbance.{f.name}", f"must be >= 0, got {value}")
+    for name in ("gust_time_constant_s", "gust_step_s"):
+        _check(getattr(d, name) > 0, f"disturbance.{name}", f"must be > 0, got {getattr(d, name)}")
+    for name in ("thrust_bias", "gimbal_time_constant", "aero_factor", "isp"):
+        _check(getattr(d, name) < 1, f"disturbance.{name}", f"a relative spread must be < 1, got {getattr(d, name)}")
+    _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
+    _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
+    for name in ("flyout_s", "deadline_s", "estimation_drift"):
+        _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
+    for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg"):
+        _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
+    _check(
+        0 <= g.thrust_reserve < v.throttle_max - v.throttle_min,
+        "guidance.thrust_reserve",
+        f"must be in [0, throttle_max - throttle_min), got {g.thrust_reserve}",
+    )
 
 
 def parse_case(data: dict, source: str = "<dict>") -> Case:
@@ -334,6 +416,39 @@ def load_case(case: str | Path) -> Case:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise CaseError(f"case file {path}: invalid TOML ({exc})") from None
     return parse_case(data, source=str(path))
+
+
+SETTABLE = ("disturbance", "guidance", "touchdown")
+"""Sections whose keys ``flipnlp closed-loop --set SECTION.KEY=VALUE`` may change."""
+
+
+def with_settings(case: Case, settings: list[str]) -> Case:
+    """Apply ``SECTION.KEY=VALUE`` assignments (VALUE in TOML syntax; bare words are strings), validated.
+
+    Raises
+    ------
+    CaseError
+        A malformed assignment, a section outside :data:`SETTABLE`, an unknown key or a bad value.
+    """
+    for text in settings:
+        name, sep, value = text.partition("=")
+        section, _, key = name.strip().partition(".")
+        if not sep or not key:
+            raise CaseError(f"--set: expected SECTION.KEY=VALUE, got {text!r}")
+        if section not in SETTABLE:
+            raise CaseError(f"--set {name}: only {', '.join(SETTABLE)} keys can be set")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value.strip()
+        table = dataclasses.asdict(getattr(case, section))
+        if key not in table:
+            raise CaseError(f"{section}.{key}: unknown key")
+        if typing.get_type_hints(SECTIONS[section])[key] is str and not isinstance(parsed, str):
+            parsed = value.strip()  # truth_aero=2 names a case, not a number
+        table[key] = parsed
+        case = dataclasses.replace(case, **{section: _section(SECTIONS[section], table, section)})
+    return validate(case)
 
 
 def with_overrides(case: Case, *, drag_coefficient: float | None = None, nodes: int | None = None) -> Case:

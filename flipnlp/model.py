@@ -71,22 +71,34 @@ class ModelParams:
     engine_arm: float
     gimbal_time_constant: float
     aero: AeroModel
+    wind_x: float = 0.0  # air velocity over the ground; the aerodynamics see x' - wind
+    wind_y: float = 0.0
 
 
-MODEL_PARAMETERS = ("thrust_max", "exhaust_velocity", "inertia", "aero_factor")
-"""The vehicle numbers that enter a built solver as parameters, not constants (in this order)."""
+MODEL_PARAMETERS = ("thrust_max", "exhaust_velocity", "inertia", "aero_factor", "wind_x", "wind_y")
+"""The vehicle and air numbers that enter a built solver as parameters, not constants (in this order)."""
 
 
 def model_parameter_values(p: ModelParams) -> list[float]:
     """The values of :data:`MODEL_PARAMETERS` in ``p`` (non-dimensional)."""
-    return [p.thrust_max, p.exhaust_velocity, p.inertia, getattr(p.aero, p.aero.factor_field)]
+    return [p.thrust_max, p.exhaust_velocity, p.inertia, getattr(p.aero, p.aero.factor_field), p.wind_x, p.wind_y]
 
 
 def with_model_parameters(p: ModelParams, theta) -> ModelParams:
     """``p`` with the :data:`MODEL_PARAMETERS` taken from ``theta`` (numbers or symbols)."""
-    thrust_max, exhaust_velocity, inertia, aero_factor = (theta[i] for i in range(len(MODEL_PARAMETERS)))
+    thrust_max, exhaust_velocity, inertia, aero_factor, wind_x, wind_y = (
+        theta[i] for i in range(len(MODEL_PARAMETERS))
+    )
     aero = dataclasses.replace(p.aero, **{p.aero.factor_field: aero_factor})
-    return dataclasses.replace(p, thrust_max=thrust_max, exhaust_velocity=exhaust_velocity, inertia=inertia, aero=aero)
+    return dataclasses.replace(
+        p,
+        thrust_max=thrust_max,
+        exhaust_velocity=exhaust_velocity,
+        inertia=inertia,
+        aero=aero,
+        wind_x=wind_x,
+        wind_y=wind_y,
+    )
 
 
 def dynamics(x, u, p: ModelParams, ops=None):
@@ -95,7 +107,7 @@ def dynamics(x, u, p: ModelParams, ops=None):
     theta, vx, vy, omega, mass, delta = x[2], x[3], x[4], x[5], x[6], x[7]
     thrust = u[0] * p.thrust_max
     thrust_angle = theta - delta
-    fax, fay, moment_aero = p.aero(x, ops)
+    fax, fay, moment_aero = p.aero(air_relative(x, p, ops), ops)
     ax = (thrust * ops.cos(thrust_angle) + fax) / mass
     ay = (thrust * ops.sin(thrust_angle) + fay) / mass - p.gravity
     moment_engine = engine_torque(x, u, p, ops)
@@ -111,6 +123,13 @@ def dynamics(x, u, p: ModelParams, ops=None):
             (u[1] - delta) / p.gimbal_time_constant,
         ]
     )
+
+
+def air_relative(x, p: ModelParams, ops):
+    """``x`` with the velocity over the ground replaced by the velocity through the air."""
+    if isinstance(p.wind_x, float) and isinstance(p.wind_y, float) and p.wind_x == 0.0 and p.wind_y == 0.0:
+        return x  # still air: the same graph as a model without wind
+    return ops.stack([x[0], x[1], x[2], x[3] - p.wind_x, x[4] - p.wind_y, x[5], x[6], x[7]])
 
 
 def rk4_step(f: Callable, x, u, dt, substeps: int = 1):

@@ -158,8 +158,11 @@ class FlipNlp:
                 self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, {**opts, "expand": self.expand})
         return self._solvers[key]
 
-    def bounds(self, p: Problem) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds of the decision vector for ``p``'s mass, height, control and t_f limits."""
+    def bounds(self, p: Problem, throttle_cap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the decision vector for ``p``'s mass, height, control and t_f limits.
+
+        ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) without a rebuild.
+        """
         lo = {n: np.full(s, -np.inf) for n, s in self._shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self._shapes.items()}
         for row, lower, upper in ((6, *p.mass_bounds), (1, p.height_min, np.inf)):
@@ -168,6 +171,8 @@ class FlipNlp:
                     lo[name][row, :], hi[name][row, :] = lower, upper
         lo["U"][:] = p.control_lower[:, None]
         hi["U"][:] = p.control_upper[:, None]
+        if throttle_cap is not None:
+            hi["U"][0, :] = min(throttle_cap, p.throttle_bounds[1])
         if self.free_time:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
         return self._flatten(lo), self._flatten(hi)
@@ -184,14 +189,19 @@ class FlipNlp:
         return out
 
     def solve(
-        self, guess: Guess | None = None, verbose: bool = False, max_iter: int = 3000, problem: Problem | None = None
+        self,
+        guess: Guess | None = None,
+        verbose: bool = False,
+        max_iter: int = 3000,
+        problem: Problem | None = None,
+        throttle_cap: float | None = None,
     ) -> NlpResult:
         """Run Ipopt from ``guess`` (the simple cold start of ``problem`` when ``None``).
 
         ``problem`` supplies the parameter values (initial state, target, t_f,
         vehicle numbers) and the mass, height and t_f bounds; it defaults to the
         problem the NLP was built for and must share its structure
-        (:func:`~flipnlp.problem.structure_key`).
+        (:func:`~flipnlp.problem.structure_key`). ``throttle_cap`` as in :meth:`bounds`.
         """
         problem = problem or self.problem
         if problem is not self.problem and structure_key(problem) != self.structure:
@@ -204,7 +214,7 @@ class FlipNlp:
         parts.update(self.method.extra_guess(guess.states, guess.controls, dt))
         if self.free_time:
             parts["tf"] = np.array([[guess.final_time]])
-        lbx, ubx = self.bounds(problem)
+        lbx, ubx = self.bounds(problem, throttle_cap)
         x0 = np.clip(self._flatten(parts), lbx, ubx)
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         warm = guess.multipliers is not None

@@ -21,12 +21,15 @@ class _Bar:
 
 
 @contextmanager
-def steps_progress(label: str, total: int, enabled: bool = True, show_miss: bool = False):
-    """Context manager yielding a bar with ``update(done, loss, miss_m)``; a no-op when disabled."""
+def steps_progress(label: str, total: int, enabled: bool = True, show_miss: bool = False, metric: str = "loss"):
+    """Context manager yielding a bar with ``update(done, loss, miss_m)``; a no-op when disabled.
+
+    ``metric`` names the second number shown (the loss, or e.g. a count of landings).
+    """
     if not enabled:
         yield _Bar(None, None, total)
         return
-    text = "loss {task.fields[loss]:.5g}" + ("  terminal miss {task.fields[miss]:.3g} m" if show_miss else "")
+    text = metric + " {task.fields[loss]:.5g}" + ("  terminal miss {task.fields[miss]:.3g} m" if show_miss else "")
     columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn(text), TimeRemainingColumn())
     with Progress(*columns) as progress:
         task = progress.add_task(label, total=total, loss=float("nan"), miss=float("nan"))

@@ -12,20 +12,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
+from flipnlp.batch import append_rows, execute, open_batch
 from flipnlp.case import Case, CaseError, load_case, with_overrides
 from flipnlp.methods import SWEEP_ORDER, Method
-from flipnlp.solution import json_safe, write_text_atomic
-
-DISPERSIONS = ("d_speed_mps", "d_flight_path_deg", "d_pitch_deg", "d_pitch_rate_degps", "d_x_m", "d_y_m")
+from flipnlp.truth import DISPERSIONS, initial_half_widths, offset_initial
 
 
 @dataclass(frozen=True)
@@ -68,8 +63,7 @@ def draw_samples(
     if adam_iterations is not None and adam_iterations < 1:
         raise CaseError(f"--adam-iterations: must be >= 1, got {adam_iterations}")
     rng = np.random.default_rng(seed)
-    w = case.sweep
-    half = np.array([w.speed_mps, w.flight_path_deg, w.pitch_deg, w.pitch_rate_degps, w.position_m, w.position_m])
+    half = initial_half_widths(case)
     samples = []
     for cd in cds:
         for i in range(n):
@@ -83,18 +77,7 @@ def draw_samples(
 def dispersed_case(sample: Sample) -> Case:
     """The sample's case: the base case with C_D and the initial-state offsets applied."""
     case = with_overrides(load_case(sample.case), drag_coefficient=sample.cd)
-    ini, o = case.initial, sample.offsets
-    vx, vy = ini.velocity_mps
-    speed = math.hypot(vx, vy) + o["d_speed_mps"]
-    gamma = math.atan2(vy, vx) + math.radians(o["d_flight_path_deg"])
-    initial = dataclasses.replace(
-        ini,
-        position_m=(ini.position_m[0] + o["d_x_m"], ini.position_m[1] + o["d_y_m"]),
-        velocity_mps=(speed * math.cos(gamma), speed * math.sin(gamma)),
-        pitch_deg=ini.pitch_deg + o["d_pitch_deg"],
-        pitch_rate_degps=ini.pitch_rate_degps + o["d_pitch_rate_degps"],
-    )
-    return dataclasses.replace(case, initial=initial)
+    return dataclasses.replace(case, initial=offset_initial(case.initial, sample.offsets))
 
 
 def _metrics(prefix: str, solution) -> dict:
@@ -132,26 +115,6 @@ def solve_sample(sample: Sample) -> dict:
     return row
 
 
-def read_rows(path: Path) -> list[dict]:
-    """Rows already written; a truncated or foreign line (a killed writer, a stray edit) is dropped and
-    the file repaired."""
-    if not path.exists():
-        return []
-    rows, lines, damaged = [], path.read_text().splitlines(), False
-    for line in lines:
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            row = None
-        if isinstance(row, dict) and isinstance(row.get("id"), str):
-            rows.append(row)
-        else:
-            damaged = True
-    if damaged:
-        write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
-    return rows
-
-
 SWEEP_MANIFEST = "sweep.json"
 
 
@@ -163,13 +126,6 @@ def sweep_identity(samples: list[Sample]) -> str:
         digests[case] = hashlib.sha256(text.encode()).hexdigest()
     described = [[s.id, digests[s.case], s.cd, s.offsets, s.adam_iterations, s.transcription] for s in samples]
     return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
-
-
-def _append(path: Path, row: dict) -> None:
-    with open(path, "a") as fh:
-        fh.write(json.dumps(json_safe(row)) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 def run_sweep(
@@ -185,52 +141,20 @@ def run_sweep(
     from flipnlp.progress import steps_progress
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows_path, manifest = out / "rows.jsonl", out / SWEEP_MANIFEST
-    done = read_rows(rows_path)
-    if done and not resume:
-        raise CaseError(f"--out: {rows_path} already holds {len(done)} rows; pass --resume to continue it")
-    identity = sweep_identity(samples)
-    if done:
-        try:
-            recorded = json.loads(manifest.read_text()).get("sweep_sha256")
-        except (OSError, json.JSONDecodeError, AttributeError):
-            recorded = None
-        if recorded != identity:
-            raise CaseError(
-                f"--resume: {out} holds another sweep (its case, C_D, seed, dispersions or Adam iterations "
-                "differ, or it has no sweep.json); continue it with the same arguments, or choose another --out"
-            )
-    write_text_atomic(manifest, json.dumps({"sweep_sha256": identity, "samples": len(samples)}) + "\n")
+    rows_path = out / "rows.jsonl"
+    what = "its case, C_D, seed, dispersions or Adam iterations"
+    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), resume, "sweep", what)
     finished = {r["id"] for r in done}
     todo = [s for s in samples if s.id not in finished]
-    with steps_progress("sweep", len(samples), enabled=progress) as bar:
+    with steps_progress("sweep", len(samples), enabled=progress, metric="verified (ipopt warm)") as bar:
         count = len(samples) - len(todo)
-        for row in _execute(todo, workers, dask_address):
-            _append(rows_path, row)
+        for row in execute(solve_sample, todo, workers, dask_address):
+            append_rows(rows_path, [row])
             done.append(row)
             count += 1
             bar.update(count, float(sum(bool(r.get(f"{Method.IPOPT_WARM.slug}_success")) for r in done)))
     order = {s.id: i for i, s in enumerate(samples)}
     return sorted((r for r in done if r["id"] in order), key=lambda r: order[r["id"]])
-
-
-def _execute(todo: list[Sample], workers: int | None, dask_address: str | None):
-    if not todo:
-        return
-    if dask_address:
-        from dask.distributed import Client
-        from dask.distributed import as_completed as dask_completed
-
-        with Client(dask_address, timeout=30) as client:
-            futures = client.map(solve_sample, todo, pure=False)
-            for future in dask_completed(futures):
-                yield future.result()
-        return
-    workers = workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        for future in as_completed([pool.submit(solve_sample, s) for s in todo]):
-            yield future.result()
 
 
 def summarize(rows: list[dict]) -> dict:

@@ -5,8 +5,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "flipnlp"
 MODULES = sorted(p.stem for p in PACKAGE.glob("*.py") if p.stem != "__init__")
-PLOTTING = {"plots"}
-MAY_USE_PLOTTING = {"__main__", "cli", "training", "plots"}  # the CLI (and its entry) and the fit figure
+PLOTTING = {"plots", "plots_guidance"}
+MAY_USE_PLOTTING = {"__main__", "cli", "training"} | PLOTTING  # the CLI (and its entry) and the fit figure
 
 
 def _is_type_checking(node) -> bool:

@@ -8,7 +8,7 @@ import pytest
 
 from flipnlp import CaseError, FlipNlp
 from flipnlp.adam import AdamSettings, run_adam
-from flipnlp.sweep import read_rows
+from flipnlp.batch import read_rows
 from flipnlp.verify import verify
 
 from helpers import run_cli, run_python

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from flipnlp import build_problem, load_case, solve_ipopt
+from flipnlp.batch import read_rows
 from flipnlp.solution import write_json
-from flipnlp.sweep import DISPERSIONS, Sample, dispersed_case, draw_samples, read_rows, run_sweep, summarize
+from flipnlp.sweep import DISPERSIONS, Sample, dispersed_case, draw_samples, run_sweep, summarize
 
 from helpers import run_cli
 

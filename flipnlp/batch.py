@@ -1,0 +1,98 @@
+"""Many independent jobs, rows appended as they finish: the machinery ``sweep`` and ``closed-loop`` share.
+
+Jobs run on a local process pool or an existing Dask cluster. Each job
+returns a list of rows (dicts with a string ``id``); they are appended to
+``rows.jsonl`` in one write and fsync, so an interrupted batch resumes where it
+stopped. A manifest beside the rows holds a hash of what the batch is, so a
+resume never mixes two batches.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+from flipnlp.case import CaseError
+from flipnlp.solution import json_safe, write_text_atomic
+
+
+def read_rows(path: Path) -> list[dict]:
+    """Rows already written; a truncated or foreign line (a killed writer, a stray edit) is dropped and
+    the file repaired."""
+    if not path.exists():
+        return []
+    rows, lines, damaged = [], path.read_text().splitlines(), False
+    for line in lines:
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            row = None
+        if isinstance(row, dict) and isinstance(row.get("id"), str):
+            rows.append(row)
+        else:
+            damaged = True
+    if damaged:
+        write_rows(path, rows)
+    return rows
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """Replace ``path`` with ``rows``, atomically."""
+    write_text_atomic(path, "".join(json.dumps(json_safe(r)) + "\n" for r in rows))
+
+
+def append_rows(path: Path, rows: list[dict]) -> None:
+    """Append ``rows`` in one write, then fsync."""
+    with open(path, "a") as fh:
+        fh.write("".join(json.dumps(json_safe(r)) + "\n" for r in rows))
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def open_batch(out: Path, manifest: str, identity: str, jobs: int, resume: bool, kind: str, what: str) -> list[dict]:
+    """The rows already in ``out/rows.jsonl``, after checking they belong to this batch; writes the manifest.
+
+    Raises
+    ------
+    CaseError
+        Rows exist and ``resume`` is off, or they belong to another ``kind`` of batch (``what`` may differ).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    rows_path, manifest_path = out / "rows.jsonl", out / manifest
+    done = read_rows(rows_path)
+    if done and not resume:
+        raise CaseError(f"--out: {rows_path} already holds {len(done)} rows; pass --resume to continue it")
+    if done:
+        try:
+            recorded = json.loads(manifest_path.read_text()).get("sha256")
+        except (OSError, json.JSONDecodeError, AttributeError):
+            recorded = None
+        if recorded != identity:
+            raise CaseError(
+                f"--resume: {out} holds another {kind} ({what} differ, or it has no {manifest}); "
+                "continue it with the same arguments, or choose another --out"
+            )
+    write_text_atomic(manifest_path, json.dumps({"sha256": identity, "jobs": jobs}) + "\n")
+    return done
+
+
+def execute(function: Callable, jobs: Iterable, workers: int | None, dask_address: str | None) -> Iterator:
+    """``function(job)`` for every job, in completion order, on processes or a Dask cluster."""
+    jobs = list(jobs)
+    if not jobs:
+        return
+    if dask_address:
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
+
+        with Client(dask_address, timeout=30) as client:
+            for future in dask_completed(client.map(function, jobs, pure=False)):
+                yield future.result()
+        return
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, mp_context=get_context("spawn")) as pool:
+        for future in as_completed([pool.submit(function, job) for job in jobs]):
+            yield future.result()

@@ -1,0 +1,315 @@
+"""Closed-loop guidance: shrinking-horizon re-planning from the measured state.
+
+Every ``guidance.replan_every_s`` the parametric NLP (:class:`~flipnlp.nlp.FlipNlp`,
+one built solver for the whole flight) is re-solved from the measured state
+over the time left to the fixed t_f, warm-started from the previous plan
+resampled on the new grid. The engine flies the newest accepted plan's
+commands (zero-order hold on the plan's own grid). A re-solve that fails, or
+is slower than ``guidance.deadline_s`` when that is set, is counted and the
+previous plan flown on. With less than ``guidance.flyout_s`` left the last
+plan is flown out.
+
+Two switchable aids (docs/model.md): an online least-squares estimate of the
+thrust and aerodynamic factors from the measured velocity (:class:`FactorEstimator`),
+fed to the planner's model parameters, and a throttle reserve (plans keep the
+throttle ``thrust_reserve`` below its maximum; the reserve is released for a
+re-solve that is infeasible with it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flipnlp.backends import numpy_ops
+from flipnlp.case import Guidance
+from flipnlp.model import dynamics, model_parameter_values, rk4_step, with_model_parameters
+from flipnlp.nlp import FlipNlp, Guess
+from flipnlp.problem import Problem
+from flipnlp.truth import Truth
+
+EPS_S = 1e-9  # time comparisons [s]
+
+
+@dataclass
+class Plan:
+    """A plan from ``start_s`` over ``duration_s`` on K equal intervals (states and controls non-dimensional)."""
+
+    start_s: float
+    duration_s: float
+    states: np.ndarray
+    controls: np.ndarray
+    multipliers: dict | None = None
+
+    @property
+    def node_times_s(self) -> np.ndarray:
+        return self.start_s + self.duration_s * np.linspace(0.0, 1.0, self.controls.shape[1] + 1)
+
+    def command(self, t_s) -> np.ndarray:
+        """The commands held at time(s) ``t_s`` [s]: (2,) or (2, n), throttle [-] and gimbal [rad]."""
+        K = self.controls.shape[1]
+        index = np.clip(np.floor((np.asarray(t_s) - self.start_s) / self.duration_s * K + 1e-9), 0, K - 1)
+        return self.controls[:, index.astype(int)]
+
+    def switch_times(self, t0_s: float, t1_s: float) -> np.ndarray:
+        """The plan's control switches inside ``(t0, t1)`` [s]."""
+        t = self.node_times_s
+        return t[(t > t0_s + EPS_S) & (t < t1_s - EPS_S)]
+
+
+@dataclass
+class Flight:
+    """What one method flew: segments (SI), states at their ends, re-solves, estimates, plans."""
+
+    method: str
+    segments: dict = field(default_factory=dict)
+    states: list = field(default_factory=list)
+    resolves: list = field(default_factory=list)
+    estimates: list = field(default_factory=list)
+    plans: list = field(default_factory=list)
+
+
+def fly(truth: Truth, flight: Flight, x: np.ndarray, t0_s: float, t1_s: float, plan: Plan) -> np.ndarray:
+    """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments; return the state."""
+    cuts = np.unique(np.concatenate([[t0_s, t1_s], plan.switch_times(t0_s, t1_s), truth.gust_times(t0_s, t1_s)]))
+    for a, b in itertools.pairwise(cuts):
+        segment = truth.segment(float(a), float(b), plan.command(0.5 * (a + b)))
+        x = truth.fly(x, segment)
+        for key, value in segment.items():
+            flight.segments.setdefault(key, []).append(value)
+        flight.states.append(x * truth.problem.scales.state_si)
+    return x
+
+
+def fly_open_loop(truth: Truth, plan: Plan, final_time_s: float) -> Flight:
+    """Play ``plan``'s controls back in the truth, no feedback."""
+    flight = Flight("open_loop")
+    x = truth.problem.x0.copy()
+    flight.states.append(x * truth.problem.scales.state_si)
+    fly(truth, flight, x, 0.0, final_time_s, plan)
+    return flight
+
+
+ESTIMATED = ("thrust_factor", "aero_factor", "wind_x_mps")
+"""What the guidance estimates: thrust and aerodynamic forces over their nominal values [-], horizontal wind [m/s]."""
+
+
+def planner_parameters(problem: Problem, estimate: np.ndarray):
+    """``problem``'s model parameters with an :data:`ESTIMATED` vector applied."""
+    theta = model_parameter_values(problem.params)
+    theta[0] *= estimate[0]
+    theta[3] *= estimate[1]
+    theta[4] = estimate[2] / problem.scales.velocity_mps
+    return with_model_parameters(problem.params, theta)
+
+
+class FactorEstimator:
+    """A Kalman filter on the thrust and aerodynamic factors and the horizontal wind.
+
+    The estimate (:data:`ESTIMATED`) follows a random walk of ``drift`` per
+    square-root second (the wind: ``drift`` times its prior) from a prior of
+    standard deviation ``prior`` around 1 (the wind ``wind_prior_mps`` around 0).
+    Each flown interval is one measurement: the measured end velocity and mass
+    against the planner's model flown from the measured start state under the
+    commands actually sent (RK4 per segment), linearised at the current
+    estimate by finite differences, with ``noise_mps`` standard deviation per
+    velocity axis (navigation noise and unmodelled forces such as gusts) and
+    ``noise_kg`` on the mass. The mass flow separates the thrust factor from
+    the drag: in the belly-flop the engine pushes along the same horizontal
+    line as a head- or tailwind's drag.
+    """
+
+    MEASURED = (3, 4, 6)  # vx, vy, mass
+
+    def __init__(self, problem: Problem, guidance: Guidance, noise_mps: float):
+        self.problem, g = problem, guidance
+        s = problem.scales
+        v_noise = noise_mps / s.velocity_mps
+        self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])
+        self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
+        self.estimate = np.array([1.0, 1.0, 0.0])
+        self.covariance = np.diag([g.estimation_prior**2, g.estimation_prior**2, g.estimation_wind_mps**2])
+
+    def _predict(self, estimate: np.ndarray, x: np.ndarray, segments: list) -> np.ndarray:
+        params = planner_parameters(self.problem, estimate)
+        for dt, u in segments:
+            x = rk4_step(lambda xi, ui: dynamics(xi, ui, params, numpy_ops), x, u, dt, self.problem.substeps)
+        return x[list(self.MEASURED)]
+
+    def update(self, duration_s: float, x_start: np.ndarray, segments: list, x_end: np.ndarray) -> np.ndarray:
+        """Fold in one measured interval (states non-dimensional, ``(dt, u)`` segments); return the estimate."""
+        steps = np.array([1e-4, 1e-4, 1e-2])
+        base = self._predict(self.estimate, x_start, segments)
+        columns = [self._predict(self.estimate + step, x_start, segments) for step in np.diag(steps)]
+        H = (np.column_stack(columns) - base[:, None]) / steps
+        P = self.covariance + np.diag(self.drift**2) * duration_s
+        S = H @ P @ H.T + np.diag(self.noise**2)
+        gain = P @ H.T @ np.linalg.inv(S)
+        self.estimate = self.estimate + gain @ (x_end[list(self.MEASURED)] - base)
+        self.estimate[:2] = np.clip(self.estimate[:2], 0.5, 1.5)
+        self.covariance = (np.eye(3) - gain @ H) @ P
+        return self.estimate
+
+
+class Planner:
+    """Re-solves the parametric NLP from a measured state for the time left.
+
+    ``nlp`` fixes the landing time; ``free_nlp`` (built on first use by
+    ``free_nlp_factory``) lets it move within ``time.final_time_max_s``, the
+    last resort when the fixed-time problem has become infeasible.
+    """
+
+    def __init__(self, nlp: FlipNlp, problem: Problem, guidance: Guidance, free_nlp_factory=None):
+        self.nlp, self.problem, self.guidance = nlp, problem, guidance
+        self._free_factory, self._free = free_nlp_factory, None
+
+    @property
+    def nominal_final_time_s(self) -> float:
+        return self.problem.final_time * self.problem.scales.time_s
+
+    def problem_at(self, x: np.ndarray, t_s: float, final_time_s: float, estimate: np.ndarray) -> Problem:
+        """The nominal problem from ``x`` at ``t_s`` to ``final_time_s``, with an :data:`ESTIMATED` vector applied."""
+        p, ts = self.problem, self.problem.scales.time_s
+        m_dry, m_wet = p.mass_bounds
+        latest = p.final_time_bounds[1] - t_s / ts
+        return dataclasses.replace(
+            p,
+            x0=x,
+            final_time=(final_time_s - t_s) / ts,
+            final_time_bounds=(min(self.guidance.flyout_s / ts, latest), latest),
+            params=planner_parameters(p, estimate),
+            mass_bounds=(m_dry, max(m_wet, float(x[6]))),
+        )
+
+    def guess(self, plan: Plan, x: np.ndarray, t_s: float, final_time_s: float) -> Guess:
+        """``plan`` resampled on the grid from ``t_s`` to ``final_time_s``, starting at ``x``; multipliers kept."""
+        K = self.problem.nodes
+        new_t = t_s + (final_time_s - t_s) * np.linspace(0.0, 1.0, K + 1)
+        states = np.array([np.interp(new_t, plan.node_times_s, row) for row in plan.states])
+        states[:, 0] = x
+        controls = plan.command(0.5 * (new_t[1:] + new_t[:-1]))
+        return Guess(states, controls, (final_time_s - t_s) / self.problem.scales.time_s, plan.multipliers)
+
+    def solve(
+        self,
+        x: np.ndarray,
+        t_s: float,
+        final_time_s: float,
+        estimate: np.ndarray,
+        previous: Plan,
+        cap: float | None = None,
+        free_time: bool = False,
+    ) -> tuple[Plan | None, str, int]:
+        """One re-solve: ``(plan or None, Ipopt status, iterations)``."""
+        problem = self.problem_at(x, t_s, final_time_s, estimate)
+        guess = self.guess(previous, x, t_s, final_time_s)
+        nlp = self.nlp
+        if free_time:
+            self._free = self._free or self._free_factory()
+            nlp, guess.multipliers = self._free, None  # the fixed-time multipliers do not fit the free-time NLP
+        result = nlp.solve(guess, max_iter=self.guidance.max_iterations, problem=problem, throttle_cap=cap)
+        if not result.converged:
+            return None, result.status, result.iterations
+        duration_s = result.final_time * self.problem.scales.time_s
+        multipliers = None if free_time else result.multipliers
+        return Plan(t_s, duration_s, result.states, result.controls, multipliers), result.status, result.iterations
+
+
+def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The navigation's estimate of ``x``: Gaussian noise of ``noise_nd`` (8,) standard deviations added."""
+    return x + noise_nd * rng.standard_normal(x.size) if np.any(noise_nd) else x.copy()
+
+
+def navigation_noise(truth: Truth) -> np.ndarray:
+    """Standard deviations of the measured state (8,), non-dimensional; mass and gimbal are exact."""
+    d, scale = truth.case.disturbance, truth.problem.scales.state_si
+    pos, vel = d.nav_position_m, d.nav_velocity_mps
+    si = np.array([pos, pos, np.radians(d.nav_pitch_deg), vel, vel, np.radians(d.nav_pitch_rate_degps), 0.0, 0.0])
+    return si / scale
+
+
+def fly_closed_loop(
+    truth: Truth,
+    planner: Planner,
+    nominal: Plan,
+    *,
+    estimate: bool,
+    reserve: float,
+    method: str = "closed_loop",
+    record_plans: bool = False,
+) -> Flight:
+    """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``."""
+    g, p = planner.guidance, planner.problem
+    rng = np.random.default_rng(truth.draw.nav_seed)
+    noise = navigation_noise(truth)
+    estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
+    cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
+    flight = Flight(method)
+    x = truth.problem.x0.copy()
+    flight.states.append(x * truth.problem.scales.state_si)
+    plan, t = nominal, 0.0
+    measured = measure(x, noise, rng)
+    while t < plan.start_s + plan.duration_s - EPS_S:
+        if plan.start_s + plan.duration_s - t > g.flyout_s + EPS_S or t == 0.0:
+            plan, cap = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
+        tf = plan.start_s + plan.duration_s
+        t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
+        first = len(flight.segments.get("t_start_s", []))
+        x = fly(truth, flight, x, t, t_next, plan)
+        previous, measured = measured, measure(x, noise, rng)
+        if estimate:
+            factors = estimator.update(t_next - t, previous, _flown_segments(flight, first, p), measured)
+            flight.estimates.append((t_next, *factors.tolist()))
+        t = t_next
+    return flight
+
+
+def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, cap, record_plans) -> tuple:
+    """One re-plan: ``(the plan to fly, the throttle cap from now on)``.
+
+    Fixed landing time with the reserve; without it (released for good);
+    then with a free landing time. A plan that fails all three, or misses
+    the deadline, is not flown.
+    """
+    start = time.perf_counter()
+    tf = plan.start_s + plan.duration_s
+    new, status, iterations = planner.solve(measured, t, tf, factors, plan, cap)
+    released = new is None and cap is not None
+    if released:
+        cap = None
+        new, status, iterations = planner.solve(measured, t, tf, factors, plan)
+    retimed = new is None and planner.guidance.free_time_fallback
+    if retimed:
+        new, status, iterations = planner.solve(measured, t, tf, factors, plan, free_time=True)
+    wall = time.perf_counter() - start
+    deadline = planner.guidance.deadline_s
+    accepted = new is not None and not (deadline > 0 and wall > deadline)
+    flight.resolves.append(
+        {
+            "t_s": t,
+            "wall_s": wall,
+            "status": status,
+            "iterations": iterations,
+            "accepted": accepted,
+            "released": released,
+            "retimed": retimed and new is not None,
+        }
+    )
+    if not accepted:
+        return plan, cap
+    if record_plans:
+        flight.plans.append(new)
+    return new, cap
+
+
+def _flown_segments(flight: Flight, first: int, problem: Problem) -> list:
+    seg, ts = flight.segments, problem.scales.time_s
+    out = []
+    for i in range(first, len(seg["t_start_s"])):
+        u = np.array([seg["throttle"][i], np.radians(seg["gimbal_cmd_deg"][i])])
+        out.append(((seg["t_end_s"][i] - seg["t_start_s"][i]) / ts, u))
+    return out

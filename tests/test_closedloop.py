@@ -1,0 +1,285 @@
+"""Closed-loop guidance: the truth's disturbances, re-planning, estimation, rows, resume and replay.
+
+Small settings throughout (K = 30 with six RK4 substeps, a re-plan every second, VM evaluation);
+the 200-run study is a benchmark (docs/results.md).
+"""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from flipnlp.backends import numpy_ops
+from flipnlp.batch import read_rows
+from flipnlp.case import CaseError, load_case, with_overrides, with_settings
+from flipnlp.closedloop import METHODS, RunSpec, draw_runs, fly_methods, fly_run, run_batch, summarize
+from flipnlp.guidance import FactorEstimator, fly_closed_loop
+from flipnlp.model import dynamics
+from flipnlp.nlp import FlipNlp
+from flipnlp.truth import Truth, draw_disturbances, refly, zero_draw
+
+from helpers import run_cli
+
+TIMING = ("resolve_p50_s", "resolve_max_s", "resolve_times_s")
+
+
+@pytest.fixture(scope="module")
+def small_case():
+    case = with_overrides(load_case(1), nodes=30)
+    case = dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=6))
+    return with_settings(case, ["guidance.replan_every_s=1.0", "guidance.flyout_s=1.5"])
+
+
+@pytest.fixture(scope="module")
+def calm(small_case):
+    """Every disturbance at zero: the truth is the planner's model."""
+    spec = RunSpec(0, small_case, zero_draw(small_case))
+    return spec, fly_methods(spec, record_plans=True)
+
+
+def mild_draw(case, seed=3):
+    return draw_disturbances(case, np.random.default_rng(seed), scale=0.3)
+
+
+def test_without_disturbances_the_closed_loop_lands_the_nominal_optimum(calm, small_case):
+    _spec, flights = calm
+    tol = small_case.tolerance
+    rows = {m: flights[m] for m in METHODS}
+    from flipnlp.closedloop import touchdown
+
+    for method in METHODS:
+        td = touchdown(flights["truth"], rows[method], small_case)
+        # within the optimiser's own verification tolerances: the truth is the model, integrated exactly
+        assert td["position_m"] <= tol.position_m and td["velocity_mps"] <= tol.velocity_mps, (method, td)
+        assert td["pitch_deg"] <= tol.pitch_deg and td["landed"], (method, td)
+    # without a reserve the first plan is the open-loop optimum: re-solved from itself, Ipopt stops within its
+    # KKT tolerance (1e-8), where the smoothness term lets the throttle move by ~1e-5 at a flat objective
+    from flipnlp.closedloop import nominal_plan
+
+    nominal, _ = nominal_plan(small_case, False, None)
+    first = flights["closed_loop_naive"].plans[0]
+    np.testing.assert_allclose(first.controls, nominal.controls, atol=1e-4)
+    np.testing.assert_allclose(first.states, nominal.states, atol=1e-5)
+    assert not any(r["released"] or not r["accepted"] for r in flights["closed_loop"].resolves)
+    fuel = {m: touchdown(flights["truth"], rows[m], small_case)["fuel_kg"] for m in METHODS}
+    # kg: re-planning alone costs next to nothing; it corrects the planner's coarse RK4 (K = 30) against the truth
+    assert abs(fuel["closed_loop_naive"] - fuel["open_loop"]) < 10.0
+    assert 0.0 < fuel["closed_loop"] - fuel["open_loop"] < 60.0  # kg: what the 5 % throttle reserve costs
+
+
+def test_same_seed_same_draws_and_rows_other_seed_other_draws(small_case):
+    a, b = draw_runs(small_case, 3, 11), draw_runs(small_case, 3, 11)
+    assert [s.draw for s in a] == [s.draw for s in b]
+    c = draw_runs(small_case, 3, 12)
+    assert all(x.draw != y.draw for x, y in zip(a, c, strict=True))
+    spec = RunSpec(0, small_case, mild_draw(small_case))
+    first, second = fly_run(spec), fly_run(spec)
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+    assert strip(first) == strip(second)
+    assert [r["id"] for r in first] == [f"0000/{m}" for m in METHODS]
+
+
+def test_wind_changes_the_drag_the_way_it_should(small_case):
+    truth = Truth(small_case, zero_draw(small_case))
+    p, s = truth.problem, truth.problem.scales
+    x = p.x0.copy()  # falling at (-18.8, -106.7) m/s
+    calm = dynamics(x, np.array([0.25, 0.0]), p.params, numpy_ops)
+    for wind_x in (-5.0, 5.0):
+        windy = dataclasses.replace(p.params, wind_x=wind_x / s.velocity_mps)
+        ax = dynamics(x, np.array([0.25, 0.0]), windy, numpy_ops)[3]
+        # drag is -k |v - w| (v - w): air blowing towards +x pushes the vehicle towards +x
+        k = p.params.aero.drag_factor
+        rel = x[3:5] - [wind_x / s.velocity_mps, 0.0]
+        expected = -k * math.hypot(*rel) * rel[0] - (-k * math.hypot(*x[3:5]) * x[3])
+        assert math.copysign(1.0, ax - calm[3]) == math.copysign(1.0, wind_x)
+        assert ax - calm[3] == pytest.approx(expected / x[6], rel=1e-9)
+
+
+def test_thrust_bias_scales_the_thrust_acceleration_by_its_fraction(small_case):
+    draw = dataclasses.replace(zero_draw(small_case), thrust_bias=0.03)
+    truth, nominal = Truth(small_case, draw), Truth(small_case, zero_draw(small_case))
+    segment = truth.segment(0.0, 1e-3, np.array([1.0, 0.0]))
+    assert segment["thrust_factor"] == pytest.approx(1.03, abs=1e-15)
+    x = truth.problem.x0
+    dv = truth.fly(x, segment)[3:5] - nominal.fly(x, dict(segment, thrust_factor=1.0))[3:5]
+    p, s = truth.problem.params, truth.problem.scales
+    thrust_acc = 0.03 * p.thrust_max / x[6] * np.array([math.cos(x[2]), math.sin(x[2])])
+    dt = 1e-3 / s.time_s
+    np.testing.assert_allclose(dv / dt, thrust_acc, rtol=2e-3)  # the mass and velocity move within the 1 ms
+
+
+def test_model_mismatch_flies_two_aerodynamic_models(small_case):
+    mismatch = with_settings(small_case, ["disturbance.truth_aero=2"])
+    truth = Truth(mismatch, zero_draw(mismatch))
+    from flipnlp.model import ConstantDrag
+    from flipnlp.surrogate import SurrogateAero
+
+    assert isinstance(truth.problem.params.aero, SurrogateAero)
+    planner = Truth(small_case, zero_draw(small_case)).problem.params.aero
+    assert isinstance(planner, ConstantDrag)
+    x = truth.problem.x0
+    assert truth.problem.params.aero(x, numpy_ops)[1] != pytest.approx(planner(x, numpy_ops)[1], rel=0.05)
+
+
+def test_the_estimator_finds_a_thrust_bias_and_a_wind(small_case):
+    draw = dataclasses.replace(zero_draw(small_case), thrust_bias=-0.03, wind_mps=4.0)
+    spec = RunSpec(0, small_case, draw)
+    flight = fly_methods(spec)["closed_loop"]
+    _t, thrust, aero, wind = flight.estimates[-1]
+    assert thrust == pytest.approx(0.97, abs=0.005)  # the mass flow tells the thrust within I_sp's 0 % error
+    assert aero == pytest.approx(1.0, abs=0.03)
+    assert wind == pytest.approx(4.0, abs=1.0)  # m/s: seen only through the drag, weakly at the end
+    assert FactorEstimator.MEASURED == (3, 4, 6)
+
+
+def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, calm, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+
+    _, _flights = calm
+    plan, planner = nominal_plan(small_case, False, None)
+    real = FlipNlp.solve
+    calls = {"n": 0}
+
+    def flaky(self, *args, **kwargs):
+        calls["n"] += 1
+        result = real(self, *args, **kwargs)
+        if 3 <= calls["n"] <= 8:  # re-solves 3..8 "fail"
+            result.status = "Maximum_Iterations_Exceeded"
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", flaky)
+    truth = Truth(small_case, zero_draw(small_case))
+    g = dataclasses.replace(small_case.guidance, free_time_fallback=False)
+    monkeypatch.setattr(planner, "guidance", g)
+    flight = fly_closed_loop(truth, planner, plan, estimate=False, reserve=0.0)
+    failed = [r for r in flight.resolves if not r["accepted"]]
+    assert len(failed) == 6 and all(r["status"] == "Maximum_Iterations_Exceeded" for r in failed)
+    from flipnlp.closedloop import touchdown
+
+    td = touchdown(truth, flight, small_case)
+    assert td["landing_time_s"] == pytest.approx(20.0)
+    assert td["position_m"] < 1.0  # the calm truth flies the kept plan; re-planning resumes after the failures
+
+
+def test_saved_run_reflies_from_the_file_alone(small_case, tmp_path):
+    spec = RunSpec(0, small_case, mild_draw(small_case), save_dir=str(tmp_path))
+    rows = fly_run(spec)
+    doc = json.loads((tmp_path / "0000.json").read_text())
+    assert doc["format"] == "flipnlp-closed-loop-run" and len(doc["draw"]["gust_mps"]) > 100
+    for method, row in zip(METHODS, rows, strict=True):
+        record = {**doc["methods"][method], "truth_case_toml": doc["truth_case_toml"], "draw": doc["draw"]}
+        states = refly(record)
+        saved = np.array([doc["methods"][method]["states"][k] for k in ("x", "y", "theta", "vx", "vy")])
+        np.testing.assert_allclose(states[:5], saved, rtol=1e-9, atol=1e-9)  # same integrator, same segments
+        assert doc["methods"][method]["touchdown"]["position_m"] == pytest.approx(row["position_m"], abs=1e-12)
+
+
+def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
+    specs = [RunSpec(i, small_case, zero_draw(small_case)) for i in range(2)]
+    specs = [dataclasses.replace(s, draw=dataclasses.replace(s.draw, nav_seed=s.index)) for s in specs]
+    rows = run_batch(specs[:1], tmp_path, workers=1, progress=False)  # another batch: refused on resume
+    with pytest.raises(CaseError, match="another closed-loop batch"):
+        run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
+    (tmp_path / "rows.jsonl").unlink()
+    rows = run_batch(specs, tmp_path, workers=1, progress=False)
+    path = tmp_path / "rows.jsonl"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:4]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
+    with pytest.raises(CaseError, match="--resume"):
+        run_batch(specs, tmp_path, workers=1, progress=False)
+    again = run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
+    ids = [r["id"] for r in read_rows(path)]
+    assert sorted(ids) == sorted(r["id"] for r in rows) and len(ids) == len(set(ids)) == 6
+    assert [r["id"] for r in again] == [r["id"] for r in rows]
+    summary = summarize(again, small_case)
+    assert set(summary) == set(METHODS)
+    for method, s in summary.items():
+        assert s["runs"] == 2 and s["landed"] == 2 and s["landing_rate"] == 1.0
+        assert set(s["position_m"]) == {"p50", "p95", "max"} and s["fuel_kg"]["p50"] > 8000
+        if method != "open_loop":
+            assert s["replan_interval_s"] == 1.0 and s["failed_resolves"] == 0
+            assert 0 < s["resolve_time_s"]["p50"] <= s["resolve_time_s"]["p95"] <= s["resolve_time_s"]["max"]
+
+
+@pytest.mark.parametrize(
+    ("setting", "fragment"),
+    [
+        ("disturbance.thrust_bias=-0.03", "disturbance.thrust_bias: must be >= 0"),
+        ("disturbance.wind_mps=nan", "disturbance.wind_mps: must be finite"),
+        ("disturbance.gusty=1", "disturbance.gusty: unknown key"),
+        ("guidance.estimate=3", "guidance.estimate: expected true or false"),
+        ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),
+        ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, guidance, touchdown"),
+        ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
+    ],
+)
+def test_bad_closed_loop_settings_get_one_line_and_exit_2(setting, fragment, tmp_path):
+    result = run_cli("closed-loop", "--runs", "1", "--set", setting, "--out", str(tmp_path / "x"))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0], result.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_nominal_optimum_that_does_not_verify_stops_the_study_in_one_line(tmp_path):
+    result = run_cli("closed-loop", "--nodes", "30", "--no-compile", "--runs", "1", "--out", str(tmp_path / "x"))
+    assert result.returncode == 1, result.stderr  # K = 30 with two RK4 substeps misses the pad by ~13 m
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "nominal optimum did not verify" in lines[0], result.stderr
+
+
+def test_a_bad_disturbance_table_in_a_case_file_is_refused(tmp_path):
+    from helpers import case1_table, write_case
+
+    table = case1_table()
+    table["disturbance"]["gust_time_constant_s"] = 0.0
+    result = run_cli("closed-loop", "--case", str(write_case(tmp_path, table)), "--out", str(tmp_path / "x"))
+    assert result.returncode == 2 and "disturbance.gust_time_constant_s: must be > 0" in result.stderr
+
+
+def small_case_file(tmp_path):
+    from helpers import case1_table, write_case
+
+    table = case1_table()
+    table["time"].update(nodes=30, rk4_substeps=6)
+    table["guidance"].update(replan_every_s=1.0, flyout_s=1.5)
+    return write_case(tmp_path, table)
+
+
+def test_closed_loop_cli_writes_rows_summary_figures_and_runs(tmp_path):
+    out = tmp_path / "cl"
+    args = ["closed-loop", "--case", str(small_case_file(tmp_path)), "--runs", "2", "--seed", "5", "--workers", "1"]
+    args += ["--set", "disturbance.thrust_bias=0", "--set", "disturbance.aero_factor=0.05", "--no-compile"]
+    result = run_cli(*args, "--no-progress", "--save-runs", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "closed_loop_naive" in result.stdout and "re-solve" in result.stdout
+    rows = read_rows(out / "rows.jsonl")
+    assert len(rows) == 6 and {r["method"] for r in rows} == set(METHODS)
+    assert all(r["thrust_bias"] == 0.0 and abs(r["aero_factor"]) <= 0.05 for r in rows)
+    summary = json.loads((out / "summary.json").read_text())["summary"]
+    assert summary["closed_loop"]["runs"] == 2
+    for name in ("closed_loop.png", "closed_loop_run.png", "runs/0000.json", "runs/0001.json"):
+        assert (out / name).stat().st_size > 1000, name
+
+
+def test_closed_loop_figures_draw_every_row(small_case, calm):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from flipnlp.plots_guidance import figure_closed_loop, figure_closed_loop_run
+
+    spec, flights = calm
+    rows = [dict(r, run=i) for i in range(3) for r in fly_run(spec)]
+    fig = figure_closed_loop(rows, small_case)
+    points = {c.get_gid(): len(c.get_offsets()) for ax in fig.axes for c in ax.collections if c.get_gid()}
+    assert points == {f"touchdown-{m}": 3 for m in METHODS}
+    fig = figure_closed_loop_run(flights, small_case)
+    plans = [line for line in fig.axes[0].lines if (line.get_gid() or "").startswith("plan-")]
+    assert len(plans) == len(flights["closed_loop"].plans) >= 10
+    flown = next(line for line in fig.axes[0].lines if line.get_gid() == "flown-closed_loop")
+    assert flown.get_ydata()[-1] == pytest.approx(0.0, abs=1.0)  # ends on the pad (heights above it)
