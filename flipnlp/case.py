@@ -190,6 +190,7 @@ class Tolerance:
 class Flip:
     max_time_s: float
     pitch_band_deg: float
+    enforce: bool
 
 
 @dataclass(frozen=True)
@@ -297,7 +298,8 @@ def validate(case: Case) -> Case:
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
-            _check(value > 0, f"{prefix}.{f.name}", f"must be > 0, got {value}")
+            if not isinstance(value, bool):
+                _check(value > 0, f"{prefix}.{f.name}", f"must be > 0, got {value}")
     for key, value in (
         ("objective.smoothness_weight_s", case.objective.smoothness_weight_s),
         ("path.max_below_target_m", case.path.max_below_target_m),
@@ -451,8 +453,14 @@ def with_settings(case: Case, settings: list[str]) -> Case:
     return validate(case)
 
 
-def with_overrides(case: Case, *, drag_coefficient: float | None = None, nodes: int | None = None) -> Case:
-    """Return a copy with CLI-style overrides applied and validated."""
+def with_overrides(
+    case: Case,
+    *,
+    drag_coefficient: float | None = None,
+    nodes: int | None = None,
+    max_flip_time: float | None = None,
+) -> Case:
+    """Return a copy with CLI-style overrides applied and validated (``max_flip_time`` [s] also enforces it)."""
     if drag_coefficient is not None:
         if not isinstance(case.aero, ConstantDragAero):
             raise CaseError("--cd: only constant-drag cases have a drag coefficient")
@@ -461,7 +469,11 @@ def with_overrides(case: Case, *, drag_coefficient: float | None = None, nodes: 
     if nodes is not None:
         value = _number(nodes, "--nodes", int)
         case = dataclasses.replace(case, time=dataclasses.replace(case.time, nodes=value))
+    if max_flip_time is not None:
+        value = _number(max_flip_time, "--max-flip-time", float)
+        case = dataclasses.replace(case, flip=dataclasses.replace(case.flip, max_time_s=value, enforce=True))
     try:
         return validate(case)
     except CaseError as exc:
-        raise CaseError(str(exc).replace("aero.drag_coefficient", "--cd").replace("time.nodes", "--nodes")) from None
+        message = str(exc).replace("aero.drag_coefficient", "--cd").replace("time.nodes", "--nodes")
+        raise CaseError(message.replace("flip.max_time_s", "--max-flip-time")) from None

@@ -66,6 +66,8 @@ def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
     parts += [args.transcription.replace("multiple-", ""), f"K{case.time.nodes}"]
     if args.free_time:
         parts.append("free")
+    if case.flip.enforce:
+        parts.append(f"flip{case.flip.max_time_s:g}")
     if args.warm_start:
         parts.append(f"warm-{args.warm_start.stem}")
     elif args.no_adam:
@@ -184,6 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="multiple-shooting (on the simulator's RK4 map, default) or collocation (Legendre)",
     )
     nlp.add_argument("--free-time", action="store_true", help="optimise t_f within the case-file bounds")
+    nlp.add_argument(
+        "--max-flip-time",
+        type=float,
+        metavar="S",
+        help="enforce a flip of at most S seconds on Ipopt (the report's measure; Adam only reports it)",
+    )
     nlp.add_argument("--no-adam", action="store_true", help="skip Adam: Ipopt from the simple cold guess only")
     nlp.add_argument("--warm-start", type=Path, metavar="FILE", help="warm-start Ipopt from a file instead of Adam")
     nlp.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
@@ -315,6 +323,23 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sweep.set_defaults(func=cmd_sweep)
 
+    pareto = sub.add_parser(
+        "pareto",
+        help="fuel against the flip-time limit and against t_f, every point verified",
+        description="Solve the case with Ipopt (cold start, fixed t_f) for each flip-time limit, from the "
+        "unconstrained optimum down to infeasibility, and for each fixed final time, plus the free-time "
+        "optimum; verify every point; write pareto.json and pareto.png (Table 1's 2.4 s and the engine-only "
+        "rest-to-rest bound of docs/model.md marked) and print both fronts.",
+    )
+    _add_case_arguments(pareto)
+    pareto.add_argument("--flip-times", type=_cd_list, default=[12, 9, 6, 4, 3, 2.4, 2, 1.5, 1], metavar="S,S,...",
+                        help="flip-time limits [s]")  # fmt: skip
+    pareto.add_argument("--final-times", type=_cd_list, default=[14, 15, 16, 18, 20, 22, 25, 30], metavar="S,S,...",
+                        help="fixed final times [s]")  # fmt: skip
+    _add_compile_arguments(pareto)
+    pareto.add_argument("--out", type=Path, required=True, help="output directory")
+    pareto.set_defaults(func=cmd_pareto)
+
     closed = sub.add_parser(
         "closed-loop",
         help="closed-loop guidance under disturbances: open loop vs re-planning, landing rates",
@@ -361,7 +386,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _problem(args: argparse.Namespace):
-    case = with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes)
+    flip = getattr(args, "max_flip_time", None)
+    case = with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip)
+    if case.flip.enforce and getattr(args, "free_time", False):
+        raise CaseError("--max-flip-time: needs a fixed t_f (the flip window is counted in nodes); drop --free-time")
+    if case.flip.enforce and getattr(args, "sensitivities", False):
+        raise CaseError("--sensitivities: not with an enforced flip limit (its window is outside the linearisation)")
     return case, build_problem(case)
 
 
@@ -556,6 +586,52 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print_table(table)
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, {args.out / 'sweep.png'}")
     return 0
+
+
+def cmd_pareto(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from flipnlp.pareto import flip_front, time_front
+    from flipnlp.report import print_table
+    from flipnlp.solution import write_json
+
+    case, problem = _problem(args)
+    for flag, values in (("--flip-times", args.flip_times), ("--final-times", args.final_times)):
+        if not values or min(values) <= 0:
+            raise CaseError(f"{flag}: expected positive numbers, got {values}")
+    lo, hi = case.time.final_time_min_s, case.time.final_time_max_s
+    if not all(lo <= tf <= hi for tf in args.final_times):
+        raise CaseError(f"--final-times: must lie within the case's [{lo:g}, {hi:g}] s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    options = _compile_options(args)
+    flips = flip_front(problem, sorted(args.flip_times, reverse=True), **options)
+    times, optimum = time_front(problem, sorted(args.final_times), **options)
+    write_json(args.out / "pareto.json", {"case": case.to_dict(), "flip": flips, "final_time": times,
+                                          "free_time_optimum": optimum})  # fmt: skip
+    _headless()
+    from flipnlp.plots import plot_pareto
+
+    figures = plot_pareto(flips, times, optimum, case, args.out / "pareto")
+    table = Table(title=f"fuel against the flip limit ({case.name}, t_f {case.time.final_time_s:g} s)",
+                  title_justify="left")  # fmt: skip
+    for col in ("flip limit [s]", "status", "verified", "flip time [s]", "fuel [kg]", "solve [s]"):
+        table.add_column(escape(col), justify="right")
+    for p in flips:
+        limit = "none" if p["limit_s"] is None else f"{p['limit_s']:g}"
+        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", f"{p['flip_time_s']:.2f}",
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}")  # fmt: skip
+    print_table(table)
+    table = Table(title="fuel against the final time (flip free)", title_justify="left")
+    for col in ("t_f [s]", "status", "verified", "fuel [kg]"):
+        table.add_column(escape(col), justify="right")
+    for p in [*times, optimum]:
+        label = f"{p['final_time_s']:.2f}" + (" (free-time optimum)" if p is optimum else "")
+        table.add_row(label, p["status"], "yes" if p["verified"] else "no",
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—")  # fmt: skip
+    print_table(table)
+    print(f"wrote {args.out / 'pareto.json'}, " + ", ".join(str(f) for f in figures))
+    return 0 if flips[0]["verified"] and optimum["verified"] else 1
 
 
 def _closed_loop_case(args: argparse.Namespace) -> Case:

@@ -158,10 +158,13 @@ class FlipNlp:
                 self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, {**opts, "expand": self.expand})
         return self._solvers[key]
 
-    def bounds(self, p: Problem, throttle_cap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(
+        self, p: Problem, throttle_cap: float | None = None, pitch_bounds: tuple | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds of the decision vector for ``p``'s mass, height, control and t_f limits.
 
-        ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) without a rebuild.
+        ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) and ``pitch_bounds``
+        (two (K+1,) arrays [rad]) bound the pitch at the nodes (:mod:`flipnlp.flip`), without a rebuild.
         """
         lo = {n: np.full(s, -np.inf) for n, s in self._shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self._shapes.items()}
@@ -173,6 +176,8 @@ class FlipNlp:
         hi["U"][:] = p.control_upper[:, None]
         if throttle_cap is not None:
             hi["U"][0, :] = min(throttle_cap, p.throttle_bounds[1])
+        if pitch_bounds is not None:
+            lo["X"][2, :], hi["X"][2, :] = pitch_bounds
         if self.free_time:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
         return self._flatten(lo), self._flatten(hi)
@@ -202,10 +207,39 @@ class FlipNlp:
         vehicle numbers) and the mass, height and t_f bounds; it defaults to the
         problem the NLP was built for and must share its structure
         (:func:`~flipnlp.problem.structure_key`). ``throttle_cap`` as in :meth:`bounds`.
+        With ``problem.flip_limit`` set, the flip's start node is searched
+        (:func:`flipnlp.flip.search`): the result is the best converged solve,
+        its iterations and time summed over all of them.
         """
         problem = problem or self.problem
         if problem is not self.problem and structure_key(problem) != self.structure:
             raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
+        if problem.flip_limit is None:
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap)
+        if self.free_time:
+            raise ValueError("flip limit: needs a fixed t_f (the window is counted in nodes)")
+        from flipnlp.flip import pitch_bounds, search
+
+        best, tried = search(
+            lambda start: self._solve(guess, verbose, max_iter, problem, throttle_cap, pitch_bounds(problem, start)),
+            problem,
+        )
+        if best is None:  # no window admits a solution: report the last attempt, not converged
+            best = tried[max(tried)] if tried else self._solve(guess, verbose, max_iter, problem, throttle_cap)
+            best.status = best.status if not best.converged else "Infeasible_Flip_Limit"
+        best.iterations = sum(r.iterations for r in tried.values())
+        best.solve_time_s = sum(r.solve_time_s for r in tried.values())
+        return best
+
+    def _solve(
+        self,
+        guess: Guess | None,
+        verbose: bool,
+        max_iter: int,
+        problem: Problem,
+        throttle_cap: float | None,
+        pitch_bounds: tuple | None = None,
+    ) -> NlpResult:
         if guess is None:
             states, controls = simple_initial_guess(problem)
             guess = Guess(states, controls, problem.final_time)
@@ -214,7 +248,7 @@ class FlipNlp:
         parts.update(self.method.extra_guess(guess.states, guess.controls, dt))
         if self.free_time:
             parts["tf"] = np.array([[guess.final_time]])
-        lbx, ubx = self.bounds(problem, throttle_cap)
+        lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
         x0 = np.clip(self._flatten(parts), lbx, ubx)
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         warm = guess.multipliers is not None

@@ -332,6 +332,51 @@ def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
     return written
 
 
+def figure_pareto(flips: list[dict], times: list[dict], optimum: dict, case):
+    """Fuel against the flip-time limit (Table 1's 2.4 s and the engine-only bound marked), and against t_f."""
+    from flipnlp.flip import TABLE1_FLIP_S, engine_only_flip_time_s
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.4))
+    free, limited = flips[0], flips[1:]
+    ok = [p for p in limited if p["verified"]]
+    left.plot([p["limit_s"] for p in ok], [p["fuel_kg"] / 1e3 for p in ok], "o-", color="#1f4e79",
+              label="Ipopt optimum, flip limited (verified)", gid="flip-front")  # fmt: skip
+    failed = [p["limit_s"] for p in limited if not p["verified"]]
+    if failed:
+        bottom = min([p["fuel_kg"] for p in ok] + [free["fuel_kg"]]) / 1e3
+        left.plot(failed, [bottom] * len(failed), "x", color="#c0392b", ms=9, label="infeasible / not verified",
+                  gid="flip-infeasible")  # fmt: skip
+    left.axhline(free["fuel_kg"] / 1e3, color="0.4", ls="--", lw=1,
+                 label=f"unconstrained optimum (flips in {free['flip_time_s']:.1f} s)")  # fmt: skip
+    left.axvline(TABLE1_FLIP_S, color="#e67e22", ls=":", label=f"Table 1: {TABLE1_FLIP_S:g} s")
+    bound = engine_only_flip_time_s(case)
+    left.axvline(bound, color="#8e44ad", ls=":", label=f"engine-only rest-to-rest bound {bound:.2f} s")
+    left.set(xlabel="flip-time limit [s]", ylabel="fuel [t]")
+    left.set_title("the fuel cost of a fast flip (t_f fixed)", fontsize=9)
+    left.legend(fontsize=7)
+    left.grid(alpha=0.3)
+    good = [p for p in times if p["verified"]]
+    right.plot([p["final_time_s"] for p in good], [p["fuel_kg"] / 1e3 for p in good], "o-", color="#1f4e79",
+               label="fixed t_f (verified)", gid="time-front")  # fmt: skip
+    unverified = [p["final_time_s"] for p in times if not p["verified"]]
+    if unverified and good:
+        right.plot(unverified, [min(p["fuel_kg"] for p in good) / 1e3] * len(unverified), "x", color="#c0392b",
+                   ms=9, label="infeasible / not verified", gid="time-unverified")  # fmt: skip
+    if optimum["verified"]:
+        right.plot([optimum["final_time_s"]], [optimum["fuel_kg"] / 1e3], "*", color="#c0392b", ms=14,
+                   label=f"free-time optimum {optimum['final_time_s']:.2f} s", gid="free-time")  # fmt: skip
+    right.set(xlabel="final time t_f [s]", ylabel="fuel [t]")
+    right.set_title("fuel against the landing time (flip free)", fontsize=9)
+    right.legend(fontsize=7)
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_pareto(flips: list[dict], times: list[dict], optimum: dict, case, path: Path) -> list[Path]:
+    return _save(figure_pareto(flips, times, optimum, case), path, ("png",))
+
+
 def figure_compare(runs: dict[str, dict]):
     """Several runs' optima overlaid (named by their run directories): path, thrust and pitch."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))

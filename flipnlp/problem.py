@@ -95,6 +95,7 @@ class Problem:
     terminal_scale: np.ndarray
     tolerance: Tolerance
     flip_band_deg: float
+    flip_limit: float | None = None  # non-dimensional maximum flip duration Ipopt enforces (None: free)
 
     @property
     def control_range(self) -> np.ndarray:
@@ -132,7 +133,7 @@ def structure_key(problem: Problem) -> str:
     t_f bounds, which are solver inputs too, and the verdict's tolerances.
     """
     varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "final_time_bounds")
-    varying += ("tolerance", "flip_band_deg")  # the verdict's, not the NLP's
+    varying += ("tolerance", "flip_band_deg", "flip_limit")  # the verdict's, or bounds (not the NLP's graph)
     neutral = dataclasses.replace(
         problem,
         **dict.fromkeys(varying),
@@ -202,6 +203,7 @@ def build_problem(case: Case) -> Problem:
         terminal_scale=_terminal_scale(case, scales),
         tolerance=case.tolerance,
         flip_band_deg=case.flip.pitch_band_deg,
+        flip_limit=case.flip.max_time_s / scales.time_s if case.flip.enforce else None,
     )
 
 

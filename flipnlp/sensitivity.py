@@ -10,6 +10,10 @@ the solution moves with ``p`` by the linearised KKT system
 (``L = f + λᵀg``, ``F`` the variables off their bounds), so
 ``d fuel / dp = ∇_w fuel · dw/dp``. The objective needs no solve: by the
 envelope theorem ``dJ*/dp = ∂L/∂p``, which CasADi returns as ``-lam_p``.
+Bounds (the throttle floor, the gimbal limit, the pad) enter the same way: the
+variables on a moved bound move with it. The throttle floor and the gimbal
+limit also rescale the objective's smoothness term (it divides by the
+controls' ranges), which :func:`_range_terms` adds to both derivatives.
 Every number is converted to SI per a stated unit (``docs/model.md``).
 """
 
@@ -47,6 +51,8 @@ PARAMETERS = {
     "thrust_max_n": "+1 kN of full thrust",
     "isp_s": "+1 s of I_sp",
     "inertia_kgm2": "+1e6 kg m² of J_z",
+    "throttle_min": "+1 % of full thrust on the throttle floor",
+    "gimbal_max_deg": "+1° of gimbal limit",
 }
 """The reported parameters and the step each sensitivity is quoted per."""
 
@@ -66,6 +72,11 @@ def shifted(problem: Problem, name: str, steps: float = 1.0) -> Problem:
         return dataclasses.replace(problem, target=target, height_min=height)
     if name == "final_time_s":
         return dataclasses.replace(problem, final_time=problem.final_time + steps / s.time_s)
+    if name == "throttle_min":
+        lo, hi = problem.throttle_bounds
+        return dataclasses.replace(problem, throttle_bounds=(lo + 0.01 * steps, hi))
+    if name == "gimbal_max_deg":
+        return dataclasses.replace(problem, gimbal_max=problem.gimbal_max + np.radians(steps))
     moved = {
         "thrust_max_n": ("thrust_max", 1e3 / s.force_n),
         "isp_s": ("exhaust_velocity", problem.case.environment.gravity_mps2 / s.velocity_mps),
@@ -83,6 +94,25 @@ def reported(problem: Problem, free_time: bool) -> list[str]:
     if free_time:
         names.remove("final_time_s")
     return names
+
+
+def _range_terms(problem: Problem, result: NlpResult, moved: Problem, size: int) -> tuple[np.ndarray, float]:
+    """What a change of the controls' ranges does to the smoothness term: ``(d ∇_w f, d f)`` for ``moved``.
+
+    ``S_i = w Σ_k (Δu_i,k)² / (range_i² Δt)`` gives ``dS_i = −2 S_i dr_i / r_i`` and ``d∇S_i = −2 ∇S_i dr_i / r_i``.
+    """
+    K, dt = problem.nodes, result.final_time / problem.nodes
+    grad, value = np.zeros(size), 0.0
+    for i, (r, moved_r) in enumerate(zip(problem.control_range, moved.control_range, strict=True)):
+        if moved_r == r:
+            continue
+        du = np.diff(result.controls[i])
+        smooth = problem.smoothness_weight * float(du @ du) / (r * r * dt)
+        gradient = 2.0 * problem.smoothness_weight / (r * r * dt) * (np.append(0.0, du) - np.append(du, 0.0))
+        index = N_STATES * (K + 1) + i + 2 * np.arange(K)  # U follows X in the decision vector, column by column
+        grad[index] += -2.0 * gradient * (moved_r - r) / r
+        value += -2.0 * smooth * (moved_r - r) / r
+    return grad, value
 
 
 def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = None) -> dict[str, Sensitivity]:
@@ -123,7 +153,7 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
     fuel_gradient = np.zeros(w_opt.size)
     fuel_gradient[6], fuel_gradient[N_STATES * K + 6] = 1.0, -1.0  # m_0 - m_K; X is stored column by column
     names = reported(problem, nlp.free_time)
-    steps, moves, rhs = [], [], []
+    steps, moves, rhs, direct = [], [], [], []
     for name in names:
         moved = shifted(problem, name)
         dp = parameter_vector(moved) - values  # the maps are linear: one unit step is exact
@@ -131,11 +161,12 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
         with np.errstate(invalid="ignore"):  # inf - inf where a variable has no bound: no move
             dbound = np.nan_to_num(np.where(at_upper, hi - ubx, lo - lbx), nan=0.0)
         fixed = np.where(free, 0.0, dbound)  # active bounds stay active: those variables move with their bound
+        range_grad, range_value = _range_terms(problem, result, moved, w_opt.size)
         steps.append(dp)
         moves.append(fixed)
-        rhs.append(
-            -np.concatenate([Hwp[free] @ dp + H[:, ~free][free] @ fixed[~free], Gp @ dp + A[:, ~free] @ fixed[~free]])
-        )
+        direct.append(range_value)
+        stationarity = Hwp[free] @ dp + H[:, ~free][free] @ fixed[~free] + range_grad[free]
+        rhs.append(-np.concatenate([stationarity, Gp @ dp + A[:, ~free] @ fixed[~free]]))
     solution = np.linalg.lstsq(kkt, np.stack(rhs, axis=1), rcond=None)[0]  # one factorisation for all parameters
     out = {}
     for j, name in enumerate(names):
@@ -143,5 +174,6 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
         dw[free] = solution[:nf, j]
         d_fuel = problem.scales.mass_kg * float(fuel_gradient @ dw)
         d_objective = float(-result.multipliers["lam_p"] @ steps[j] - result.multipliers["lam_x"] @ moves[j])
+        d_objective += float(direct[j])
         out[name] = Sensitivity(d_fuel, d_objective, PARAMETERS[name])
     return out

@@ -189,12 +189,15 @@ def verify(
         failures.append(f"bound violation {worst:.3g} > {tol.bound_relative:g}")
     if not depth_m <= tol.position_m:  # the path may graze the pad limit by the touchdown tolerance, no more
         failures.append(f"path {depth_m:.3g} m below the pad limit at t = {depth_time_s:.3g} s")
+    t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
+    start_deg, end_deg = np.degrees(problem.x0[2]), np.degrees(problem.target[2])
+    flip_s = flip_time(t_s, sim[2], start_deg, end_deg, problem.flip_band_deg)
+    if problem.flip_limit is not None and not flip_s <= problem.flip_limit * problem.scales.time_s + 1e-9:
+        failures.append(f"flip time {flip_s:.3g} s > the enforced {problem.flip_limit * problem.scales.time_s:g} s")
     gaps = {}
     if solver_states is not None:
         diff = np.abs(solver_states - sim) * scale[:, None]
         gaps = {name: float(np.max(diff[i])) for i, name in enumerate(STATE_NAMES)}
-    t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
-    start_deg, end_deg = np.degrees(problem.x0[2]), np.degrees(problem.target[2])
     return Verification(
         **errors,
         max_bound_violation=worst,
@@ -203,7 +206,7 @@ def verify(
         below_pad_time_s=depth_time_s,
         fuel_kg=float(sim_si[6, 0] - end[6]),
         final_mass_kg=float(end[6]),
-        flip_time_s=flip_time(t_s, sim[2], start_deg, end_deg, problem.flip_band_deg),
+        flip_time_s=flip_s,
         max_state_gap=gaps,
         passed=not failures,
         failures=failures,

@@ -69,3 +69,22 @@ def test_cli_writes_the_sensitivities_into_the_solution(tmp_path):
     entry = data["drag_coefficient"]
     assert set(entry) == {"d_fuel_kg", "per", "d_objective"} and entry["per"] == "+0.1 C_D"
     assert entry["d_fuel_kg"] == pytest.approx(-239.4, abs=3.0)  # -240.1 by finite differences (docs/results.md)
+
+
+@pytest.mark.parametrize("name", ["throttle_min", "gimbal_max_deg"])
+def test_bound_sensitivities_match_resolves_of_rebuilt_problems(optimum, name):
+    from flipnlp.nlp import FlipNlp
+
+    problem, nlp, result = optimum
+    s = sensitivities(nlp, result)[name]
+    ends = []
+    for sign in (1.0, -1.0):
+        moved = shifted(problem, name, 0.5 * sign)
+        moved_result = FlipNlp(moved).solve()  # the controls' ranges scale the objective: another structure
+        assert moved_result.converged
+        ends.append((solution_from_nlp(moved, moved_result).verification.fuel_kg, moved_result.objective))
+    fd_fuel, fd_objective = ((ends[0][i] - ends[1][i]) / 1.0 for i in (0, 1))
+    # measured 0.6-0.7 % (fuel) and 0.03-0.34 % (objective): curvature over ±0.5 units and Ipopt's tolerance
+    assert s.d_fuel_kg == pytest.approx(fd_fuel, rel=0.02)
+    assert s.d_objective == pytest.approx(fd_objective, rel=5e-3)
+    assert (s.d_fuel_kg > 0) == (name == "throttle_min")  # a higher floor costs fuel, a wider gimbal saves it
