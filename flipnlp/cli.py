@@ -619,7 +619,8 @@ def cmd_pareto(args: argparse.Namespace) -> int:
         table.add_column(escape(col), justify="right")
     for p in flips:
         limit = "none" if p["limit_s"] is None else f"{p['limit_s']:g}"
-        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", f"{p['flip_time_s']:.2f}",
+        flip = f"{p['flip_time_s']:.2f}" if p["verified"] else "—"
+        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", flip,
                       f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}")  # fmt: skip
     print_table(table)
     table = Table(title="fuel against the final time (flip free)", title_justify="left")
@@ -649,6 +650,11 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     if case.disturbance.truth_aero:
         load_case(case.disturbance.truth_aero)  # a bad --truth-aero fails here, before any work
     return case
+
+
+def _short(value: float) -> str:
+    """Two significant digits, whole numbers from 100 up (a table cell)."""
+    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2g}"
 
 
 def cmd_closed_loop(args: argparse.Namespace) -> int:
@@ -699,8 +705,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
             method,
             f"{s['landed']}/{s['runs']}",
             f"{100 * s['landing_rate']:.1f}",
-            "—" if pos["p50"] is None else f"{pos['p50']:.2g}/{pos['p95']:.2g}",
-            "—" if vel["p50"] is None else f"{vel['p50']:.2g}/{vel['p95']:.2g}",
+            "—" if pos["p50"] is None else f"{_short(pos['p50'])}/{_short(pos['p95'])}",
+            "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
             "—" if fuel is None else f"{fuel:.0f}",
             "—" if not times or times["p50"] is None else "{p50:.3f}/{p95:.3f}".format(**times),
             "—" if times is None else str(s["failed_resolves"]),
