@@ -10,8 +10,8 @@ from flipnlp.solution import Solution, make_solution
 
 
 def solution_from_nlp(problem: Problem, result: NlpResult, label: str = "ipopt") -> Solution:
-    """Verify an :class:`NlpResult` and wrap it as an SI :class:`Solution`."""
-    return make_solution(
+    """Verify an :class:`NlpResult` and wrap it as an SI :class:`Solution` (with its active set)."""
+    solution = make_solution(
         problem,
         method=f"{label} ({result.transcription})",
         states=result.states,
@@ -25,6 +25,8 @@ def solution_from_nlp(problem: Problem, result: NlpResult, label: str = "ipopt")
         history=result.history,
         build=result.build.to_dict(),
     )
+    solution.active_bounds = result.active_bounds
+    return solution
 
 
 def solve_ipopt(

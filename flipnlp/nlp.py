@@ -65,6 +65,7 @@ class NlpResult:
     multipliers: dict = field(repr=False, default_factory=dict)
     history: dict = field(repr=False, default_factory=dict)
     decision: np.ndarray | None = field(repr=False, default=None)  # the NLP's whole primal vector
+    active_bounds: dict = field(repr=False, default_factory=dict)  # see active_set
 
     @property
     def converged(self) -> bool:
@@ -261,6 +262,9 @@ class FlipNlp:
         stats = solver.stats()
         decision = np.asarray(sol["x"]).ravel()
         w = self._unflatten(decision)
+        lam_x = np.asarray(sol["lam_x"]).ravel()
+        on, upper = active_mask(decision, lam_x, lbx, ubx)
+        active = active_set(self._unflatten(on), self._unflatten(upper))
         history = {k: list(stats.get("iterations", {}).get(k, [])) for k in ("obj", "inf_pr", "inf_du")}
         return NlpResult(
             states=w["X"],
@@ -275,7 +279,33 @@ class FlipNlp:
             multipliers={k: np.asarray(sol[k]).ravel() for k in ("lam_x", "lam_g", "lam_p")},
             history=history,
             decision=decision,
+            active_bounds=active,
         )
+
+
+def active_mask(decision: np.ndarray, lam_x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> tuple:
+    """Which variables sit on a bound at an Ipopt optimum, and whether on the upper one.
+
+    Active where the bound's multiplier outweighs the distance to it: at Ipopt's optimum active bounds
+    have multipliers ≥ 1e-3 within 1e-4 of the bound, inactive ones barrier-sized multipliers
+    (μ/distance ≤ 1e-5), so the test needs no tolerance of its own.
+    """
+    distance = np.minimum(decision - lbx, ubx - decision)
+    return np.abs(lam_x) > distance, (ubx - decision) < (decision - lbx)
+
+
+def active_set(parts_active: dict, parts_upper: dict) -> dict:
+    """The active set by name, from per-block masks: control bounds per interval, pad and dry mass per node."""
+    U, up = parts_active["U"], parts_upper["U"]
+    X, xup = parts_active["X"], parts_upper["X"]
+    return {
+        "throttle_min": (U[0] & ~up[0]).tolist(),
+        "throttle_max": (U[0] & up[0]).tolist(),
+        "gimbal_min": (U[1] & ~up[1]).tolist(),
+        "gimbal_max": (U[1] & up[1]).tolist(),
+        "pad": (X[1] & ~xup[1]).tolist(),
+        "dry_mass": (X[6] & ~xup[6]).tolist(),
+    }
 
 
 _SHARED: dict = {}

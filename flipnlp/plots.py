@@ -157,14 +157,22 @@ def active_intervals(values: np.ndarray, lower: float, upper: float) -> dict[str
     return {"lower": values <= lower + tol, "upper": values >= upper - tol}
 
 
-def _mark_active(ax, t, values, lower, upper, color, gid):
-    """Shade the intervals where ``values`` (one per interval) sit on a bound, in the bound's band."""
+def _mark_active(ax, t, values, lower, upper, color, gid, active: dict | None = None):
+    """Shade the intervals on a bound, in the bound's band: Ipopt's active set from its multipliers
+    (``active``: ``{"lower": mask, "upper": mask}``) when the file has one, else from the values."""
     t = np.asarray(t, float)
-    for side, on in active_intervals(values, lower, upper).items():
+    masks = {side: np.asarray(m, bool) for side, m in active.items()} if active else None
+    for side, on in (masks or active_intervals(values, lower, upper)).items():
         level = lower if side == "lower" else upper
         for k in np.nonzero(on)[0]:
             ax.plot([t[k], t[k + 1]], [level, level], color=color, lw=5, alpha=0.35, solid_capstyle="butt",
                     gid=f"{gid}-{side}" if k == np.nonzero(on)[0][0] else None)  # fmt: skip
+
+
+def _active(data: dict, control: str) -> dict | None:
+    """A solution file's active set of one control as ``{"lower", "upper"}`` masks, if it has one."""
+    bounds = data.get("active_bounds")
+    return {"lower": bounds[f"{control}_min"], "upper": bounds[f"{control}_max"]} if bounds else None
 
 
 def figure_controls(runs: dict):
@@ -180,7 +188,8 @@ def figure_controls(runs: dict):
         thrust = np.asarray(d["thrust"]) / 1e3
         ax.plot(*_steps(d["t"], thrust), drawstyle="steps-post", gid=f"thrust-{key}", **style)
         if key != Method.ADAM.slug:
-            _mark_active(ax, d["t"], thrust, lo_kn, hi_kn, style["color"], f"active-thrust-{key}")
+            active = _active(d, "throttle")
+            _mark_active(ax, d["t"], thrust, lo_kn, hi_kn, style["color"], f"active-thrust-{key}", active)
     for level, text in ((lo_kn, f"{100 * any_case['throttle_min']:.0f} % (min)"), (hi_kn, "100 % (max)")):
         ax.axhline(level, **BOUND)
         ax.annotate(text, (1.0, level), xycoords=("axes fraction", "data"), xytext=(-4, 3),
@@ -192,7 +201,8 @@ def figure_controls(runs: dict):
         ax.plot(*_steps(d["t"], command), drawstyle="steps-post", gid=f"gimbal_cmd-{key}", **style)
         ax.plot(d["t"], np.degrees(d["gimbal"]), color=style["color"], lw=0.8, alpha=0.7, gid=f"gimbal-{key}")
         if key != Method.ADAM.slug:
-            _mark_active(ax, d["t"], command, -g_max, g_max, style["color"], f"active-gimbal-{key}")
+            active = _active(d, "gimbal")
+            _mark_active(ax, d["t"], command, -g_max, g_max, style["color"], f"active-gimbal-{key}", active)
     for level in (-g_max, g_max):
         ax.axhline(level, **BOUND)
     ax.set_ylabel("gimbal command and actual [deg]")

@@ -27,7 +27,7 @@ import numpy as np
 
 from flipnlp.case import ConstantDragAero
 from flipnlp.model import N_STATES
-from flipnlp.nlp import FlipNlp, NlpResult
+from flipnlp.nlp import FlipNlp, NlpResult, active_mask
 from flipnlp.problem import Problem, parameter_vector
 
 
@@ -139,11 +139,8 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
     values = parameter_vector(problem)
     H, Hwp, A, Gp = (np.asarray(ca.densify(m)) for m in terms(w_opt, values, result.multipliers["lam_g"]))
     lbx, ubx = nlp.bounds(problem)
-    distance = np.minimum(w_opt - lbx, ubx - w_opt)
-    # Active where the multiplier outweighs the distance to the bound: at Ipopt's optimum active bounds have
-    # multipliers ≥ 1e-3 within 1e-4 of the bound, inactive ones barrier-sized multipliers (μ/distance ≤ 1e-5).
-    free = np.abs(result.multipliers["lam_x"]) <= distance
-    at_upper = (ubx - w_opt) < (w_opt - lbx)
+    active, at_upper = active_mask(w_opt, result.multipliers["lam_x"], lbx, ubx)
+    free = ~active
     nf, m = int(free.sum()), A.shape[0]
     kkt = np.zeros((nf + m, nf + m))
     kkt[:nf, :nf] = H[np.ix_(free, free)]

@@ -53,6 +53,7 @@ class Solution:
     history: dict = field(default_factory=dict)
     build: dict = field(default_factory=dict)
     sensitivities: dict = field(default_factory=dict)  # {parameter: {"d_fuel_kg", "per", "d_objective"}}
+    active_bounds: dict = field(default_factory=dict)  # Ipopt's active set from its multipliers (nlp.active_set)
 
     @property
     def success(self) -> bool:
@@ -82,6 +83,8 @@ class Solution:
         )
         if self.sensitivities:
             out["sensitivities"] = self.sensitivities
+        if self.active_bounds:
+            out["active_bounds"] = self.active_bounds
         return out
 
 

@@ -20,6 +20,7 @@ def test_solve_with_a_flip_limit_and_the_pareto_front(tmp_path):
     assert result.returncode == 0, result.stderr
     solution = json.loads((out / "solution_ipopt.json").read_text())
     assert solution["success"] and solution["verification"]["flip_time_s"] <= 4.0
+    assert len(solution["active_bounds"]["throttle_max"]) == 30  # the active set from the multipliers
     refused = run_cli("solve", "--case", case, "--no-adam", "--free-time", "--max-flip-time", "4")
     assert refused.returncode == 2 and "--max-flip-time: needs a fixed t_f" in refused.stderr
     result = run_cli("pareto", "--case", case, "--no-compile", "--flip-times", "6,4", "--final-times", "20,25",

@@ -127,3 +127,17 @@ def test_an_enforced_flip_limit_holds_in_the_verified_flip_and_costs_fuel():
     assert result.converged and check.passed, check.failures
     assert unconstrained.flip_time_s > 4.0 >= check.flip_time_s  # the report's own measurement
     assert check.fuel_kg >= unconstrained.fuel_kg - 0.5  # kg: Ipopt's tolerance on a costlier optimum
+
+
+def test_the_active_set_comes_from_the_multipliers_and_agrees_with_the_values(problem1):
+    result = FlipNlp(problem1).solve()
+    active = result.active_bounds
+    K, (lo, hi), span = problem1.nodes, problem1.throttle_bounds, problem1.control_range
+    assert {len(active[k]) for k in ("throttle_min", "throttle_max", "gimbal_min", "gimbal_max")} == {K}
+    assert len(active["pad"]) == len(active["dry_mass"]) == K + 1
+    throttle = result.controls[0]
+    # the multipliers and the values tell the same story here: Ipopt ends within 1e-8 of an active bound
+    assert active["throttle_min"] == list(throttle <= lo + 1e-4 * span[0])
+    assert active["throttle_max"] == list(throttle >= hi - 1e-4 * span[0])
+    assert sum(active["throttle_min"]) > 5 and sum(active["throttle_max"]) > 5  # coast at 25 %, burn at 100 %
+    assert not any(a and b for a, b in zip(active["throttle_min"], active["throttle_max"], strict=True))
