@@ -211,6 +211,12 @@ def figure_controls(runs: dict):
             ax.plot(d["t"], d[key], gid=f"{key}-{run}", **style)
         ax.set_ylabel(f"{name} [m/s]")
         ax.set_xlabel("time [s]")
+    for run, d, style in _each(runs):
+        on_pad = np.asarray(d.get("active_bounds", {}).get("pad", []), bool)
+        if on_pad.any():  # the height floor active at these nodes (from the multipliers)
+            t, vy = np.asarray(d["t"])[on_pad], np.asarray(d["vy"])[on_pad]
+            axes[1, 1].plot(t, vy, "v", color=style["color"], ms=6, label="on the pad floor", gid=f"active-pad-{run}")
+            axes[1, 1].legend(fontsize=7, loc="lower right")
     for ax in axes.flat:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8, loc="center right")

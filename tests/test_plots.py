@@ -145,3 +145,7 @@ def test_controls_figure_marks_the_optimum_on_its_bounds(run_dir):
     assert set(band.get_ydata()) == {hi}
     first = int(np.argmax(on["upper"]))
     np.testing.assert_allclose(band.get_xdata(), ipopt["t"][first : first + 2])
+    # the bands follow the file's active set (from the multipliers), which agrees with the values here
+    assert ipopt["active_bounds"]["throttle_max"] == on["upper"].tolist()
+    pad = _line(fig, "active-pad-ipopt_warm")
+    assert pad.get_xdata()[-1] == pytest.approx(ipopt["t"][-1])  # touchdown sits on the pad floor
