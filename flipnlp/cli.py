@@ -365,7 +365,6 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument(
         "--set",
         action="append",
-        default=[],
         metavar="SECTION.KEY=VALUE",
         help="override one key, e.g. disturbance.wind_mps=8 or guidance.thrust_reserve=0 (repeatable)",
     )
@@ -638,7 +637,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
 def _closed_loop_case(args: argparse.Namespace) -> Case:
     from flipnlp.case import with_settings
 
-    settings = list(args.set)
+    settings = list(args.set or [])
     for flag, key in (("truth_aero", "disturbance.truth_aero"), ("replan_every", "guidance.replan_every_s")):
         if getattr(args, flag) is not None:
             settings.append(f"{key}={getattr(args, flag)}")
