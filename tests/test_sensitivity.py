@@ -16,7 +16,9 @@ from helpers import run_cli
 def optimum():
     problem = build_problem(load_case(1))
     nlp = shared_nlp(problem)
-    return problem, nlp, nlp.solve()
+    # the process's shared solver may have been built for another problem of this structure (another test):
+    # its parameter values come from ``problem``, passed explicitly
+    return problem, nlp, nlp.solve(problem=problem)
 
 
 def _central_difference(problem, nlp, name, step=0.1):
@@ -33,7 +35,7 @@ def _central_difference(problem, nlp, name, step=0.1):
 @pytest.mark.parametrize("name", ["drag_coefficient", "target_x_m", "target_y_m", "final_time_s", "isp_s"])
 def test_sensitivity_matches_a_central_difference_of_two_resolves(optimum, name):
     problem, nlp, result = optimum
-    s = sensitivities(nlp, result)[name]
+    s = sensitivities(nlp, result, problem)[name]
     fd_fuel, fd_objective = _central_difference(problem, nlp, name)
     # 2 % (the bound; measured 0.3-0.6 %, Isp 0.002 %): the KKT derivative is exact at the optimum,
     # the difference quotient carries the curvature over ±0.1 units and Ipopt's stopping tolerance
@@ -44,8 +46,8 @@ def test_sensitivity_matches_a_central_difference_of_two_resolves(optimum, name)
 
 
 def test_signs_and_sizes_make_physical_sense(optimum):
-    _, nlp, result = optimum
-    s = sensitivities(nlp, result)
+    problem, nlp, result = optimum
+    s = sensitivities(nlp, result, problem)
     assert set(s) == set(PARAMETERS)  # constant drag, fixed t_f: every parameter applies
     assert s["drag_coefficient"].d_fuel_kg < 0  # more drag, less propellant to brake
     assert s["final_time_s"].d_fuel_kg > 0  # a fixed t_f above the free-time optimum (17.8 s) costs fuel
@@ -76,7 +78,7 @@ def test_bound_sensitivities_match_resolves_of_rebuilt_problems(optimum, name):
     from flipnlp.nlp import FlipNlp
 
     problem, nlp, result = optimum
-    s = sensitivities(nlp, result)[name]
+    s = sensitivities(nlp, result, problem)[name]
     ends = []
     for sign in (1.0, -1.0):
         moved = shifted(problem, name, 0.5 * sign)
