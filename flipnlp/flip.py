@@ -51,13 +51,12 @@ def start_nodes(problem: Problem) -> list[int]:
 
 
 def search(solve, problem: Problem):
-    """Best converged result of ``solve(start)`` over the start nodes: coarse grid, then the winner's neighbours.
+    """Best converged result of ``solve(start)`` over the (non-empty) start nodes: coarse grid, then the
+    winner's neighbours.
 
     Returns ``(best result or None, every result by start node)``.
     """
     nodes = start_nodes(problem)
-    if not nodes:
-        return None, {}
     step = max(1, len(nodes) // COARSE_CANDIDATES)
     tried: dict = {}
 

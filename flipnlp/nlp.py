@@ -219,15 +219,16 @@ class FlipNlp:
             return self._solve(guess, verbose, max_iter, problem, throttle_cap)
         if self.free_time:
             raise ValueError("flip limit: needs a fixed t_f (the window is counted in nodes)")
-        from flipnlp.flip import pitch_bounds, search
+        from flipnlp.flip import pitch_bounds, search, start_nodes
 
+        if not start_nodes(problem):  # the window outlasts the horizon: every flip is within the limit
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap)
         best, tried = search(
             lambda start: self._solve(guess, verbose, max_iter, problem, throttle_cap, pitch_bounds(problem, start)),
             problem,
         )
-        if best is None:  # no window admits a solution: report the last attempt, not converged
-            best = tried[max(tried)] if tried else self._solve(guess, verbose, max_iter, problem, throttle_cap)
-            best.status = best.status if not best.converged else "Infeasible_Flip_Limit"
+        if best is None:  # no start node admits a solution: report the last attempt (not converged)
+            best = tried[max(tried)]
         best.iterations = sum(r.iterations for r in tried.values())
         best.solve_time_s = sum(r.solve_time_s for r in tried.values())
         return best
