@@ -96,3 +96,31 @@ def execute(function: Callable, jobs: Iterable, workers: int | None, dask_addres
     with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, mp_context=get_context("spawn")) as pool:
         for future in as_completed([pool.submit(function, job) for job in jobs]):
             yield future.result()
+
+
+def collect(
+    function: Callable,
+    todo: list,
+    rows_path: Path,
+    done: list[dict],
+    total: int,
+    *,
+    workers: int | None,
+    dask_address: str | None,
+    progress: bool,
+    label: str,
+    metric: str,
+    tally: Callable[[list[dict]], float],
+) -> list[dict]:
+    """Run ``function`` (job → list of rows) over ``todo``, appending each job's rows as it finishes to
+    ``rows_path`` and to ``done``; the bar shows jobs done of ``total`` and ``tally(done)``."""
+    from flipnlp.progress import steps_progress
+
+    with steps_progress(label, total, enabled=progress, metric=metric) as bar:
+        count = total - len(todo)
+        for rows in execute(function, todo, workers, dask_address):
+            append_rows(rows_path, rows)
+            done.extend(rows)
+            count += 1
+            bar.update(count, tally(done))
+    return done

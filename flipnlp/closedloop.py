@@ -132,14 +132,11 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
 
 def touchdown(truth, flight, case: Case) -> dict:
     """Touchdown errors at the flight's end [SI, deg], fuel, depth below the pad, and the verdict."""
+    from flipnlp.verify import terminal_errors
+
     states = np.array(flight.states).T
     end, target = states[:, -1], truth.problem.target * truth.problem.scales.state_si[:6]
-    errors = {
-        "position_m": float(np.hypot(*(end[0:2] - target[0:2]))),
-        "velocity_mps": float(np.hypot(*(end[3:5] - target[3:5]))),
-        "pitch_deg": float(np.degrees(abs(end[2] - target[2]))),
-        "pitch_rate_degps": float(np.degrees(abs(end[5] - target[5]))),
-    }
+    errors = {k.replace("_error", ""): v for k, v in terminal_errors(end, target).items()}
     env = case.touchdown
     pad = case.target.position_m[1] - case.path.max_below_target_m
     below = float(max(0.0, np.max(pad - states[1]))) if np.all(np.isfinite(states)) else math.inf
@@ -162,13 +159,13 @@ def touchdown(truth, flight, case: Case) -> dict:
     }
 
 
-def method_row(spec: RunSpec, flight, truth) -> dict:
-    """One row: the draw, the touchdown and, for re-planning, the re-solves."""
+def method_row(spec: RunSpec, flight, landing: dict) -> dict:
+    """One row: the draw, the touchdown (:func:`touchdown`) and, for re-planning, the re-solves."""
     resolves = flight.resolves
     walls = [r["wall_s"] for r in resolves]
     row = {"id": f"{spec.id}/{flight.method}", "run": spec.index, "method": flight.method}
     row.update(spec.draw.scalars())
-    row.update(touchdown(truth, flight, spec.case))
+    row.update(landing)
     row.update(
         replans=len(resolves),
         failed_replans=sum(not r["accepted"] for r in resolves),
@@ -184,7 +181,7 @@ def method_row(spec: RunSpec, flight, truth) -> dict:
     return row
 
 
-def run_document(spec: RunSpec, flights: dict) -> dict:
+def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
     """A saved run (SI): the truth case and draw, and per method the flown segments and truth states."""
     from flipnlp.export import case_toml
     from flipnlp.model import STATE_NAMES
@@ -198,7 +195,7 @@ def run_document(spec: RunSpec, flights: dict) -> dict:
             "segments": flight.segments,
             "states": {"t_s": [0.0, *flight.segments["t_end_s"]], **dict(zip(STATE_NAMES, states, strict=True))},
             "resolves": flight.resolves,
-            "touchdown": touchdown(truth, flight, spec.case),
+            "touchdown": landings[method],
         }
     return {
         "format": RUN_FORMAT,
@@ -217,12 +214,12 @@ def fly_run(spec: RunSpec) -> list[dict]:
     """The rows of one run (one per method); never raises (an error becomes failed rows)."""
     try:
         flights = fly_methods(spec)
-        truth = flights["truth"]
-        rows = [method_row(spec, flights[m], truth) for m in METHODS]
+        landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in METHODS}
+        rows = [method_row(spec, flights[m], landings[m]) for m in METHODS]
         if spec.save_dir is not None:
             from flipnlp.solution import write_json
 
-            write_json(Path(spec.save_dir) / f"{spec.id}.json", run_document(spec, flights))
+            write_json(Path(spec.save_dir) / f"{spec.id}.json", run_document(spec, flights, landings))
         return rows
     except Exception as exc:  # a crashed run is a failed row per method, not a failed batch
         error = f"error: {type(exc).__name__}: {exc}"
@@ -240,8 +237,7 @@ def run_batch(
     progress: bool = True,
 ) -> list[dict]:
     """Fly ``specs`` (skipping runs already complete in ``out/rows.jsonl`` with ``resume``)."""
-    from flipnlp.batch import append_rows, execute, open_batch, write_rows
-    from flipnlp.progress import steps_progress
+    from flipnlp.batch import collect, open_batch, write_rows
 
     out = Path(out)
     rows_path = out / "rows.jsonl"
@@ -252,14 +248,19 @@ def run_batch(
         done = [r for r in done if r["run"] in complete]
         write_rows(rows_path, done)
     todo = [s for s in specs if s.index not in complete]
-    with steps_progress("closed loop", len(specs), enabled=progress, metric="landed (closed_loop)") as bar:
-        count = len(specs) - len(todo)
-        for rows in execute(fly_run, todo, workers, dask_address):
-            append_rows(rows_path, rows)
-            done.extend(rows)
-            count += 1
-            landed = sum(bool(r.get("landed")) for r in done if r["method"] == "closed_loop")
-            bar.update(count, float(landed))
+    collect(
+        fly_run,
+        todo,
+        rows_path,
+        done,
+        len(specs),
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        label="closed loop",
+        metric="landed (closed_loop)",
+        tally=lambda rows: float(sum(bool(r.get("landed")) for r in rows if r["method"] == "closed_loop")),
+    )
     order = {(s.index, m): i * len(METHODS) + j for i, s in enumerate(specs) for j, m in enumerate(METHODS)}
     return sorted((r for r in done if (r["run"], r["method"]) in order), key=lambda r: order[r["run"], r["method"]])
 

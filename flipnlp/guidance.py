@@ -73,16 +73,22 @@ class Flight:
     plans: list = field(default_factory=list)
 
 
-def fly(truth: Truth, flight: Flight, x: np.ndarray, t0_s: float, t1_s: float, plan: Plan) -> np.ndarray:
-    """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments; return the state."""
+def fly(truth: Truth, flight: Flight, x: np.ndarray, t0_s: float, t1_s: float, plan: Plan) -> tuple:
+    """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments.
+
+    Returns the state and the commands flown as ``(dt, u)`` pieces (non-dimensional, for the estimator).
+    """
     cuts = np.unique(np.concatenate([[t0_s, t1_s], plan.switch_times(t0_s, t1_s), truth.gust_times(t0_s, t1_s)]))
+    flown = []
     for a, b in itertools.pairwise(cuts):
-        segment = truth.segment(float(a), float(b), plan.command(0.5 * (a + b)))
+        command = plan.command(0.5 * (a + b))
+        segment = truth.segment(float(a), float(b), command)
         x = truth.fly(x, segment)
         for key, value in segment.items():
             flight.segments.setdefault(key, []).append(value)
         flight.states.append(x * truth.problem.scales.state_si)
-    return x
+        flown.append(((b - a) / truth.problem.scales.time_s, command))
+    return x, flown
 
 
 def fly_open_loop(truth: Truth, plan: Plan, final_time_s: float) -> Flight:
@@ -258,11 +264,10 @@ def fly_closed_loop(
             plan, cap = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
         tf = plan.start_s + plan.duration_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
-        first = len(flight.segments.get("t_start_s", []))
-        x = fly(truth, flight, x, t, t_next, plan)
+        x, flown = fly(truth, flight, x, t, t_next, plan)
         previous, measured = measured, measure(x, noise, rng)
         if estimate:
-            factors = estimator.update(t_next - t, previous, _flown_segments(flight, first, p), measured)
+            factors = estimator.update(t_next - t, previous, flown, measured)
             flight.estimates.append((t_next, *factors.tolist()))
         t = t_next
     return flight
@@ -304,12 +309,3 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     if record_plans:
         flight.plans.append(new)
     return new, cap
-
-
-def _flown_segments(flight: Flight, first: int, problem: Problem) -> list:
-    seg, ts = flight.segments, problem.scales.time_s
-    out = []
-    for i in range(first, len(seg["t_start_s"])):
-        u = np.array([seg["throttle"][i], np.radians(seg["gimbal_cmd_deg"][i])])
-        out.append(((seg["t_end_s"][i] - seg["t_start_s"][i]) / ts, u))
-    return out

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flipnlp.batch import append_rows, execute, open_batch
+from flipnlp.batch import collect, open_batch
 from flipnlp.case import Case, CaseError, load_case, with_overrides
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.truth import DISPERSIONS, initial_half_widths, offset_initial
@@ -115,6 +115,11 @@ def solve_sample(sample: Sample) -> dict:
     return row
 
 
+def _solve_sample_rows(sample: Sample) -> list[dict]:
+    """:func:`solve_sample` as a batch job (a list of rows)."""
+    return [solve_sample(sample)]
+
+
 SWEEP_MANIFEST = "sweep.json"
 
 
@@ -138,21 +143,25 @@ def run_sweep(
     progress: bool = True,
 ) -> list[dict]:
     """Solve ``samples`` (skipping those already in ``out/rows.jsonl`` with ``resume``)."""
-    from flipnlp.progress import steps_progress
-
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, C_D, seed, dispersions or Adam iterations"
     done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), resume, "sweep", what)
     finished = {r["id"] for r in done}
     todo = [s for s in samples if s.id not in finished]
-    with steps_progress("sweep", len(samples), enabled=progress, metric="verified (ipopt warm)") as bar:
-        count = len(samples) - len(todo)
-        for row in execute(solve_sample, todo, workers, dask_address):
-            append_rows(rows_path, [row])
-            done.append(row)
-            count += 1
-            bar.update(count, float(sum(bool(r.get(f"{Method.IPOPT_WARM.slug}_success")) for r in done)))
+    collect(
+        _solve_sample_rows,
+        todo,
+        rows_path,
+        done,
+        len(samples),
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        label="sweep",
+        metric="verified (ipopt warm)",
+        tally=lambda rows: float(sum(bool(r.get(f"{Method.IPOPT_WARM.slug}_success")) for r in rows)),
+    )
     order = {s.id: i for i, s in enumerate(samples)}
     return sorted((r for r in done if r["id"] in order), key=lambda r: order[r["id"]])
 

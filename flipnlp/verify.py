@@ -149,6 +149,16 @@ def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg:
     return float("nan") if nodes is None else float(t_s[nodes[1]] - t_s[nodes[0]])
 
 
+def terminal_errors(end_si: np.ndarray, target_si: np.ndarray) -> dict:
+    """Distance of a final state (8,) from the target (6,), SI: position, velocity, pitch, pitch rate."""
+    return {
+        "position_error_m": float(np.hypot(*(end_si[0:2] - target_si[0:2]))),
+        "velocity_error_mps": float(np.hypot(*(end_si[3:5] - target_si[3:5]))),
+        "pitch_error_deg": float(np.degrees(abs(end_si[2] - target_si[2]))),
+        "pitch_rate_error_degps": float(np.degrees(abs(end_si[5] - target_si[5]))),
+    }
+
+
 def verify(
     problem: Problem, controls: np.ndarray, final_time: float, solver_states: np.ndarray | None = None
 ) -> Verification:
@@ -169,12 +179,7 @@ def verify(
     tol = problem.tolerance
     end = sim_si[:, -1]
     tgt = problem.target * scale[:6]
-    errors = {
-        "position_error_m": float(np.hypot(*(end[0:2] - tgt[0:2]))),
-        "velocity_error_mps": float(np.hypot(*(end[3:5] - tgt[3:5]))),
-        "pitch_error_deg": float(np.degrees(abs(end[2] - tgt[2]))),
-        "pitch_rate_error_degps": float(np.degrees(abs(end[5] - tgt[5]))),
-    }
+    errors = terminal_errors(end, tgt)
     limits = {
         "position_error_m": tol.position_m,
         "velocity_error_mps": tol.velocity_mps,
