@@ -5,9 +5,10 @@ from the case file.
 
 Three gradient routes give the same gradient (``tests/test_adam.py``):
 
-``casadi``  the loss and its reverse-mode gradient as one CasADi function: the
-            rollout is a fold (``mapaccum``) of one interval function, so its
-            generated C is small; compiled and cached with ``compile=True``;
+``casadi``  the loss and its gradient as one CasADi function: the rollout is a
+            fold (``mapaccum``) of one interval function and the gradient a
+            backward fold of its vector-Jacobian product, so the generated C
+            is small; compiled and cached with ``compile=True``;
 ``torch``   plain torch autograd through the unrolled RK4 rollout (reference);
 ``adjoint`` torchdiffeq ``odeint_adjoint`` per control interval (Neural ODE).
 
@@ -92,8 +93,11 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
 
     ``p`` is the NLP's parameter vector (:func:`~flipnlp.problem.parameter_vector`),
     so one function serves every C_D, initial state and target of a structure.
-    With ``symbol=ca.MX`` the rollout stays a fold (small C code); ``ca.SX``
-    unrolls it into one expression graph (fastest in CasADi's VM).
+    With ``symbol=ca.MX`` the rollout is a fold (``mapaccum``) of the interval
+    map and the gradient a backward fold of its vector-Jacobian product (the
+    adjoint recursion of :func:`_adjoint_fold`): small C code, each interval
+    evaluated twice per gradient. ``ca.SX`` unrolls everything into one graph
+    differentiated by CasADi (fastest in CasADi's VM).
     """
     K = problem.nodes
     z = symbol.sym("z", 2, K)
@@ -101,10 +105,37 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
     P = split_parameters(p)
     dt = P["final_time"] / K
     u = controls_from_raw(z, problem, casadi_ops, thrust_max=P["model"][0])
-    step = discrete_map(problem).mapaccum("rollout", K)
-    states = ca.horzcat(P["x0"], step(P["x0"], u, dt, P["model"]))
-    loss = penalty_loss(states, u, dt, problem, settings, casadi_ops, target=P["target"])
-    return ca.Function("flipnlp_adam_loss", [z, p], [loss, ca.gradient(loss, z), states[:, -1]])
+    F = discrete_map(problem)
+    states = ca.horzcat(P["x0"], F.mapaccum("rollout", K)(P["x0"], u, dt, P["model"]))
+    if symbol is ca.SX:
+        loss = penalty_loss(states, u, dt, problem, settings, casadi_ops, target=P["target"])
+        return ca.Function("flipnlp_adam_loss", [z, p], [loss, ca.gradient(loss, z), states[:, -1]])
+    S, U = ca.MX.sym("S", *states.shape), ca.MX.sym("U", *u.shape)
+    loss_S = penalty_loss(S, U, dt, problem, settings, casadi_ops, target=P["target"])
+    terms = ca.Function("loss_terms", [S, U, p], [loss_S, ca.gradient(loss_S, S), ca.gradient(loss_S, U)])
+    loss, d_states, d_controls = terms(states, u, p)
+    d_controls = d_controls + _adjoint_fold(F, states, u, dt, P["model"], d_states)
+    d_z = ca.jtimes(u, z, d_controls, True)  # through the smooth box map u(z)
+    return ca.Function("flipnlp_adam_loss", [z, p], [loss, d_z, states[:, -1]])
+
+
+def _adjoint_fold(F: ca.Function, states, controls, dt, theta, d_states):
+    """dL/du through the rollout: λ_K = ∂L/∂x_K, λ_k = ∂L/∂x_k + (∂F/∂x)ᵀ λ_{k+1}.
+
+    The recursion runs backwards as a ``mapaccum`` of one vector-Jacobian
+    product of the interval map ``F``, which recomputes its own interval; the
+    result is the explicit ∂L/∂u_k = (∂F/∂u)ᵀ λ_{k+1} part of the gradient.
+    """
+    K = controls.shape[1]
+    x, u, step, th = (ca.SX.sym(name, F.sparsity_in(i).shape) for i, name in enumerate(("x", "u", "dt", "th")))
+    lam, g = ca.SX.sym("lam", x.numel()), ca.SX.sym("g", x.numel())
+    vjp = ca.jtimes(F(x, u, step, th), ca.vertcat(x, u), lam, True)
+    back = ca.Function("adjoint_step", [lam, x, u, step, th, g], [g + vjp[: x.numel()], vjp[x.numel() :]])
+    backwards = list(range(K - 1, -1, -1))
+    _, d_u = back.mapaccum("adjoint", K)(
+        d_states[:, K], states[:, backwards], controls[:, backwards], dt, theta, d_states[:, backwards]
+    )
+    return d_u[:, backwards]
 
 
 _LOSSES: dict = {}
