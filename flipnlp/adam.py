@@ -155,7 +155,7 @@ class CasadiLoss:
             t0 = time.perf_counter()
             build = BuildInfo(VM)
             if compile:
-                function, build = compiled_function(casadi_loss_function(problem, settings), cache_dir)
+                function, build = compiled_function(casadi_loss_function(problem, settings), cache_dir, repr(key))
             if not build.compiled:  # the VM evaluates the unrolled SX graph fastest (also after a fallback)
                 function = casadi_loss_function(problem, settings, ca.SX)
             build.build_time_s = time.perf_counter() - t0

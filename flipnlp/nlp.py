@@ -21,7 +21,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from flipnlp.codegen import COMPILED, VM, BuildInfo, CompileError, compile_source, generate
+from flipnlp.codegen import COMPILED, VM, BuildInfo, CompileError, cached_library, generate
 from flipnlp.model import N_CONTROLS, N_STATES
 from flipnlp.problem import (
     N_PARAMETERS,
@@ -130,10 +130,15 @@ class FlipNlp:
         self.build.build_time_s = time.perf_counter() - t0
 
     def _compile(self, cache_dir: Path | None) -> None:
-        base = ca.nlpsol("nlp", "ipopt", self._nlp, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}})
-        functions = [base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)]
+        def source() -> str:
+            options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
+            base = ca.nlpsol("nlp", "ipopt", self._nlp, options)
+            return generate([base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)])
+
+        method = (type(self.method).__name__, getattr(self.method, "degree", None))
+        provenance = repr((self.structure, method, self.free_time))
         try:
-            library, hit, seconds = compile_source(generate(functions), "flipnlp_nlp", cache_dir)
+            library, hit, seconds = cached_library(source, "flipnlp_nlp", provenance, cache_dir)
         except CompileError as exc:
             self.build.notice = f"{exc}; Ipopt evaluates the NLP in CasADi's VM"
             return

@@ -7,6 +7,9 @@ notebook keep working); the CLI selects the headless Agg backend itself.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -37,7 +40,7 @@ def _save(fig, path: Path, formats=("png", "svg")) -> list[Path]:
     written = []
     for ext in formats:
         target = path.with_suffix(f".{ext}")
-        fig.savefig(target, dpi=140, bbox_inches="tight")
+        fig.savefig(target, dpi=140)  # every figure lays itself out (tight or constrained): no second draw to crop
         written.append(target)
     plt.close(fig)
     return written
@@ -339,13 +342,27 @@ FIGURES = dict(zip(FIGURE_NAMES, (figure_controls, figure_trajectory, figure_sta
 
 
 def plot_run(run_dir: Path, formats=("png", "svg")) -> list[Path]:
-    """Write every figure of a run directory in ``formats`` and return the paths."""
+    """Write every figure of a run directory in ``formats`` and return the paths.
+
+    With two or more CPUs (and ``fork``), a second process draws half of the
+    figures meanwhile: drawing is most of a short run's wall time.
+    """
     runs = load_run(run_dir)
-    written = []
-    for name, make in FIGURES.items():
-        written += _save(make(runs), Path(run_dir) / name, formats)
+    names = list(FIGURES)
+    helper = len(os.sched_getaffinity(0)) > 1 and "fork" in multiprocessing.get_all_start_methods()
+    if not helper:
+        written = _draw_figures(runs, names, run_dir, formats)
+    else:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+            theirs = pool.submit(_draw_figures, runs, names[1::2], run_dir, formats)
+            written = _draw_figures(runs, names[::2], run_dir, formats) + theirs.result()
+    written.sort(key=lambda path: names.index(path.stem))  # in FIGURES' order, whoever drew them
     add_files(run_dir, written)
     return written
+
+
+def _draw_figures(runs: dict, names: list[str], run_dir: Path, formats) -> list[Path]:
+    return [path for name in names for path in _save(FIGURES[name](runs), Path(run_dir) / name, formats)]
 
 
 def figure_pareto(flips: list[dict], times: list[dict], optimum: dict, case):

@@ -12,7 +12,7 @@ import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
 from flipnlp.adam import AdamSettings, loss_and_grad, run_adam
-from flipnlp.codegen import compile_source, compiled_function, generate
+from flipnlp.codegen import cached_library, compile_source, compiled_function, generate
 from flipnlp.ipopt import solution_from_nlp
 from flipnlp.nlp import NLP_FUNCTIONS, shared_nlp
 from flipnlp.problem import parameter_vector
@@ -150,6 +150,32 @@ def test_corrupt_or_truncated_library_is_rebuilt_never_loaded(tmp_path):
         assert again == library and not hit and seconds > 0  # detected by its checksum and rebuilt
         assert float(ca.external("flipnlp_test_corrupt", str(again))(3.0)) == 6.0
     assert compile_source(source, "flipnlp_test_corrupt", tmp_path)[1]  # and then hit
+
+
+def test_provenance_finds_the_library_without_generating_and_never_a_stale_one(tmp_path, monkeypatch):
+    generated = []
+
+    def source(factor: float):
+        def make() -> str:
+            generated.append(factor)
+            return generate([ca.Function("flipnlp_test_link", [x := ca.SX.sym("x")], [factor * x])])
+
+        return make
+
+    def value(library) -> float:
+        return float(ca.external("flipnlp_test_link", str(library))(3.0))
+
+    library, hit, _ = cached_library(source(2.0), "flipnlp_test_link", "structure A", tmp_path)
+    assert not hit and generated == [2.0]
+    again, hit, seconds = cached_library(source(2.0), "flipnlp_test_link", "structure A", tmp_path)
+    assert (again, hit, seconds) == (library, True, 0.0) and generated == [2.0]  # found, nothing generated
+    assert value(cached_library(source(5.0), "flipnlp_test_link", "structure B", tmp_path)[0]) == 15.0
+    monkeypatch.setattr("flipnlp.codegen.source_digest", lambda: "flipnlp's code edited")
+    assert value(cached_library(source(7.0), "flipnlp_test_link", "structure A", tmp_path)[0]) == 21.0
+    monkeypatch.undo()
+    library.write_bytes(library.read_bytes()[:100])  # the linked library damaged: regenerated, rebuilt
+    again, hit, _ = cached_library(source(2.0), "flipnlp_test_link", "structure A", tmp_path)
+    assert not hit and value(again) == 6.0 and generated == [2.0, 5.0, 7.0, 2.0]
 
 
 def test_no_compiler_falls_back_to_the_vm_with_a_notice(tmp_path):
