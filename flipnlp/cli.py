@@ -691,7 +691,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
     )
     table = Table(title=title, title_justify="left")
-    columns = ("method", "landed", "rate [%]", "miss p50/p95 [m]", "speed p50/p95 [m/s]", "fuel p50 [kg]")
+    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]")
+    columns += ("fuel p50 [kg]",)
     for col in (*columns, "re-solve p50/p95 [s]", "failed re-solves"):
         table.add_column(escape(col), justify="right", no_wrap=col == "method")
     for method in METHODS:
@@ -704,6 +705,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
             method,
             f"{s['landed']}/{s['runs']}",
             f"{100 * s['landing_rate']:.1f}",
+            "—" if s["landable"] is None else f"{s['landed_landable']}/{s['landable']}",
             "—" if pos["p50"] is None else f"{_short(pos['p50'])}/{_short(pos['p95'])}",
             "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
             "—" if fuel is None else f"{fuel:.0f}",

@@ -111,8 +111,8 @@ def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
 
 
 def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
-    """The three flights of one run, by method."""
-    from flipnlp.guidance import fly_closed_loop, fly_open_loop
+    """The three flights of one run, by method, the truth, and whether the run is landable at all."""
+    from flipnlp.guidance import fly_closed_loop, fly_open_loop, landable
     from flipnlp.truth import Truth
 
     plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)
@@ -120,6 +120,7 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     g = spec.case.guidance
     return {
         "truth": truth,
+        "landable": landable(truth, planner, plan),
         "open_loop": fly_open_loop(truth, plan, plan.duration_s),
         "closed_loop_naive": fly_closed_loop(
             truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
@@ -170,7 +171,7 @@ def method_row(spec: RunSpec, flight, landing: dict) -> dict:
         replans=len(resolves),
         failed_replans=sum(not r["accepted"] for r in resolves),
         reserve_released=any(r["released"] for r in resolves),
-        retimed_replans=sum(r["retimed"] for r in resolves),
+        retimed_at_s=next((r["t_s"] for r in resolves if r["retimed"]), None),
         resolve_p50_s=float(np.median(walls)) if walls else None,
         resolve_max_s=max(walls) if walls else None,
         resolve_times_s=walls,
@@ -215,7 +216,7 @@ def fly_run(spec: RunSpec) -> list[dict]:
     try:
         flights = fly_methods(spec)
         landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in METHODS}
-        rows = [method_row(spec, flights[m], landings[m]) for m in METHODS]
+        rows = [{**method_row(spec, flights[m], landings[m]), "landable": flights["landable"]} for m in METHODS]
         if spec.save_dir is not None:
             from flipnlp.solution import write_json
 
@@ -280,10 +281,13 @@ def summarize(rows: list[dict], case: Case) -> dict:
         if not group:
             continue
         landed = sum(bool(r.get("landed")) for r in group)
+        judged = [r for r in group if r.get("landable") is not None]
         entry = {
             "runs": len(group),
             "landed": landed,
             "landing_rate": landed / len(group),
+            "landable": sum(r["landable"] for r in judged) if judged else None,
+            "landed_landable": sum(bool(r.get("landed")) and r["landable"] for r in judged) if judged else None,
             **{k: _percentiles([r.get(k) for r in group]) for k in ("position_m", "velocity_mps", "pitch_deg")},
             "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
             "errors": sum("error" in r for r in group),

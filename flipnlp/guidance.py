@@ -209,20 +209,54 @@ class Planner:
         previous: Plan,
         cap: float | None = None,
         free_time: bool = False,
+        max_iter: int | None = None,
     ) -> tuple[Plan | None, str, int]:
-        """One re-solve: ``(plan or None, Ipopt status, iterations)``."""
+        """One re-solve (at most ``max_iter`` Ipopt iterations, default ``guidance.max_iterations``):
+        ``(plan or None, Ipopt status, iterations)``."""
         problem = self.problem_at(x, t_s, final_time_s, estimate)
         guess = self.guess(previous, x, t_s, final_time_s)
         nlp = self.nlp
         if free_time:
             self._free = self._free or self._free_factory()
-            nlp, guess.multipliers = self._free, None  # the fixed-time multipliers do not fit the free-time NLP
-        result = nlp.solve(guess, max_iter=self.guidance.max_iterations, problem=problem, throttle_cap=cap)
+            nlp = self._free
+        guess.multipliers = nlp.fitted_multipliers(guess.multipliers)
+        max_iter = self.guidance.max_iterations if max_iter is None else max_iter
+        result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=cap)
         if not result.converged:
             return None, result.status, result.iterations
         duration_s = result.final_time * self.problem.scales.time_s
-        multipliers = None if free_time else result.multipliers
-        return Plan(t_s, duration_s, result.states, result.controls, multipliers), result.status, result.iterations
+        plan = Plan(t_s, duration_s, result.states, result.controls, result.multipliers)
+        return plan, result.status, result.iterations
+
+
+NO_BUDGET = "no iterations left"  # the status of an attempt the re-plan's budget did not reach
+ORACLE_ITERATIONS = 500  # generous: the question is whether a solution exists, not how fast
+
+
+def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
+    """Could any guidance land this run? The planner's NLP from the truth's initial state at t = 0,
+    given the truth's constant thrust and aerodynamic factors and steady wind (not its drift, gusts,
+    I_sp, lag or misalignment), has a converged solution for the fixed landing time or a free one.
+
+    ``None`` when the truth flies another aerodynamic model: the planner's cannot represent it.
+    """
+    if truth.case.disturbance.truth_aero:
+        return None
+    d, end = truth.draw, nominal.start_s + nominal.duration_s
+    factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps])
+    for free_time in (False, True):
+        plan, _, _ = planner.solve(truth.problem.x0, 0.0, end, factors, nominal, None, free_time, ORACLE_ITERATIONS)
+        if plan is not None:
+            return True
+    return False
+
+
+@dataclass
+class Mode:
+    """How a flight re-plans from now on: the throttle cap (``None``: released) and whether t_f is free."""
+
+    cap: float | None
+    free_time: bool = False
 
 
 def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -253,7 +287,7 @@ def fly_closed_loop(
     rng = np.random.default_rng(truth.draw.nav_seed)
     noise = navigation_noise(truth)
     estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
-    cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
+    mode = Mode(p.throttle_bounds[1] - reserve if reserve > 0 else None)
     flight = Flight(method)
     x = truth.problem.x0.copy()
     flight.states.append(x * truth.problem.scales.state_si)
@@ -261,7 +295,7 @@ def fly_closed_loop(
     measured = measure(x, noise, rng)
     while t < plan.start_s + plan.duration_s - EPS_S:
         if plan.start_s + plan.duration_s - t > g.flyout_s + EPS_S or t == 0.0:
-            plan, cap = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
+            plan = _replan(planner, flight, plan, measured, t, estimator.estimate, mode, record_plans)
         tf = plan.start_s + plan.duration_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         x, flown = fly(truth, flight, x, t, t_next, plan)
@@ -273,23 +307,39 @@ def fly_closed_loop(
     return flight
 
 
-def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, cap, record_plans) -> tuple:
-    """One re-plan: ``(the plan to fly, the throttle cap from now on)``.
+def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, mode: Mode, record_plans) -> Plan:
+    """One re-plan: the plan to fly (``mode`` is updated for the rest of the flight).
 
-    Fixed landing time with the reserve; without it (released for good);
-    then with a free landing time. A plan that fails all three, or misses
-    the deadline, is not flown.
+    Fixed landing time with the reserve (at most half of the iterations);
+    without it (released for good); then, if that fails, with a free landing
+    time (free for good). The attempts share ``guidance.max_iterations``
+    Ipopt iterations, so a re-plan's cost is bounded and the same on every
+    machine. A plan that fails them all,
+    or misses the deadline, is not flown. Each attempt starts from the
+    previous plan and its multipliers.
     """
     start = time.perf_counter()
     tf = plan.start_s + plan.duration_s
-    new, status, iterations = planner.solve(measured, t, tf, factors, plan, cap)
-    released = new is None and cap is not None
+    budget = planner.guidance.max_iterations
+
+    def attempt(share: float = 1.0):
+        nonlocal budget
+        if budget <= 0:
+            return None, NO_BUDGET
+        limit = max(1, int(share * budget))
+        new, status, used = planner.solve(measured, t, tf, factors, plan, mode.cap, mode.free_time, limit)
+        budget -= used
+        return new, status
+
+    new, status = attempt(0.5 if mode.cap is not None else 1.0)  # the reserve may cost half the budget
+    released = new is None and mode.cap is not None
     if released:
-        cap = None
-        new, status, iterations = planner.solve(measured, t, tf, factors, plan)
-    retimed = new is None and planner.guidance.free_time_fallback
+        mode.cap = None
+        new, status = attempt()
+    retimed = new is None and status != NO_BUDGET and not mode.free_time and planner.guidance.free_time_fallback
     if retimed:
-        new, status, iterations = planner.solve(measured, t, tf, factors, plan, free_time=True)
+        mode.free_time = True
+        new, status = attempt()
     wall = time.perf_counter() - start
     deadline = planner.guidance.deadline_s
     accepted = new is not None and not (deadline > 0 and wall > deadline)
@@ -298,14 +348,14 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
             "t_s": t,
             "wall_s": wall,
             "status": status,
-            "iterations": iterations,
+            "iterations": planner.guidance.max_iterations - budget,
             "accepted": accepted,
             "released": released,
-            "retimed": retimed and new is not None,
+            "retimed": retimed,
         }
     )
     if not accepted:
-        return plan, cap
+        return plan
     if record_plans:
         flight.plans.append(new)
-    return new, cap
+    return new

@@ -164,6 +164,18 @@ class FlipNlp:
                 self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, {**opts, "expand": self.expand})
         return self._solvers[key]
 
+    def fitted_multipliers(self, multipliers: dict | None) -> dict | None:
+        """Multipliers of this structure's fixed- or free-t_f NLP, fitted to this one.
+
+        The decision vectors differ only by t_f, the last entry of the free-time
+        one: its bound multiplier is dropped, or added as zero.
+        """
+        if multipliers is None:
+            return None
+        size = sum(rows * cols for rows, cols in self._shapes.values())
+        lam_x = np.asarray(multipliers["lam_x"])
+        return {**multipliers, "lam_x": np.concatenate([lam_x, np.zeros(max(size - lam_x.size, 0))])[:size]}
+
     def bounds(
         self, p: Problem, throttle_cap: float | None = None, pitch_bounds: tuple | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
