@@ -314,9 +314,8 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     without it (released for good); then, if that fails, with a free landing
     time (free for good). The attempts share ``guidance.max_iterations``
     Ipopt iterations, so a re-plan's cost is bounded and the same on every
-    machine. A plan that fails them all,
-    or misses the deadline, is not flown. Each attempt starts from the
-    previous plan and its multipliers.
+    machine. A plan that fails them all, or misses the deadline, is not
+    flown. Each attempt starts from the previous plan and its multipliers.
     """
     start = time.perf_counter()
     tf = plan.start_s + plan.duration_s

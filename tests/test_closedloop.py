@@ -166,6 +166,62 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
     assert td["position_m"] < 1.0  # the calm truth flies the kept plan; re-planning resumes after the failures
 
 
+def test_a_replan_shares_its_iteration_budget_and_falls_back_in_order(small_case, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+
+    plan, planner = nominal_plan(small_case, False, None)
+    real, calls = FlipNlp.solve, []
+
+    def failing(self, *args, **kwargs):  # every attempt "fails" after 3 iterations
+        calls.append((kwargs["max_iter"], kwargs["throttle_cap"], self.free_time))
+        result = real(self, *args, **kwargs)
+        result.status, result.iterations = "Infeasible_Problem_Detected", 3
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", failing)
+    monkeypatch.setattr(planner, "guidance", dataclasses.replace(small_case.guidance, max_iterations=10))
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
+    cap = 1.0 - 0.05
+    # the reserve gets half of the 10 iterations, the fixed t_f without it what is left, then a free t_f
+    assert calls[:3] == [(5, pytest.approx(cap), False), (7, None, False), (4, None, True)]
+    first = flight.resolves[0]
+    assert first["iterations"] == 9 and first["released"] and first["retimed"] and not first["accepted"]
+    # released and freed for good: every later re-plan is one free-time attempt with the whole budget
+    assert calls[3:] == [(10, None, True)] * (len(flight.resolves) - 1)
+    assert all(r["iterations"] <= 10 and not r["accepted"] for r in flight.resolves)
+
+
+def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
+    from flipnlp.closedloop import nominal_plan
+    from flipnlp.nlp import Guess, shared_nlp
+    from flipnlp.problem import build_problem
+
+    plan, _ = nominal_plan(small_case, False, None)
+    problem = build_problem(small_case)
+    fixed, free = shared_nlp(problem), shared_nlp(problem, free_time=True)
+    lam = plan.multipliers
+    lifted = free.fitted_multipliers(lam)
+    assert lifted["lam_x"].size == lam["lam_x"].size + 1 and lifted["lam_x"][-1] == 0.0  # t_f's bound: inactive
+    np.testing.assert_array_equal(fixed.fitted_multipliers(lifted)["lam_x"], lam["lam_x"])
+    np.testing.assert_array_equal(lifted["lam_g"], lam["lam_g"])
+    guess = Guess(plan.states, plan.controls, problem.final_time, lifted)
+    warm, cold = free.solve(guess, problem=problem), free.solve(problem=problem)
+    assert warm.converged and warm.objective == pytest.approx(cold.objective, rel=1e-6)
+    assert warm.iterations < cold.iterations
+
+
+def test_landable_says_whether_any_guidance_could_land(small_case):
+    from flipnlp.closedloop import nominal_plan
+    from flipnlp.guidance import landable
+
+    plan, planner = nominal_plan(small_case, False, None)
+    assert landable(Truth(small_case, zero_draw(small_case)), planner, plan) is True
+    weak = dataclasses.replace(zero_draw(small_case), thrust_bias=-0.4)  # 40 % less thrust cannot stop the fall
+    assert landable(Truth(small_case, weak), planner, plan) is False
+    other = with_settings(small_case, ["disturbance.truth_aero=2"])
+    assert landable(Truth(other, zero_draw(other)), planner, plan) is None  # the planner cannot model it
+
+
 def test_saved_run_reflies_from_the_file_alone(small_case, tmp_path):
     spec = RunSpec(0, small_case, mild_draw(small_case), save_dir=str(tmp_path))
     rows = fly_run(spec)
@@ -263,6 +319,8 @@ def test_closed_loop_cli_writes_rows_summary_figures_and_runs(tmp_path):
     assert all(r["thrust_bias"] == 0.0 and abs(r["aero_factor"]) <= 0.05 for r in rows)
     summary = json.loads((out / "summary.json").read_text())["summary"]
     assert summary["closed_loop"]["runs"] == 2
+    assert all(r["landable"] for r in rows) and summary["closed_loop"]["landable"] == 2  # mild draws: landable
+    assert summary["closed_loop"]["landed_landable"] == summary["closed_loop"]["landed"]
     for name in ("closed_loop.png", "closed_loop_run.png", "runs/0000.json", "runs/0001.json"):
         assert (out / name).stat().st_size > 1000, name
 
