@@ -251,14 +251,6 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     return False
 
 
-@dataclass
-class Mode:
-    """How a flight re-plans from now on: the throttle cap (``None``: released) and whether t_f is free."""
-
-    cap: float | None
-    free_time: bool = False
-
-
 def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The navigation's estimate of ``x``: Gaussian noise of ``noise_nd`` (8,) standard deviations added."""
     return x + noise_nd * rng.standard_normal(x.size) if np.any(noise_nd) else x.copy()
@@ -287,7 +279,7 @@ def fly_closed_loop(
     rng = np.random.default_rng(truth.draw.nav_seed)
     noise = navigation_noise(truth)
     estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
-    mode = Mode(p.throttle_bounds[1] - reserve if reserve > 0 else None)
+    cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
     flight = Flight(method)
     x = truth.problem.x0.copy()
     flight.states.append(x * truth.problem.scales.state_si)
@@ -295,7 +287,7 @@ def fly_closed_loop(
     measured = measure(x, noise, rng)
     while t < plan.start_s + plan.duration_s - EPS_S:
         if plan.start_s + plan.duration_s - t > g.flyout_s + EPS_S or t == 0.0:
-            plan = _replan(planner, flight, plan, measured, t, estimator.estimate, mode, record_plans)
+            plan, cap = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
         tf = plan.start_s + plan.duration_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         x, flown = fly(truth, flight, x, t, t_next, plan)
@@ -307,38 +299,38 @@ def fly_closed_loop(
     return flight
 
 
-def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, mode: Mode, record_plans) -> Plan:
-    """One re-plan: the plan to fly (``mode`` is updated for the rest of the flight).
+def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, cap, record_plans) -> tuple:
+    """One re-plan: ``(the plan to fly, the throttle cap from now on)``.
 
     Fixed landing time with the reserve (at most half of the iterations);
     without it (released for good); then, if that fails, with a free landing
-    time (free for good). The attempts share ``guidance.max_iterations``
-    Ipopt iterations, so a re-plan's cost is bounded and the same on every
-    machine. A plan that fails them all, or misses the deadline, is not
-    flown. Each attempt starts from the previous plan and its multipliers.
+    time (the next re-plan aims at the time it chose). The attempts share
+    ``guidance.max_iterations`` Ipopt iterations, so a re-plan's cost is
+    bounded and the same on every machine. A plan that fails them all, or
+    misses the deadline, is not flown. Each attempt starts from the previous
+    plan and its multipliers.
     """
     start = time.perf_counter()
     tf = plan.start_s + plan.duration_s
     budget = planner.guidance.max_iterations
 
-    def attempt(share: float = 1.0):
+    def attempt(cap, free_time=False, share=1.0):
         nonlocal budget
         if budget <= 0:
             return None, NO_BUDGET
         limit = max(1, int(share * budget))
-        new, status, used = planner.solve(measured, t, tf, factors, plan, mode.cap, mode.free_time, limit)
+        new, status, used = planner.solve(measured, t, tf, factors, plan, cap, free_time, limit)
         budget -= used
         return new, status
 
-    new, status = attempt(0.5 if mode.cap is not None else 1.0)  # the reserve may cost half the budget
-    released = new is None and mode.cap is not None
+    new, status = attempt(cap, share=0.5 if cap is not None else 1.0)  # the reserve may cost half the budget
+    released = new is None and cap is not None
     if released:
-        mode.cap = None
-        new, status = attempt()
-    retimed = new is None and status != NO_BUDGET and not mode.free_time and planner.guidance.free_time_fallback
+        cap = None
+        new, status = attempt(None)
+    retimed = new is None and status != NO_BUDGET and planner.guidance.free_time_fallback
     if retimed:
-        mode.free_time = True
-        new, status = attempt()
+        new, status = attempt(None, free_time=True)
     wall = time.perf_counter() - start
     deadline = planner.guidance.deadline_s
     accepted = new is not None and not (deadline > 0 and wall > deadline)
@@ -354,7 +346,7 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
         }
     )
     if not accepted:
-        return plan
+        return plan, cap
     if record_plans:
         flight.plans.append(new)
-    return new
+    return new, cap

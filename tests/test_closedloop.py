@@ -186,8 +186,8 @@ def test_a_replan_shares_its_iteration_budget_and_falls_back_in_order(small_case
     assert calls[:3] == [(5, pytest.approx(cap), False), (7, None, False), (4, None, True)]
     first = flight.resolves[0]
     assert first["iterations"] == 9 and first["released"] and first["retimed"] and not first["accepted"]
-    # released and freed for good: every later re-plan is one free-time attempt with the whole budget
-    assert calls[3:] == [(10, None, True)] * (len(flight.resolves) - 1)
+    # the reserve released for good: every later re-plan tries the fixed t_f, then a free one, in 10 iterations
+    assert calls[3:] == [(10, None, False), (7, None, True)] * (len(flight.resolves) - 1)
     assert all(r["iterations"] <= 10 and not r["accepted"] for r in flight.resolves)
 
 
