@@ -229,7 +229,6 @@ class Planner:
         return plan, result.status, result.iterations
 
 
-NO_BUDGET = "no iterations left"  # the status of an attempt the re-plan's budget did not reach
 ORACLE_ITERATIONS = 500  # generous: the question is whether a solution exists, not how fast
 
 
@@ -302,35 +301,24 @@ def fly_closed_loop(
 def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, cap, record_plans) -> tuple:
     """One re-plan: ``(the plan to fly, the throttle cap from now on)``.
 
-    Fixed landing time with the reserve (at most half of the iterations);
-    without it (released for good); then, if that fails, with a free landing
-    time (the next re-plan aims at the time it chose). The attempts share
-    ``guidance.max_iterations`` Ipopt iterations, so a re-plan's cost is
-    bounded and the same on every machine. A plan that fails them all, or
-    misses the deadline, is not flown. Each attempt starts from the previous
-    plan and its multipliers.
+    Fixed landing time with the reserve; without it (released for good);
+    then with a free landing time (the next re-plan aims at the time it
+    chose). Each attempt may spend ``guidance.max_iterations`` Ipopt
+    iterations and starts from the previous plan and its multipliers. A plan
+    that fails all three, or misses the deadline, is not flown.
     """
     start = time.perf_counter()
     tf = plan.start_s + plan.duration_s
-    budget = planner.guidance.max_iterations
-
-    def attempt(cap, free_time=False, share=1.0):
-        nonlocal budget
-        if budget <= 0:
-            return None, NO_BUDGET
-        limit = max(1, int(share * budget))
-        new, status, used = planner.solve(measured, t, tf, factors, plan, cap, free_time, limit)
-        budget -= used
-        return new, status
-
-    new, status = attempt(cap, share=0.5 if cap is not None else 1.0)  # the reserve may cost half the budget
+    new, status, iterations = planner.solve(measured, t, tf, factors, plan, cap)
     released = new is None and cap is not None
     if released:
         cap = None
-        new, status = attempt(None)
-    retimed = new is None and status != NO_BUDGET and planner.guidance.free_time_fallback
+        new, status, more = planner.solve(measured, t, tf, factors, plan)
+        iterations += more
+    retimed = new is None and planner.guidance.free_time_fallback
     if retimed:
-        new, status = attempt(None, free_time=True)
+        new, status, more = planner.solve(measured, t, tf, factors, plan, free_time=True)
+        iterations += more
     wall = time.perf_counter() - start
     deadline = planner.guidance.deadline_s
     accepted = new is not None and not (deadline > 0 and wall > deadline)
@@ -339,7 +327,7 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
             "t_s": t,
             "wall_s": wall,
             "status": status,
-            "iterations": planner.guidance.max_iterations - budget,
+            "iterations": iterations,
             "accepted": accepted,
             "released": released,
             "retimed": retimed,

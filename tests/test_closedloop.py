@@ -166,7 +166,7 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
     assert td["position_m"] < 1.0  # the calm truth flies the kept plan; re-planning resumes after the failures
 
 
-def test_a_replan_shares_its_iteration_budget_and_falls_back_in_order(small_case, monkeypatch):
+def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_case, monkeypatch):
     from flipnlp.closedloop import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
@@ -181,14 +181,13 @@ def test_a_replan_shares_its_iteration_budget_and_falls_back_in_order(small_case
     monkeypatch.setattr(FlipNlp, "solve", failing)
     monkeypatch.setattr(planner, "guidance", dataclasses.replace(small_case.guidance, max_iterations=10))
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
-    cap = 1.0 - 0.05
-    # the reserve gets half of the 10 iterations, the fixed t_f without it what is left, then a free t_f
-    assert calls[:3] == [(5, pytest.approx(cap), False), (7, None, False), (4, None, True)]
+    # with the reserve, without it, then with a free t_f: each attempt may spend the 10 iterations
+    assert calls[:3] == [(10, pytest.approx(1.0 - 0.05), False), (10, None, False), (10, None, True)]
     first = flight.resolves[0]
     assert first["iterations"] == 9 and first["released"] and first["retimed"] and not first["accepted"]
-    # the reserve released for good: every later re-plan tries the fixed t_f, then a free one, in 10 iterations
-    assert calls[3:] == [(10, None, False), (7, None, True)] * (len(flight.resolves) - 1)
-    assert all(r["iterations"] <= 10 and not r["accepted"] for r in flight.resolves)
+    # the reserve stays released: every later re-plan tries the fixed t_f, then a free one
+    assert calls[3:] == [(10, None, False), (10, None, True)] * (len(flight.resolves) - 1)
+    assert not any(r["accepted"] for r in flight.resolves)
 
 
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
