@@ -691,9 +691,9 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
     )
     table = Table(title=title, title_justify="left")
-    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]")
-    columns += ("fuel p50 [kg]",)
-    for col in (*columns, "re-solve p50/p95 [s]", "failed re-solves"):
+    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]",
+               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed re-solves")  # fmt: skip
+    for col in columns:
         table.add_column(escape(col), justify="right", no_wrap=col == "method")
     for method in METHODS:
         s = summary.get(method)

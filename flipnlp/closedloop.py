@@ -111,8 +111,8 @@ def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
 
 
 def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
-    """The three flights of one run, by method, the truth, and whether the run is landable at all."""
-    from flipnlp.guidance import fly_closed_loop, fly_open_loop, landable
+    """The three flights of one run, by method, and its truth."""
+    from flipnlp.guidance import fly_closed_loop, fly_open_loop
     from flipnlp.truth import Truth
 
     plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)
@@ -120,7 +120,6 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     g = spec.case.guidance
     return {
         "truth": truth,
-        "landable": landable(truth, planner, plan),
         "open_loop": fly_open_loop(truth, plan, plan.duration_s),
         "closed_loop_naive": fly_closed_loop(
             truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
@@ -212,11 +211,16 @@ def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
 
 
 def fly_run(spec: RunSpec) -> list[dict]:
-    """The rows of one run (one per method); never raises (an error becomes failed rows)."""
+    """The rows of one run (one per method, each with the run's ``landable``); never raises (an error
+    becomes failed rows)."""
+    from flipnlp.guidance import landable
+
     try:
         flights = fly_methods(spec)
+        plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)  # cached: the flights' own
+        judged = landable(flights["truth"], planner, plan)
         landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in METHODS}
-        rows = [{**method_row(spec, flights[m], landings[m]), "landable": flights["landable"]} for m in METHODS]
+        rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in METHODS]
         if spec.save_dir is not None:
             from flipnlp.solution import write_json
 
