@@ -26,10 +26,12 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from flipnlp.adjoint import rollout_with_gradient
 from flipnlp.backends import casadi_ops, numpy_ops
 from flipnlp.case import CaseError
-from flipnlp.codegen import VM, BuildInfo, compiled_function
+from flipnlp.codegen import FAST_OPTIMISATION, VM, BuildInfo, compiled_function
 from flipnlp.loss import controls_from_raw, penalty_loss, raw_from_controls, rollout
+from flipnlp.model import N_CONTROLS, N_STATES
 from flipnlp.problem import (
     N_PARAMETERS,
     Problem,
@@ -94,9 +96,9 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
     ``p`` is the NLP's parameter vector (:func:`~flipnlp.problem.parameter_vector`),
     so one function serves every C_D, initial state and target of a structure.
     With ``symbol=ca.MX`` the rollout is a fold (``mapaccum``) of the interval
-    map and the gradient a backward fold of its vector-Jacobian product (the
-    adjoint recursion of :func:`_adjoint_fold`): small C code, each interval
-    evaluated twice per gradient. ``ca.SX`` unrolls everything into one graph
+    map and the gradient a backward fold of its vector-Jacobian product
+    (:mod:`flipnlp.adjoint`): small C code, each interval evaluated twice per
+    gradient, the MLP's tanh once. ``ca.SX`` unrolls everything into one graph
     differentiated by CasADi (fastest in CasADi's VM).
     """
     K = problem.nodes
@@ -105,37 +107,18 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
     P = split_parameters(p)
     dt = P["final_time"] / K
     u = controls_from_raw(z, problem, casadi_ops, thrust_max=P["model"][0])
-    F = discrete_map(problem)
-    states = ca.horzcat(P["x0"], F.mapaccum("rollout", K)(P["x0"], u, dt, P["model"]))
     if symbol is ca.SX:
+        states = ca.horzcat(P["x0"], discrete_map(problem).mapaccum("rollout", K)(P["x0"], u, dt, P["model"]))
         loss = penalty_loss(states, u, dt, problem, settings, casadi_ops, target=P["target"])
         return ca.Function("flipnlp_adam_loss", [z, p], [loss, ca.gradient(loss, z), states[:, -1]])
-    S, U = ca.MX.sym("S", *states.shape), ca.MX.sym("U", *u.shape)
+    S, U = ca.MX.sym("S", N_STATES, K + 1), ca.MX.sym("U", N_CONTROLS, K)
     loss_S = penalty_loss(S, U, dt, problem, settings, casadi_ops, target=P["target"])
     terms = ca.Function("loss_terms", [S, U, p], [loss_S, ca.gradient(loss_S, S), ca.gradient(loss_S, U)])
-    loss, d_states, d_controls = terms(states, u, p)
-    d_controls = d_controls + _adjoint_fold(F, states, u, dt, P["model"], d_states)
+    states, loss, d_controls = rollout_with_gradient(
+        problem, P["x0"], u, dt, P["model"], lambda states, controls: terms(states, controls, p)
+    )
     d_z = ca.jtimes(u, z, d_controls, True)  # through the smooth box map u(z)
     return ca.Function("flipnlp_adam_loss", [z, p], [loss, d_z, states[:, -1]])
-
-
-def _adjoint_fold(F: ca.Function, states, controls, dt, theta, d_states):
-    """dL/du through the rollout: λ_K = ∂L/∂x_K, λ_k = ∂L/∂x_k + (∂F/∂x)ᵀ λ_{k+1}.
-
-    The recursion runs backwards as a ``mapaccum`` of one vector-Jacobian
-    product of the interval map ``F``, which recomputes its own interval; the
-    result is the explicit ∂L/∂u_k = (∂F/∂u)ᵀ λ_{k+1} part of the gradient.
-    """
-    K = controls.shape[1]
-    x, u, step, th = (ca.SX.sym(name, F.sparsity_in(i).shape) for i, name in enumerate(("x", "u", "dt", "th")))
-    lam, g = ca.SX.sym("lam", x.numel()), ca.SX.sym("g", x.numel())
-    vjp = ca.jtimes(F(x, u, step, th), ca.vertcat(x, u), lam, True)
-    back = ca.Function("adjoint_step", [lam, x, u, step, th, g], [g + vjp[: x.numel()], vjp[x.numel() :]])
-    backwards = list(range(K - 1, -1, -1))
-    _, d_u = back.mapaccum("adjoint", K)(
-        d_states[:, K], states[:, backwards], controls[:, backwards], dt, theta, d_states[:, backwards]
-    )
-    return d_u[:, backwards]
 
 
 _LOSSES: dict = {}
@@ -155,7 +138,8 @@ class CasadiLoss:
             t0 = time.perf_counter()
             build = BuildInfo(VM)
             if compile:
-                function, build = compiled_function(casadi_loss_function(problem, settings), cache_dir, repr(key))
+                loss = casadi_loss_function(problem, settings)
+                function, build = compiled_function(loss, cache_dir, repr(key), FAST_OPTIMISATION)
             if not build.compiled:  # the VM evaluates the unrolled SX graph fastest (also after a fallback)
                 function = casadi_loss_function(problem, settings, ca.SX)
             build.build_time_s = time.perf_counter() - t0
@@ -260,7 +244,7 @@ def run_adam(
         try:
             for it in range(settings.iterations):
                 loss, grad, end = f(adam.z)
-                if not (math.isfinite(loss) and np.isfinite(grad).all()):
+                if not math.isfinite(loss + grad.sum()):  # a NaN or inf anywhere, one scalar test
                     status = f"non-finite at iteration {it}"
                     break
                 losses[it], ends[it], done = loss, end, it + 1

@@ -26,11 +26,21 @@ def continuous_rhs(problem: Problem) -> ca.Function:
 
 def discrete_map(problem: Problem) -> ca.Function:
     """``F(x, u, dt, theta) -> x_next``: the RK4 map the simulator uses, as SX."""
-    x, u, theta = _symbols()
-    dt = ca.SX.sym("dt")
-    params = with_model_parameters(problem.params, theta)
-    x_next = rk4_step(lambda xi, ui: dynamics(xi, ui, params, casadi_ops), x, u, dt, problem.substeps)
+    x, u, dt, theta = interval_symbols()
+    x_next = interval_expression(problem, x, u, dt, theta)
     return ca.Function("F", [x, u, dt, theta], [x_next], ["x", "u", "dt", "theta"], ["x_next"])
+
+
+def interval_symbols() -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """SX symbols ``x``, ``u``, ``dt``, ``theta`` of one control interval."""
+    x, u, theta = _symbols()
+    return x, u, ca.SX.sym("dt"), theta
+
+
+def interval_expression(problem: Problem, x, u, dt, theta, ops=casadi_ops):
+    """The RK4 map's ``x_next`` as an SX expression (``ops``: a CasADi backend namespace)."""
+    params = with_model_parameters(problem.params, theta)
+    return rk4_step(lambda xi, ui: dynamics(xi, ui, params, ops), x, u, dt, problem.substeps)
 
 
 def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:

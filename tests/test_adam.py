@@ -112,6 +112,20 @@ def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):
     assert result.loss == min(result.history["loss"])
 
 
+def test_an_infinite_gradient_entry_stops_adam(monkeypatch):
+    problem = small_problem(nodes=10)
+    settings = AdamSettings.from_case(problem, iterations=50)
+
+    def one_inf(out):
+        grad = out[1].copy()
+        grad[1, 3] = -math.inf
+        return out[0], grad, out[2]
+
+    _sabotage_loss(monkeypatch, problem, settings, 7, one_inf)
+    result = run_adam(problem, settings)
+    assert result.status == "non-finite at iteration 7" and result.iterations == 7
+
+
 def test_ctrl_c_keeps_best_iterate(monkeypatch):
     problem = small_problem(nodes=10)
     settings = AdamSettings.from_case(problem, iterations=50)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.adam import AdamSettings, loss_and_grad, run_adam
+from flipnlp.adam import AdamSettings, casadi_loss_function, loss_and_grad, run_adam
 from flipnlp.codegen import cached_library, compile_source, compiled_function, generate
 from flipnlp.ipopt import solution_from_nlp
 from flipnlp.nlp import NLP_FUNCTIONS, shared_nlp
@@ -76,6 +76,38 @@ def test_compiled_adam_loss_equals_the_vm():
     short = dataclasses.replace(settings, iterations=50)
     a, b = run_adam(problem, short), run_adam(problem, short, compile=True)
     np.testing.assert_allclose(b.controls, a.controls, rtol=1e-9)  # 50 steps amplify 1e-16 differences a little
+
+
+def test_surrogate_adam_loss_with_the_tanh_tape_equals_casadis_own_gradient():
+    """Case 2: the backward fold's taped tanh (flipnlp.adjoint), in the VM and compiled, against ca.gradient."""
+    case = with_overrides(load_case(2), nodes=12)
+    problem = build_problem(dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=8)))
+    settings = AdamSettings.from_case(problem)
+    reference = casadi_loss_function(problem, settings, ca.SX)  # one graph, CasADi's reverse mode
+    taped = casadi_loss_function(problem, settings)
+    compiled = loss_and_grad(problem, settings, compile=True)
+    p = parameter_vector(problem)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        z = rng.normal(scale=0.5, size=(2, problem.nodes))
+        loss, grad, _ = reference(z, p)
+        loss, grad = float(loss), np.asarray(grad)
+        for name, (loss_b, grad_b) in {"vm": taped(z, p)[:2], "compiled": compiled(z)[:2]}.items():
+            assert float(loss_b) == pytest.approx(loss, rel=1e-12), name
+            np.testing.assert_allclose(np.asarray(grad_b), grad, rtol=1e-11, atol=1e-12 * np.abs(grad).max())
+
+
+def test_generated_tanh_is_libms_to_within_a_few_ulp():
+    """The prelude's one-exp tanh (flipnlp.codegen.PRELUDE) against numpy's, over every magnitude."""
+    x = ca.SX.sym("x")
+    compiled, info = compiled_function(ca.Function("flipnlp_test_tanh", [x], [ca.tanh(x)]))
+    assert info.compiled
+    grid = np.concatenate([np.linspace(-25, 25, 20001), np.geomspace(1e-300, 1e3, 2000)])
+    grid = np.concatenate([grid, -grid, [0.0, -0.0, np.inf, -np.inf, 800.0, -800.0]])
+    values = np.array([float(compiled(v)) for v in grid])
+    assert np.abs(values - np.tanh(grid)).max() <= 3e-16  # absolute: 1-e loses relative digits for tiny x
+    assert np.signbit(values[grid == 0.0]).tolist() == np.signbit(grid[grid == 0.0]).tolist()
+    assert np.isnan(float(compiled(np.nan)))
 
 
 def test_parameters_change_without_a_rebuild(problem):
