@@ -44,6 +44,7 @@ class Plan:
     states: np.ndarray
     controls: np.ndarray
     multipliers: dict | None = None
+    free_time: bool = False  # solved with a free landing time
 
     @property
     def node_times_s(self) -> np.ndarray:
@@ -225,7 +226,7 @@ class Planner:
         if not result.converged:
             return None, result.status, result.iterations
         duration_s = result.final_time * self.problem.scales.time_s
-        plan = Plan(t_s, duration_s, result.states, result.controls, result.multipliers)
+        plan = Plan(t_s, duration_s, result.states, result.controls, result.multipliers, free_time)
         return plan, result.status, result.iterations
 
 
@@ -303,22 +304,29 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
 
     Fixed landing time with the reserve; without it (released for good);
     then with a free landing time (the next re-plan aims at the time it
-    chose). Each attempt may spend ``guidance.max_iterations`` Ipopt
-    iterations and starts from the previous plan and its multipliers. A plan
-    that fails all three, or misses the deadline, is not flown.
+    chose). Once a free landing time has been needed, the next re-plan tries
+    it first and the fixed time second: the fixed-time problem that just
+    failed would most likely fail again. Each attempt may spend
+    ``guidance.max_iterations`` Ipopt iterations and starts from the previous
+    plan and its multipliers. A plan that fails every attempt, or misses the
+    deadline, is not flown.
     """
     start = time.perf_counter()
     tf = plan.start_s + plan.duration_s
-    new, status, iterations = planner.solve(measured, t, tf, factors, plan, cap)
-    released = new is None and cap is not None
+    if plan.free_time:
+        attempts = [(None, True), (None, False)]
+    else:
+        attempts = [(cap, False)] + [(None, False)] * (cap is not None)
+        attempts += [(None, True)] * planner.guidance.free_time_fallback
+    iterations, released, retimed = 0, False, False
+    for attempt_cap, free_time in attempts:
+        new, status, more = planner.solve(measured, t, tf, factors, plan, attempt_cap, free_time)
+        iterations, retimed = iterations + more, retimed or free_time
+        if new is not None:
+            break
+        released = released or attempt_cap is not None
     if released:
         cap = None
-        new, status, more = planner.solve(measured, t, tf, factors, plan)
-        iterations += more
-    retimed = new is None and planner.guidance.free_time_fallback
-    if retimed:
-        new, status, more = planner.solve(measured, t, tf, factors, plan, free_time=True)
-        iterations += more
     wall = time.perf_counter() - start
     deadline = planner.guidance.deadline_s
     accepted = new is not None and not (deadline > 0 and wall > deadline)

@@ -190,6 +190,26 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert not any(r["accepted"] for r in flight.resolves)
 
 
+def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+
+    plan, planner = nominal_plan(small_case, False, None)
+    real, calls = FlipNlp.solve, []
+
+    def fixed_time_fails(self, *args, **kwargs):
+        calls.append(self.free_time)
+        result = real(self, *args, **kwargs)
+        if not self.free_time:
+            result.status = "Infeasible_Problem_Detected"
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", fixed_time_fails)
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.0)
+    assert calls[:2] == [False, True]  # the first re-plan: fixed t_f fails, the free one is flown
+    assert calls[2:] == [True] * (len(flight.resolves) - 1)  # then the free t_f first, and it converges
+    assert all(r["accepted"] and r["retimed"] for r in flight.resolves)
+
+
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
     from flipnlp.closedloop import nominal_plan
     from flipnlp.nlp import Guess, shared_nlp
