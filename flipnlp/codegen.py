@@ -46,7 +46,7 @@ PRELUDE = """/* flipnlp: tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|) */
 static double flipnlp_tanh(double x) { double e = exp(-2.0 * fabs(x)); return copysign((1.0 - e) / (1.0 + e), x); }
 #define tanh flipnlp_tanh
 """
-LIBRARIES = ["-lm"]  # a versioned libm reference: unversioned, exp binds to glibc's slow compatibility wrapper
+LIBRARIES = ["-lm"]  # link libm: versioned references (unlinked, exp binds to glibc's compatibility symbol)
 ENV_CACHE_DIR = "FLIPNLP_CACHE_DIR"
 COMPILED, VM = "compiled C", "CasADi VM"
 
