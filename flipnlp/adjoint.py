@@ -15,6 +15,7 @@ taped values, which equals ``tanh h`` at the taped point and has its derivative
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from types import SimpleNamespace
 
 import casadi as ca
@@ -73,7 +74,7 @@ def taped_interval(problem: Problem) -> tuple[ca.Function, ca.Function]:
     return forward, backward
 
 
-def rollout_with_gradient(problem: Problem, x0, controls, dt, theta, loss_terms: ca.Function):
+def rollout_with_gradient(problem: Problem, x0, controls, dt, theta, loss_terms: Callable):
     """States of the rollout, the loss and ``dL/du`` (MX), through one forward and one backward fold.
 
     ``loss_terms(states, controls) -> (L, ∂L/∂states, ∂L/∂controls)`` gives the

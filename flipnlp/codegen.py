@@ -158,9 +158,8 @@ def compile_source(
     if compiler is None:
         raise CompileError("no C compiler on PATH (set CC)")
     command = [*compiler, optimisation, "-fPIC", "-shared"]
-    key = hashlib.sha256((" ".join(command + LIBRARIES) + "\n" + ca.__version__ + "\n" + source).encode()).hexdigest()[
-        :20
-    ]
+    identity = "\n".join([" ".join(command + LIBRARIES), ca.__version__, source])
+    key = hashlib.sha256(identity.encode()).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     library, checksum = cache / f"{name}-{key}.so", cache / f"{name}-{key}.sha256"
