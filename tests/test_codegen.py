@@ -78,9 +78,10 @@ def test_compiled_adam_loss_equals_the_vm():
     np.testing.assert_allclose(b.controls, a.controls, rtol=1e-9)  # 50 steps amplify 1e-16 differences a little
 
 
-def test_surrogate_adam_loss_with_the_tanh_tape_equals_casadis_own_gradient():
-    """Case 2: the backward fold's taped tanh (flipnlp.adjoint), in the VM and compiled, against ca.gradient."""
-    case = with_overrides(load_case(2), nodes=12)
+@pytest.mark.parametrize("case_number", [1, 2])
+def test_adam_loss_with_the_taped_backward_fold_equals_casadis_own_gradient(case_number):
+    """The backward fold's taped tanh, sin and cos (flipnlp.adjoint), in the VM and compiled, against ca.gradient."""
+    case = with_overrides(load_case(case_number), nodes=12)
     problem = build_problem(dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=8)))
     settings = AdamSettings.from_case(problem)
     reference = casadi_loss_function(problem, settings, ca.SX)  # one graph, CasADi's reverse mode
