@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.codegen import COMPILED, VM, BuildInfo, CompileError, cached_library, generate
+from flipnlp.hessian import lagrangian_hessian
 from flipnlp.model import N_CONTROLS, N_STATES
 from flipnlp.problem import (
     N_PARAMETERS,
@@ -122,6 +123,9 @@ class FlipNlp:
         g = ca.veccat(*self.method.defects(X, U, dt, P["model"], sym), *boundary)
         J = objective(X[6, 0], X[6, K], U, dt, problem)
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
+        self._derivatives = {}  # the Lagrangian Hessian from per-interval blocks (flipnlp.hessian)
+        if transcription == "multiple-shooting":
+            self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
         self._solvers: dict = {}
         self._library = None
         self.build = BuildInfo(VM)
@@ -131,7 +135,7 @@ class FlipNlp:
 
     def _compile(self, cache_dir: Path | None) -> None:
         def source() -> str:
-            options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
+            options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}, **self._derivatives}
             base = ca.nlpsol("nlp", "ipopt", self._nlp, options)
             return generate([base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)])
 
@@ -161,7 +165,8 @@ class FlipNlp:
             if self._library is not None:
                 self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._library, opts)
             else:
-                self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, {**opts, "expand": self.expand})
+                opts.update(self._derivatives, expand=self.expand)
+                self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, opts)
         return self._solvers[key]
 
     def fitted_multipliers(self, multipliers: dict | None) -> dict | None:

@@ -15,7 +15,7 @@ from flipnlp.adam import AdamSettings, casadi_loss_function, loss_and_grad, run_
 from flipnlp.codegen import cached_library, compile_source, compiled_function, generate
 from flipnlp.ipopt import solution_from_nlp
 from flipnlp.nlp import NLP_FUNCTIONS, shared_nlp
-from flipnlp.problem import parameter_vector
+from flipnlp.problem import parameter_vector, simple_initial_guess
 
 from helpers import run_cli, run_python, small_problem
 
@@ -32,9 +32,12 @@ def nlps(problem):
 
 
 def _random_point(nlp, problem, seed):
+    """The cold guess with 5 % noise (a point where the model is finite: N(0, 1) states meet NaN) and random
+    multipliers."""
     rng = np.random.default_rng(seed)
-    n_x, n_g = nlp._nlp["x"].numel(), nlp._nlp["g"].numel()
-    return [rng.normal(size=n_x), parameter_vector(problem), 1.0, rng.normal(size=n_g)]
+    x = nlp._flatten(dict(zip(("X", "U"), simple_initial_guess(problem), strict=True)))
+    x = x * (1.0 + 0.05 * rng.normal(size=x.size))
+    return [x, parameter_vector(problem), 1.0, rng.normal(size=nlp._nlp["g"].numel())]
 
 
 def test_every_generated_nlp_function_equals_the_vm(problem, nlps):

@@ -1,0 +1,33 @@
+"""The block-assembled Lagrangian Hessian (flipnlp.hessian) against CasADi's generic one."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from flipnlp import FlipNlp, build_problem, load_case, with_overrides
+from flipnlp.hessian import interval_hessian
+from flipnlp.problem import parameter_vector
+
+
+@pytest.mark.parametrize("free_time", [False, True])
+@pytest.mark.parametrize("case_number", [1, 2])
+def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time):
+    problem = build_problem(with_overrides(load_case(case_number), nodes=6))
+    nlp = FlipNlp(problem, free_time=free_time)
+    options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
+    generic = ca.nlpsol("generic", "ipopt", nlp._nlp, options).get_function("nlp_hess_l")
+    blocks = nlp._derivatives["hess_lag"]
+    pattern = blocks.sparsity_out(0)
+    assert pattern.is_triu() and pattern.nnz() == generic.sparsity_out(0).nnz()
+    rng = np.random.default_rng(case_number)
+    n, m = nlp._nlp["x"].numel(), nlp._nlp["g"].numel()
+    for _ in range(3):
+        args = (0.5 + 0.1 * rng.normal(size=n), parameter_vector(problem), rng.uniform(0.5, 2.0), rng.normal(size=m))
+        expected, got = (np.array(ca.densify(f(*args))) for f in (generic, blocks))
+        # the same arithmetic in another order: equal to rounding of the largest entry
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+
+
+def test_small_blocks_are_expanded_and_the_surrogates_are_calls():
+    kinds = {n: interval_hessian(build_problem(load_case(n)), False).class_name() for n in (1, 2)}
+    assert kinds == {1: "SXFunction", 2: "MXFunction"}
