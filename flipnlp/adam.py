@@ -12,12 +12,15 @@ Three gradient routes give the same gradient (``tests/test_adam.py``):
 ``torch``   plain torch autograd through the unrolled RK4 rollout (reference);
 ``adjoint`` torchdiffeq ``odeint_adjoint`` per control interval (Neural ODE).
 
-The update is the Adam of ``torch.optim.Adam`` (same arithmetic, tested equal)
-written in numpy, so an iteration costs the gradient plus a few microseconds.
+The update is the Adam of ``torch.optim.Adam`` (same arithmetic, tested equal),
+written once (:func:`adam_update`) for numpy and CasADi: on the ``casadi`` route
+the loss, its gradient and the update are one call per iteration
+(:class:`FusedAdam`), so an iteration costs the arithmetic and a few microseconds.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -121,7 +124,38 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
     return ca.Function("flipnlp_adam_loss", [z, p], [loss, d_z, states[:, -1]])
 
 
-_LOSSES: dict = {}
+_BUILT: dict = {}
+
+
+def _built(kind: str, problem: Problem, settings: AdamSettings, compile: bool, cache_dir: Path | None, make) -> tuple:
+    """``make(symbol)`` built once per structure and process: ``(function, BuildInfo)``.
+
+    ``compile=True``: C generated from the MX graph (a fold, small code), compiled
+    and cached; otherwise, or after a fallback, the unrolled SX graph, which
+    CasADi's VM evaluates fastest.
+    """
+    key = (kind, structure_key(problem), problem.height_min, problem.mass_bounds, settings.terminal_weight)
+    key += (settings.path_weight, compile, str(cache_dir))
+    if key not in _BUILT:
+        t0 = time.perf_counter()
+        build = BuildInfo(VM)
+        if compile:
+            function, build = compiled_function(make(ca.MX), cache_dir, repr(key), FAST_OPTIMISATION)
+        if not build.compiled:
+            function = make(ca.SX)
+        build.build_time_s = time.perf_counter() - t0
+        _BUILT[key] = (function, build)
+    return _BUILT[key]
+
+
+def _bind(function: ca.Function, inputs: list, outputs: list) -> tuple:
+    """``function``'s evaluation buffer bound to numpy arrays: ``(buffer, evaluate)`` (keep both alive)."""
+    buffer, evaluate = function.buffer()
+    for i, array in enumerate(inputs):
+        buffer.set_arg(i, memoryview(array))
+    for i, array in enumerate(outputs):
+        buffer.set_res(i, memoryview(array))
+    return buffer, evaluate
 
 
 class CasadiLoss:
@@ -132,31 +166,16 @@ class CasadiLoss:
     """
 
     def __init__(self, problem: Problem, settings: AdamSettings, compile: bool = False, cache_dir: Path | None = None):
-        key = (structure_key(problem), problem.height_min, problem.mass_bounds, settings.terminal_weight)
-        key += (settings.path_weight, compile, str(cache_dir))
-        if key not in _LOSSES:
-            t0 = time.perf_counter()
-            build = BuildInfo(VM)
-            if compile:
-                loss = casadi_loss_function(problem, settings)
-                function, build = compiled_function(loss, cache_dir, repr(key), FAST_OPTIMISATION)
-            if not build.compiled:  # the VM evaluates the unrolled SX graph fastest (also after a fallback)
-                function = casadi_loss_function(problem, settings, ca.SX)
-            build.build_time_s = time.perf_counter() - t0
-            _LOSSES[key] = (function, build)
-        function, self.build = _LOSSES[key]
+        make = functools.partial(casadi_loss_function, problem, settings)
+        function, self.build = _built("loss", problem, settings, compile, cache_dir, make)
         self._shape = (2, problem.nodes)
         self._args = [np.zeros(2 * problem.nodes), parameter_vector(problem)]
         self._res = [np.zeros(1), np.zeros(2 * problem.nodes), np.zeros(problem.x0.size)]
-        self._buffer, self._evaluate = function.buffer()
-        for i, a in enumerate(self._args):
-            self._buffer.set_arg(i, memoryview(a))
-        for i, r in enumerate(self._res):
-            self._buffer.set_res(i, memoryview(r))
+        self._bound = _bind(function, self._args, self._res)
 
     def __call__(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         self._args[0][:] = np.ravel(z, order="F")  # CasADi is column-major
-        self._evaluate()
+        self._bound[1]()
         loss, grad, end = self._res
         return float(loss[0]), grad.reshape(self._shape, order="F").copy(), end.copy()
 
@@ -176,24 +195,108 @@ def cosine_learning_rates(settings: AdamSettings) -> np.ndarray:
     return settings.lr_min + 0.5 * (settings.lr_max - settings.lr_min) * (1.0 + np.cos(np.pi * k / settings.iterations))
 
 
-class Adam:
-    """The update of ``torch.optim.Adam`` (default options), in numpy, in place on ``z``."""
+ADAM_EPS = 1e-8  # torch.optim.Adam's default
 
-    EPS = 1e-8  # torch's default
 
-    def __init__(self, z: np.ndarray, betas: tuple[float, float]):
-        self.z, self.betas, self.step_count = z, betas, 0
-        self.m, self.v = np.zeros_like(z), np.zeros_like(z)
+def bias_corrections(lr: float, betas: tuple[float, float], step: int) -> tuple[float, float]:
+    """``(lr / (1 − β₁ᵗ), √(1 − β₂ᵗ))`` of Adam's step ``t = step`` (from 1), as torch computes them."""
+    b1, b2 = betas
+    return lr / (1.0 - b1**step), (1.0 - b2**step) ** 0.5
 
-    def step(self, grad: np.ndarray, lr: float) -> None:
-        b1, b2 = self.betas
-        self.step_count += 1
-        self.m += (1.0 - b1) * (grad - self.m)  # torch: exp_avg.lerp_(grad, 1 - beta1)
-        self.v *= b2
-        self.v += (1.0 - b2) * grad * grad
-        step_size = lr / (1.0 - b1**self.step_count)
-        denom = np.sqrt(self.v) / (1.0 - b2**self.step_count) ** 0.5 + self.EPS
-        self.z -= step_size * (self.m / denom)
+
+def adam_update(z, m, v, grad, step_size, bias2_sqrt, betas, sqrt) -> tuple:
+    """One update of ``torch.optim.Adam`` (default options): ``(z, m, v)`` after it.
+
+    The same IEEE operations in the same order as torch's single-tensor Adam,
+    for numpy arrays (``sqrt=np.sqrt``) and CasADi symbols (``ca.sqrt``) alike.
+    """
+    b1, b2 = betas
+    m = m + (1.0 - b1) * (grad - m)  # torch: exp_avg.lerp_(grad, 1 - beta1)
+    v = b2 * v + (1.0 - b2) * grad * grad  # exp_avg_sq.mul_(beta2).addcmul_(grad, grad, 1 - beta2)
+    return z - step_size * (m / (sqrt(v) / bias2_sqrt + ADAM_EPS)), m, v
+
+
+def fused_adam_step(loss: ca.Function) -> ca.Function:
+    """``(z, m, v, p, [step size, √bias2, β₁, β₂]) -> (z', m', v', loss, loss + Σ grad, x_K)`` from ``loss``.
+
+    One call evaluates the loss and its gradient at ``z`` and makes Adam's
+    update; the fifth output is finite exactly when the loss and every
+    gradient entry are.
+    """
+    symbol = ca.MX if loss.is_a("MXFunction") else ca.SX
+    z, m, v = (symbol.sym(name, *loss.size_in(0)) for name in ("z", "m", "v"))
+    p, scalars = symbol.sym("p", loss.size_in(1)), symbol.sym("s", 4)
+    value, grad, end = loss(z, p)
+    updated = adam_update(z, m, v, grad, scalars[0], scalars[1], (scalars[2], scalars[3]), ca.sqrt)
+    check = value + ca.sum1(ca.sum2(grad))
+    return ca.Function("flipnlp_adam_step", [z, m, v, p, scalars], [*updated, value, check, end])
+
+
+class FusedAdam:
+    """Adam on the CasADi route, one call of :func:`fused_adam_step` per iteration.
+
+    The iterate, moments and outputs live in numpy arrays bound to the
+    function's buffers; two bindings alternate (A → B, then B → A), so
+    nothing is copied or converted between iterations.
+    """
+
+    def __init__(self, problem: Problem, settings: AdamSettings, z0: np.ndarray, compile: bool, cache_dir):
+        def make(symbol):
+            return fused_adam_step(casadi_loss_function(problem, settings, symbol))
+
+        function, self.build = _built("adam step", problem, settings, compile, cache_dir, make)
+        n = 2 * problem.nodes
+        self._shape = (2, problem.nodes)
+        self._z = [np.ravel(z0, order="F").astype(float), np.zeros(n)]
+        self._moments = [(np.zeros(n), np.zeros(n)), (np.zeros(n), np.zeros(n))]
+        self._scalars = np.array([0.0, 0.0, *settings.betas])
+        self._loss, self._check, self._end = np.zeros(1), np.zeros(1), np.zeros(problem.x0.size)
+        p = parameter_vector(problem)
+        self._bindings = []
+        for a, b in ((0, 1), (1, 0)):
+            inputs = [self._z[a], *self._moments[a], p, self._scalars]
+            outputs = [self._z[b], *self._moments[b], self._loss, self._check, self._end]
+            self._bindings.append(_bind(function, inputs, outputs))
+        self._side = 0
+
+    @property
+    def evaluated(self) -> np.ndarray:
+        """The iterate (2, K) at which the last :meth:`advance` evaluated the loss."""
+        return self._z[1 - self._side].reshape(self._shape, order="F")
+
+    def advance(self, step_size: float, bias2_sqrt: float) -> tuple[float, float, np.ndarray]:
+        """Evaluate at the current iterate and step: ``(loss, finiteness check, x_K)``."""
+        self._scalars[0], self._scalars[1] = step_size, bias2_sqrt
+        self._bindings[self._side][1]()
+        self._side = 1 - self._side
+        return self._loss[0], self._check[0], self._end
+
+
+class EagerAdam:
+    """Adam around any ``z -> (loss, grad, x_K)`` (the torch routes): :func:`adam_update` in numpy."""
+
+    def __init__(self, f, z0: np.ndarray, betas: tuple[float, float]):
+        self.f, self.betas, self.build = f, betas, f.build
+        self.z = np.array(z0, dtype=float)
+        self.m, self.v = np.zeros_like(self.z), np.zeros_like(self.z)
+        self.evaluated = self.z
+
+    def advance(self, step_size: float, bias2_sqrt: float) -> tuple[float, float, np.ndarray]:
+        """As :meth:`FusedAdam.advance`."""
+        loss, grad, end = self.f(self.z)
+        self.evaluated, check = self.z, loss + grad.sum()
+        if math.isfinite(check):  # run_adam stops at a non-finite one: no update to make
+            self.z, self.m, self.v = adam_update(
+                self.z, self.m, self.v, grad, step_size, bias2_sqrt, self.betas, np.sqrt
+            )
+        return loss, check, end
+
+
+def adam_stepper(problem: Problem, settings: AdamSettings, z0: np.ndarray, compile: bool, cache_dir):
+    """The Adam iteration of ``settings.grad``: :class:`FusedAdam` (CasADi) or :class:`EagerAdam` (torch)."""
+    if settings.grad == "casadi":
+        return FusedAdam(problem, settings, z0, compile, cache_dir)
+    return EagerAdam(loss_and_grad(problem, settings), z0, settings.betas)
 
 
 @dataclass
@@ -233,26 +336,25 @@ def run_adam(
     """
     if z0 is None:
         z0 = raw_from_controls(simple_initial_guess(problem)[1], problem)
-    f = loss_and_grad(problem, settings, compile, cache_dir)
+    stepper = adam_stepper(problem, settings, z0, compile, cache_dir)
     lrs = cosine_learning_rates(settings)
-    adam = Adam(np.array(z0, dtype=float), settings.betas)
+    corrections = [bias_corrections(lr, settings.betas, it + 1) for it, lr in enumerate(lrs.tolist())]
     losses, ends = np.empty(settings.iterations), np.empty((settings.iterations, problem.x0.size))
-    best_loss, best_z, best_it, done = math.inf, adam.z.copy(), 0, 0
+    best_loss, best_z, best_it, done = math.inf, np.array(z0, dtype=float), 0, 0
     status = "completed"
     t0 = time.perf_counter()
     with steps_progress("Adam", settings.iterations, enabled=progress, show_miss=True) as bar:
         try:
-            for it in range(settings.iterations):
-                loss, grad, end = f(adam.z)
-                if not math.isfinite(loss + grad.sum()):  # a NaN or inf anywhere, one scalar test
+            for it, (step_size, bias2_sqrt) in enumerate(corrections):
+                loss, check, end = stepper.advance(step_size, bias2_sqrt)
+                if not math.isfinite(check):  # the loss or a gradient entry is NaN or inf
                     status = f"non-finite at iteration {it}"
                     break
                 losses[it], ends[it], done = loss, end, it + 1
                 if loss < best_loss:
                     best_loss, best_it = loss, it
-                    best_z[:] = adam.z
-                adam.step(grad, lrs[it])
-                bar.update(it + 1, loss, lambda end=end: float(_miss(problem, end[None])[0][0]))
+                    best_z[:] = stepper.evaluated
+                bar.update(it + 1, loss, lambda end=ends[it]: float(_miss(problem, end[None])[0][0]))
         except KeyboardInterrupt:
             status = "interrupted"
     elapsed = time.perf_counter() - t0
@@ -276,7 +378,7 @@ def run_adam(
         best_iteration=best_it,
         status=status,
         solve_time_s=elapsed,
-        build=f.build,
+        build=stepper.build,
         history=history,
     )
 

@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case
-from flipnlp.adam import Adam, AdamSettings, loss_and_grad, run_adam
+from flipnlp.adam import (
+    AdamSettings,
+    EagerAdam,
+    FusedAdam,
+    adam_update,
+    bias_corrections,
+    loss_and_grad,
+    run_adam,
+)
 from flipnlp.backends import numpy_ops
 from flipnlp.crosscheck import adam_solution
 from flipnlp.loss import controls_from_raw, raw_from_controls, raw_scale
@@ -99,7 +107,7 @@ def _sabotage_loss(monkeypatch, problem, settings, after: int, sabotage):
         return sabotage(real(z)) if calls["n"] > after else real(z)
 
     wrapped.build = real.build
-    monkeypatch.setattr("flipnlp.adam.loss_and_grad", lambda *args: wrapped)
+    monkeypatch.setattr("flipnlp.adam.adam_stepper", lambda _p, s, z0, *_: EagerAdam(wrapped, z0, s.betas))
 
 
 def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):
@@ -151,12 +159,12 @@ def test_run_adam_follows_the_papers_cosine_schedule():
     assert lr[0] == settings.lr_max and lr[-1] == pytest.approx(settings.lr_min, rel=0.01)
 
 
-def test_numpy_adam_step_is_torch_optim_adam():
+def test_adam_update_is_torch_optim_adam():
     import torch
 
     rng = np.random.default_rng(5)
     z0 = rng.normal(size=(2, 7))
-    ours = Adam(z0.copy(), (0.9, 0.999))
+    z, m, v = z0.copy(), np.zeros_like(z0), np.zeros_like(z0)
     reference = torch.tensor(z0.copy(), requires_grad=True)
     opt = torch.optim.Adam([reference], lr=1e-3, betas=(0.9, 0.999))
     for k in range(30):
@@ -165,6 +173,26 @@ def test_numpy_adam_step_is_torch_optim_adam():
         opt.param_groups[0]["lr"] = lr
         reference.grad = torch.tensor(grad)
         opt.step()
-        ours.step(grad, lr)
+        z, m, v = adam_update(z, m, v, grad, *bias_corrections(lr, (0.9, 0.999), k + 1), (0.9, 0.999), np.sqrt)
     # the same IEEE operations in the same order as torch's single-tensor Adam: equal to rounding
-    np.testing.assert_allclose(ours.z, reference.detach().numpy(), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(z, reference.detach().numpy(), rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("compile", [False, True])
+def test_fused_casadi_adam_steps_as_the_numpy_update_does(compile):
+    """One C call per iteration (loss, gradient and update) against the loss function plus numpy's update."""
+    problem = small_problem(nodes=10)
+    settings = AdamSettings.from_case(problem)
+    z0 = random_raw(problem, seed=6)
+    fused, eager = (
+        FusedAdam(problem, settings, z0, compile, None),
+        EagerAdam(loss_and_grad(problem, settings, compile), z0, settings.betas),
+    )
+    assert fused.build.compiled == compile
+    for k in range(20):
+        corrections = bias_corrections(1e-2, settings.betas, k + 1)
+        (loss_f, check_f, end_f), (loss_e, check_e, end_e) = fused.advance(*corrections), eager.advance(*corrections)
+        # the same graph and the same IEEE operations of the update, in C or in numpy: equal to rounding
+        assert loss_f == pytest.approx(loss_e, rel=1e-13) and check_f == pytest.approx(check_e, rel=1e-12)
+        np.testing.assert_allclose(end_f, end_e, rtol=1e-13)
+        np.testing.assert_allclose(fused.evaluated, eager.evaluated, rtol=1e-13, atol=1e-15)
