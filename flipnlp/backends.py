@@ -7,11 +7,14 @@ a constant in ``like``'s backend and precision) so that :mod:`flipnlp.model`
 evaluates with numpy (verification), torch (Adam) and CasADi (Ipopt) from one
 definition. Model code never branches in Python on a value; it uses ``where``.
 ``torch_ops`` imports torch on first use only: the CasADi and numpy paths never
-pay for it.
+pay for it. ``scalar_ops`` is numpy's with ``math`` for Python floats: the
+verifier's right-hand side, given the state as a list, runs 1.6 times faster
+than on an 8-element array (case 1; numpy dispatches every scalar operation).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from types import SimpleNamespace
 
@@ -56,6 +59,22 @@ numpy_ops = SimpleNamespace(
     abs=np.abs,
     log=np.log,
     dense=_np_dense,
+)
+
+
+def _float_or_array(on_float, on_array):
+    """``on_float`` (``math``) for a Python float, ``on_array`` (numpy) for anything else."""
+    return lambda value: on_float(value) if isinstance(value, float) else on_array(value)
+
+
+scalar_ops = SimpleNamespace(
+    **{
+        **vars(numpy_ops),
+        "name": "scalar",
+        "sin": _float_or_array(math.sin, np.sin),
+        "cos": _float_or_array(math.cos, np.cos),
+        "sqrt": _float_or_array(math.sqrt, np.sqrt),
+    }
 )
 
 casadi_ops = SimpleNamespace(

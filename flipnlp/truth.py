@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flipnlp.backends import numpy_ops
+from flipnlp.backends import scalar_ops
 from flipnlp.case import Case, ConstantDragAero, Initial, load_case
 from flipnlp.model import ModelParams, dynamics
 from flipnlp.problem import Problem, build_problem
@@ -170,12 +170,17 @@ def integrate_segment(problem: Problem, misalignment_rad: float, x: np.ndarray, 
         wind_x=segment["wind_x_mps"] / s.velocity_mps,
         wind_y=segment["wind_y_mps"] / s.velocity_mps,
     )
-    u = np.array([segment["throttle"], math.radians(segment["gimbal_cmd_deg"]) + misalignment_rad])
+    u = [segment["throttle"], math.radians(segment["gimbal_cmd_deg"]) + misalignment_rad]
     duration = (segment["t_end_s"] - segment["t_start_s"]) / s.time_s
     if duration <= 0.0:
         return x
     sol = solve_ivp(
-        lambda _t, xi: dynamics(xi, u, params, numpy_ops), (0.0, duration), x, method="DOP853", rtol=RTOL, atol=ATOL
+        lambda _t, xi: dynamics(xi.tolist(), u, params, scalar_ops),
+        (0.0, duration),
+        x,
+        method="DOP853",
+        rtol=RTOL,
+        atol=ATOL,
     )
     if not sol.success:
         return np.full_like(x, np.nan)

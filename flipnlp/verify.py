@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flipnlp.backends import numpy_ops
+from flipnlp.backends import scalar_ops
 from flipnlp.model import STATE_NAMES, dynamics
 from flipnlp.problem import Problem
 
@@ -43,12 +43,12 @@ def resimulate_path(
     states[:, 0] = problem.x0
     local = np.linspace(0.0, dt, samples + 1)[1:-1]
     for k in range(K):
-        u = controls[:, k]
-        if not np.all(np.isfinite(u)):
+        u = controls[:, k].tolist()
+        if not all(map(math.isfinite, u)):
             break
         start = states[:, k * samples]
         sol = solve_ivp(
-            lambda _t, x, u=u: dynamics(x, u, p, numpy_ops),
+            lambda _t, x, u=u: dynamics(x.tolist(), u, p, scalar_ops),  # floats: see flipnlp.backends
             (0.0, dt),
             start,
             method="DOP853",
