@@ -220,8 +220,8 @@ def fused_adam_step(loss: ca.Function) -> ca.Function:
     """``(z, m, v, p, [step size, √bias2, β₁, β₂]) -> (z', m', v', loss, loss + Σ grad, x_K)`` from ``loss``.
 
     One call evaluates the loss and its gradient at ``z`` and makes Adam's
-    update; the fifth output is finite exactly when the loss and every
-    gradient entry are.
+    update; the fifth output is NaN or infinite when the loss or any gradient
+    entry is (one number for the caller to test).
     """
     symbol = ca.MX if loss.is_a("MXFunction") else ca.SX
     z, m, v = (symbol.sym(name, *loss.size_in(0)) for name in ("z", "m", "v"))
