@@ -109,7 +109,7 @@ def main() -> None:
     table.add_row(*ipopt_row("Ipopt cold, case 1, K = 90", case1, cache, args.repeats))
     if not args.skip_1440:
         fine = build_problem(with_overrides(load_case(1), drag_coefficient=1.0, nodes=1440))
-        table.add_row(*ipopt_row("Ipopt cold, case 1, K = 1440", fine, cache, max(1, args.repeats // 2)))
+        table.add_row(*ipopt_row("Ipopt cold, case 1, K = 1440", fine, cache, args.repeats))
     table.add_row(*ipopt_row("Ipopt cold, case 2, K = 90", case2, cache, args.repeats))
     table.add_row(*adam_row("Adam 5000 iterations, case 1", case1, cache, max(1, args.repeats // 2)))
     table.add_row(*adam_row("Adam 5000 iterations, case 2", case2, cache, max(1, args.repeats // 2)))
