@@ -33,12 +33,12 @@ def _median(values) -> float:
     return statistics.median(values)
 
 
-def ipopt_row(label: str, problem, cache: Path, repeats: int) -> list[str]:
+def ipopt_row(label: str, problem, cache: Path, repeats: int, hessian: str = "blocks") -> list[str]:
     t0 = time.perf_counter()
-    compiled = FlipNlp(problem, compile=True, cache_dir=cache)
+    compiled = FlipNlp(problem, compile=True, cache_dir=cache, hessian=hessian)
     first_build = time.perf_counter() - t0
-    again = FlipNlp(problem, compile=True, cache_dir=cache)  # a second process would do the same: a cache hit
-    vm = FlipNlp(problem)
+    again = FlipNlp(problem, compile=True, cache_dir=cache, hessian=hessian)  # as a second process: a cache hit
+    vm = FlipNlp(problem, hessian=hessian)
     times = {}
     for name, nlp in (("vm", vm), ("c", compiled)):
         runs = [nlp.solve() for _ in range(repeats)]
@@ -107,6 +107,8 @@ def main() -> None:
     for col in columns:
         table.add_column(escape(col), justify="right")
     table.add_row(*ipopt_row("Ipopt cold, case 1, K = 90", case1, cache, args.repeats))
+    generic = "Ipopt cold, case 1, K = 90, CasADi's generic Hessian"  # the VM path as the issue measured it
+    table.add_row(*ipopt_row(generic, case1, cache, args.repeats, hessian="generic"))
     if not args.skip_1440:
         fine = build_problem(with_overrides(load_case(1), drag_coefficient=1.0, nodes=1440))
         table.add_row(*ipopt_row("Ipopt cold, case 1, K = 1440", fine, cache, args.repeats))

@@ -37,6 +37,7 @@ from flipnlp.problem import (
 from flipnlp.transcription import TRANSCRIPTIONS
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+HESSIANS = ("blocks", "generic")
 NLP_FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
 
 
@@ -89,6 +90,9 @@ class FlipNlp:
         cached on disk; falls back to the VM, with :attr:`build` ``.notice``, when
         there is no C compiler.
     cache_dir : where compiled libraries live (default :func:`flipnlp.codegen.default_cache_dir`).
+    hessian : ``"blocks"`` (multiple shooting: the Lagrangian Hessian assembled from
+        one block per interval, :mod:`flipnlp.hessian`) or ``"generic"`` (CasADi's
+        Hessian of the whole graph; collocation always uses it). The same numbers.
     """
 
     def __init__(
@@ -100,9 +104,12 @@ class FlipNlp:
         ipopt_options: dict | None = None,
         compile: bool = False,
         cache_dir: Path | None = None,
+        hessian: str = "blocks",
     ):
         if transcription not in TRANSCRIPTIONS:
             raise ValueError(f"transcription: expected one of {sorted(TRANSCRIPTIONS)}, got {transcription!r}")
+        if hessian not in HESSIANS:
+            raise ValueError(f"hessian: expected one of {list(HESSIANS)}, got {hessian!r}")
         t0 = time.perf_counter()
         self.problem, self.free_time, self.expand = problem, free_time, expand
         self.structure = structure_key(problem)
@@ -124,7 +131,7 @@ class FlipNlp:
         J = objective(X[6, 0], X[6, K], U, dt, problem)
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
         self._derivatives = {}  # the Lagrangian Hessian from per-interval blocks (flipnlp.hessian)
-        if transcription == "multiple-shooting":
+        if transcription == "multiple-shooting" and hessian == "blocks":
             self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
         self._solvers: dict = {}
         self._library = None
@@ -140,7 +147,7 @@ class FlipNlp:
             return generate([base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)])
 
         method = (type(self.method).__name__, getattr(self.method, "degree", None))
-        provenance = repr((self.structure, method, self.free_time))
+        provenance = repr((self.structure, method, self.free_time, sorted(self._derivatives)))
         try:
             library, hit, seconds = cached_library(source, "flipnlp_nlp", provenance, cache_dir)
         except CompileError as exc:

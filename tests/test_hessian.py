@@ -8,6 +8,8 @@ from flipnlp import FlipNlp, build_problem, load_case, with_overrides
 from flipnlp.hessian import interval_hessian
 from flipnlp.problem import parameter_vector
 
+from helpers import small_problem
+
 
 @pytest.mark.parametrize("free_time", [False, True])
 @pytest.mark.parametrize("case_number", [1, 2])
@@ -31,3 +33,14 @@ def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time):
 def test_small_blocks_are_expanded_and_the_surrogates_are_calls():
     kinds = {n: interval_hessian(build_problem(load_case(n)), False).class_name() for n in (1, 2)}
     assert kinds == {1: "SXFunction", 2: "MXFunction"}
+
+
+def test_generic_and_block_hessians_reach_the_same_optimum():
+    problem = small_problem()
+    blocks, generic = FlipNlp(problem).solve(), FlipNlp(problem, hessian="generic").solve()
+    assert blocks.converged and generic.converged
+    # the same Newton steps up to rounding: the same iterations, the optimum to Ipopt's tolerance
+    assert blocks.iterations == generic.iterations
+    assert blocks.objective == pytest.approx(generic.objective, rel=1e-9)
+    with pytest.raises(ValueError, match="hessian"):
+        FlipNlp(problem, hessian="exact")
