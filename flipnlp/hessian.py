@@ -30,9 +30,10 @@ NAMES_IN, NAMES_OUT = ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]  # I
 
 
 EXPANDED_LIMIT = 20_000
-"""SX instructions up to which an interval's block is expanded into one graph. Measured at K = 90:
-case 1's block (8 400) compiles in 4 s and solves 20 % faster than as calls; case 2's (77 000,
-the MLP) compiles in 50 s expanded against 27 s as calls, at the same speed."""
+"""SX instructions up to which an interval's block is expanded into one graph. Measured at K = 90
+(both cores busy): case 1's block (8 400) compiles in 4 s instead of 11 s as calls and Ipopt runs
+17 % faster; case 2's (77 000, the MLP) compiles in 50 s expanded against 27 s as calls, and
+runs at the same speed."""
 
 
 def _block(interval_map, x, u, time_input, theta, lam, nodes: int, free_time: bool):
