@@ -1,11 +1,14 @@
 """The model is written once: numpy, torch and CasADi must evaluate it identically."""
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
 import torch
 
-from flipnlp.backends import numpy_ops, torch_ops
+from flipnlp import build_problem, load_case
+from flipnlp.backends import numpy_ops, scalar_ops, torch_ops
 from flipnlp.model import dynamics, model_parameter_values, rk4_step
 from flipnlp.transcription import continuous_rhs, discrete_map
 
@@ -29,8 +32,10 @@ def test_dynamics_agree_across_backends(cd):
         ref = dynamics(x, u, problem.params, numpy_ops)
         via_torch = dynamics(torch.tensor(x), torch.tensor(u), problem.params, torch_ops).numpy()
         via_casadi = np.asarray(f_ca(x, u, model_parameter_values(problem.params))).ravel()
+        via_floats = dynamics(x.tolist(), u.tolist(), problem.params, scalar_ops)  # the verifier's route
         np.testing.assert_allclose(via_torch, ref, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(via_casadi, ref, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(via_floats, ref, rtol=1e-14, atol=1e-15)  # libm's sin and cos against numpy's
 
 
 def test_batched_numpy_matches_pointwise(problem1):
@@ -61,3 +66,14 @@ def test_gradient_is_finite_at_zero_velocity(problem1):
     at_rest = problem1.x0.copy()
     at_rest[3:5] = 0.0
     assert np.all(np.isfinite(np.asarray(jac(at_rest, [0.5, 0.0]))))
+
+
+def test_floats_backend_evaluates_the_surrogate_and_wind_as_numpy_does():
+    """The verifier's route (scalar_ops on lists) through case 2's MLP and a wind, against numpy on arrays."""
+    case = load_case(2)
+    problem = build_problem(case)
+    params = dataclasses.replace(problem.params, wind_x=0.01, wind_y=-0.005)
+    xs, us = random_points(problem, n=10, seed=3)
+    for x, u in zip(xs.T, us.T, strict=True):
+        ref = dynamics(x, u, params, numpy_ops)
+        np.testing.assert_allclose(dynamics(x.tolist(), u.tolist(), params, scalar_ops), ref, rtol=1e-14, atol=1e-15)
