@@ -20,11 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flipnlp.backends import scalar_ops
 from flipnlp.case import Case, ConstantDragAero, Initial, load_case
-from flipnlp.model import ModelParams, dynamics
+from flipnlp.model import ModelParams
 from flipnlp.problem import Problem, build_problem
-from flipnlp.verify import ATOL, RTOL
+from flipnlp.verify import ATOL, RTOL, held_rhs
 
 DISPERSIONS = ("d_speed_mps", "d_flight_path_deg", "d_pitch_deg", "d_pitch_rate_degps", "d_x_m", "d_y_m")
 SEGMENT_FIELDS = ("t_start_s", "t_end_s", "throttle", "gimbal_cmd_deg", "thrust_factor", "wind_x_mps", "wind_y_mps")
@@ -174,14 +173,7 @@ def integrate_segment(problem: Problem, misalignment_rad: float, x: np.ndarray, 
     duration = (segment["t_end_s"] - segment["t_start_s"]) / s.time_s
     if duration <= 0.0:
         return x
-    sol = solve_ivp(
-        lambda _t, xi: dynamics(xi.tolist(), u, params, scalar_ops),
-        (0.0, duration),
-        x,
-        method="DOP853",
-        rtol=RTOL,
-        atol=ATOL,
-    )
+    sol = solve_ivp(held_rhs(params, u), (0.0, duration), x, method="DOP853", rtol=RTOL, atol=ATOL)
     if not sol.success:
         return np.full_like(x, np.nan)
     return sol.y[:, -1]

@@ -18,11 +18,16 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from flipnlp.backends import scalar_ops
-from flipnlp.model import STATE_NAMES, dynamics
+from flipnlp.model import STATE_NAMES, ModelParams, dynamics
 from flipnlp.problem import Problem
 
 RTOL, ATOL = 1e-10, 1e-12
 PATH_SAMPLES = 16  # dense-output samples per control interval for the path checks
+
+
+def held_rhs(params: ModelParams, u: list[float]):
+    """``f(t, x)`` for ``solve_ivp``: the model under held controls ``u``, on Python floats (``scalar_ops``)."""
+    return lambda _t, x: dynamics(x.tolist(), u, params, scalar_ops)
 
 
 def resimulate_path(
@@ -48,7 +53,7 @@ def resimulate_path(
             break
         start = states[:, k * samples]
         sol = solve_ivp(
-            lambda _t, x, u=u: dynamics(x.tolist(), u, p, scalar_ops),  # floats: see flipnlp.backends
+            held_rhs(p, u),
             (0.0, dt),
             start,
             method="DOP853",
