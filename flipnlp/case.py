@@ -178,6 +178,23 @@ class Touchdown:
 
 
 @dataclass(frozen=True)
+class Lqr:
+    """Time-varying LQR tracking of the nominal optimum, a closed-loop baseline (docs/model.md).
+
+    Bryson's rule: each field is the deviation that costs one unit, per node; the terminal
+    state's weights are ``terminal_weight`` times the running ones.
+    """
+
+    position_m: float
+    velocity_mps: float
+    pitch_deg: float
+    pitch_rate_degps: float
+    throttle: float
+    gimbal_deg: float
+    terminal_weight: float
+
+
+@dataclass(frozen=True)
 class Tolerance:
     position_m: float
     velocity_mps: float
@@ -223,6 +240,7 @@ class Case:
     disturbance: Disturbance
     guidance: Guidance
     touchdown: Touchdown
+    lqr: Lqr
     tolerance: Tolerance
     flip: Flip
     scaling: Scaling
@@ -294,7 +312,7 @@ def _check(condition: bool, key: str, message: str) -> None:
 def validate(case: Case) -> Case:
     """Refuse physically impossible values; return ``case`` unchanged otherwise."""
     v, t = case.vehicle, case.time
-    for prefix in ("vehicle", "environment", "adam", "tolerance", "touchdown", "flip", "scaling", "numerics"):
+    for prefix in ("vehicle", "environment", "adam", "tolerance", "touchdown", "lqr", "flip", "scaling", "numerics"):
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
@@ -420,7 +438,7 @@ def load_case(case: str | Path) -> Case:
     return parse_case(data, source=str(path))
 
 
-SETTABLE = ("disturbance", "guidance", "touchdown")
+SETTABLE = ("disturbance", "guidance", "touchdown", "lqr")
 """Sections whose keys ``flipnlp closed-loop --set SECTION.KEY=VALUE`` may change."""
 
 

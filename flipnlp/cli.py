@@ -15,6 +15,7 @@ from pathlib import Path
 from flipnlp import __version__
 from flipnlp.adam import GRAD_ROUTES, AdamSettings
 from flipnlp.case import Case, CaseError, ConstantDragAero, load_case, resolve_case_path, with_overrides
+from flipnlp.closedloop import METHODS
 from flipnlp.mlp import ACTIVATIONS
 from flipnlp.problem import build_problem
 from flipnlp.surrogate import SURROGATE_DIR
@@ -342,13 +343,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     closed = sub.add_parser(
         "closed-loop",
-        help="closed-loop guidance under disturbances: open loop vs re-planning, landing rates",
+        help="closed-loop guidance under disturbances: open loop, LQR and re-planning, landing rates",
         description="Draw RUNS disturbed versions of the vehicle and the air from the case's [disturbance] "
         "table (thrust bias and drift, gimbal misalignment, actuator lag, aerodynamic error or another "
         "case's aerodynamics, wind and gusts, I_sp, mass, initial state, navigation noise) and fly each "
-        "three ways in the truth model: the nominal optimum played back (open_loop), re-planning from the "
-        "measured state every guidance.replan_every_s without aids (closed_loop_naive), and re-planning "
-        "with online estimation of thrust, drag and wind and a throttle reserve (closed_loop). One row per "
+        "four ways in the truth model: the nominal optimum played back (open_loop), tracked by time-varying "
+        "LQR ([lqr] weights, lqr), re-planning from the measured state every guidance.replan_every_s without "
+        "aids (closed_loop_naive), and re-planning with online estimation of thrust, drag and wind and a "
+        "throttle reserve (closed_loop). One row per "
         "run and method goes to OUT/rows.jsonl as it finishes; summary.json, closed_loop.png (touchdown "
         "errors, landing rate per disturbance) and closed_loop_run.png (one run, its successive plans over "
         "the flown path) follow. Exit 0 when every run flew (whatever it landed), 1 when a run raised, 2 "
@@ -356,12 +358,22 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
         "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 7 --out runs/cl\n"
         "  flipnlp closed-loop --case 1 --truth-aero 2 --runs 200 --out runs/cl-mismatch\n"
-        "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n",
+        "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n"
+        "  flipnlp closed-loop --case 1 --runs 200 --seed 7 --methods open_loop,lqr --out runs/cl-lqr\n",
     )
     _add_case_arguments(closed)
     closed.add_argument("--runs", type=_integer, default=50, help="disturbed runs")
     closed.add_argument("--seed", type=int, default=0, help="random seed of the draws")
-    group = closed.add_argument_group("disturbances and guidance (case file [disturbance], [guidance], [touchdown])")
+    closed.add_argument(
+        "--methods",
+        type=lambda text: tuple(m.strip() for m in text.split(",") if m.strip()),
+        default=METHODS,
+        metavar="M1,M2",
+        help=f"the methods to fly, comma-separated (default: all: {','.join(METHODS)}); the draws do not depend on it",
+    )
+    group = closed.add_argument_group(
+        "disturbances and guidance (case file [disturbance], [guidance], [touchdown], [lqr])"
+    )
     group.add_argument(
         "--set",
         action="append",
@@ -660,7 +672,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
-    from flipnlp.closedloop import METHODS, draw_runs, fly_methods, nominal_plan, run_batch, summarize
+    from flipnlp.closedloop import draw_runs, fly_methods, nominal_plan, run_batch, summarize
     from flipnlp.report import print_table
     from flipnlp.solution import write_json
 
@@ -668,7 +680,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     if not 0 <= args.show_run < args.runs:
         raise CaseError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
     save = args.out / "runs" if args.save_runs else None
-    specs = draw_runs(case, args.runs, args.seed, save_dir=save, **_compile_options(args))
+    specs = draw_runs(case, args.runs, args.seed, save_dir=save, methods=args.methods, **_compile_options(args))
     try:  # the planner's nominal optimum must verify before anything is flown
         nominal_plan(case, specs[0].compile, specs[0].cache_dir)
     except RuntimeError as exc:

@@ -3,10 +3,11 @@
 Each run draws its disturbances (:mod:`flipnlp.truth`) and flies them with
 
 - ``open_loop``: the nominal optimum's controls played back;
+- ``lqr``: the nominal optimum tracked by time-varying LQR (:mod:`flipnlp.lqr`), no re-planning;
 - ``closed_loop_naive``: re-planning from the measured state, no estimation, no reserve;
 - ``closed_loop``: re-planning with the case's ``[guidance]`` aids (estimation, reserve).
 
-One row per run and method goes to ``rows.jsonl`` (resumable, as ``sweep``);
+(or a chosen subset of these methods). One row per run and method goes to ``rows.jsonl`` (resumable, as ``sweep``);
 :func:`summarize` gives ``summary.json``. With ``save_runs`` every run is
 written as ``runs/NNNN.json``: the truth case, the draw (gusts included) and,
 per method, the segments the engine flew and the truth states, enough to
@@ -26,7 +27,8 @@ import numpy as np
 
 from flipnlp.case import Case, CaseError
 
-METHODS = ("open_loop", "closed_loop_naive", "closed_loop")
+METHODS = ("open_loop", "lqr", "closed_loop_naive", "closed_loop")
+REPLANNING = ("closed_loop_naive", "closed_loop")  # the methods that re-solve the NLP in flight
 MANIFEST = "closed_loop.json"
 RUN_FORMAT = "flipnlp-closed-loop-run"
 
@@ -41,6 +43,7 @@ class RunSpec:
     compile: bool = False
     cache_dir: str | None = None
     save_dir: str | None = None
+    methods: tuple[str, ...] = METHODS
 
     @property
     def id(self) -> str:
@@ -55,41 +58,51 @@ def draw_runs(
     compile: bool = False,
     cache_dir: Path | None = None,
     save_dir: Path | None = None,
+    methods: tuple[str, ...] = METHODS,
 ) -> list[RunSpec]:
-    """``runs`` seeded draws from ``case.disturbance``.
+    """``runs`` seeded draws from ``case.disturbance``, to be flown by ``methods`` (the draws do not depend on them).
 
     Raises
     ------
     CaseError
-        ``runs < 1`` (named as the CLI's flag).
+        ``runs < 1``, or no or an unknown method (named as the CLI's flags).
     """
     from flipnlp.truth import draw_disturbances
 
     if runs < 1:
         raise CaseError(f"--runs: must be >= 1, got {runs}")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise CaseError(f"--methods: expected some of {', '.join(METHODS)}, got {','.join(methods) or 'none'}")
+    methods = tuple(m for m in METHODS if m in methods)
     rng = np.random.default_rng(seed)
     cache = None if cache_dir is None else str(cache_dir)
     save = None if save_dir is None else str(save_dir)
-    return [RunSpec(i, case, draw_disturbances(case, rng), compile, cache, save) for i in range(runs)]
+    return [RunSpec(i, case, draw_disturbances(case, rng), compile, cache, save, methods) for i in range(runs)]
 
 
 def batch_identity(specs: list[RunSpec]) -> str:
-    """A hash of what the runs are (effective case, draws), not of how they are evaluated."""
+    """A hash of what the runs are (effective case, draws, methods), not of how they are evaluated."""
     from flipnlp.export import case_toml
 
     texts = {case_toml(s.case) for s in specs}
-    described = [sorted(texts), [[s.id, dataclasses.asdict(s.draw)] for s in specs]]
+    described = [sorted(texts), [[s.id, dataclasses.asdict(s.draw), list(s.methods)] for s in specs]]
     return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 
 _NOMINAL: dict = {}
+_GAINS: dict = {}
+
+
+def _nominal_key(case: Case, compile: bool, cache_dir: str | None) -> tuple:
+    from flipnlp.export import case_toml
+
+    return case_toml(case), compile, cache_dir
 
 
 def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
     """The planner's nominal optimum (verified) and its planner, built once per process and case."""
-    from flipnlp.export import case_toml
-
-    key = (case_toml(case), compile, cache_dir)
+    key = _nominal_key(case, compile, cache_dir)
     if key not in _NOMINAL:
         from flipnlp.guidance import Plan, Planner
         from flipnlp.nlp import shared_nlp
@@ -110,24 +123,37 @@ def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
     return _NOMINAL[key]
 
 
+def nominal_gains(case: Case, compile: bool, cache_dir: str | None) -> np.ndarray:
+    """The LQR gains tracking :func:`nominal_plan` (:func:`flipnlp.lqr.tracking_gains`), once per process and case."""
+    key = _nominal_key(case, compile, cache_dir)
+    if key not in _GAINS:
+        from flipnlp.lqr import tracking_gains
+
+        plan, planner = nominal_plan(case, compile, cache_dir)
+        _GAINS[key] = tracking_gains(planner.problem, plan, case.lqr)
+    return _GAINS[key]
+
+
 def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
-    """The three flights of one run, by method, and its truth."""
+    """The flights of one run by ``spec.methods``, and its truth (key ``truth``)."""
     from flipnlp.guidance import fly_closed_loop, fly_open_loop
+    from flipnlp.lqr import fly_lqr
     from flipnlp.truth import Truth
 
     plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)
     truth = Truth(spec.case, spec.draw)
     g = spec.case.guidance
-    return {
-        "truth": truth,
-        "open_loop": fly_open_loop(truth, plan, plan.duration_s),
-        "closed_loop_naive": fly_closed_loop(
+    flights = {
+        "open_loop": lambda: fly_open_loop(truth, plan, plan.duration_s),
+        "lqr": lambda: fly_lqr(truth, planner.problem, plan, nominal_gains(spec.case, spec.compile, spec.cache_dir)),
+        "closed_loop_naive": lambda: fly_closed_loop(
             truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
         ),
-        "closed_loop": fly_closed_loop(
+        "closed_loop": lambda: fly_closed_loop(
             truth, planner, plan, estimate=g.estimate, reserve=g.thrust_reserve, record_plans=record_plans
         ),
     }
+    return {"truth": truth, **{method: flights[method]() for method in spec.methods}}
 
 
 def touchdown(truth, flight, case: Case) -> dict:
@@ -188,7 +214,7 @@ def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
 
     truth = flights["truth"]
     methods = {}
-    for method in METHODS:
+    for method in spec.methods:
         flight = flights[method]
         states = np.array(flight.states).T.tolist()
         methods[method] = {
@@ -219,8 +245,8 @@ def fly_run(spec: RunSpec) -> list[dict]:
         flights = fly_methods(spec)
         plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)  # cached: the flights' own
         judged = landable(flights["truth"], planner, plan)
-        landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in METHODS}
-        rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in METHODS]
+        landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in spec.methods}
+        rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in spec.methods]
         if spec.save_dir is not None:
             from flipnlp.solution import write_json
 
@@ -229,7 +255,7 @@ def fly_run(spec: RunSpec) -> list[dict]:
     except Exception as exc:  # a crashed run is a failed row per method, not a failed batch
         error = f"error: {type(exc).__name__}: {exc}"
         return [{"id": f"{spec.id}/{m}", "run": spec.index, "method": m, "landed": False, "error": error}
-                for m in METHODS]  # fmt: skip
+                for m in spec.methods]  # fmt: skip
 
 
 def run_batch(
@@ -246,10 +272,11 @@ def run_batch(
 
     out = Path(out)
     rows_path = out / "rows.jsonl"
-    what = "its case, disturbances, guidance, seed or number of runs"
+    what = "its case, disturbances, guidance, methods, seed or number of runs"
     done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), resume, "closed-loop batch", what)
-    complete = {r["run"] for r in done if sum(d["run"] == r["run"] for d in done) == len(METHODS)}
-    if len(done) != len(METHODS) * len(complete):  # a run cut short between its rows: fly it again
+    methods = specs[0].methods
+    complete = {r["run"] for r in done if sum(d["run"] == r["run"] for d in done) == len(methods)}
+    if len(done) != len(methods) * len(complete):  # a run cut short between its rows: fly it again
         done = [r for r in done if r["run"] in complete]
         write_rows(rows_path, done)
     todo = [s for s in specs if s.index not in complete]
@@ -263,10 +290,10 @@ def run_batch(
         dask_address=dask_address,
         progress=progress,
         label="closed loop",
-        metric="landed (closed_loop)",
-        tally=lambda rows: float(sum(bool(r.get("landed")) for r in rows if r["method"] == "closed_loop")),
+        metric=f"landed ({methods[-1]})",
+        tally=lambda rows: float(sum(bool(r.get("landed")) for r in rows if r["method"] == methods[-1])),
     )
-    order = {(s.index, m): i * len(METHODS) + j for i, s in enumerate(specs) for j, m in enumerate(METHODS)}
+    order = {(s.index, m): i * len(methods) + j for i, s in enumerate(specs) for j, m in enumerate(methods)}
     return sorted((r for r in done if (r["run"], r["method"]) in order), key=lambda r: order[r["run"], r["method"]])
 
 
@@ -296,7 +323,7 @@ def summarize(rows: list[dict], case: Case) -> dict:
             "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
             "errors": sum("error" in r for r in group),
         }
-        if method != "open_loop":
+        if method in REPLANNING:
             walls = [w for r in group for w in r.get("resolve_times_s", [])]
             entry.update(
                 resolve_time_s=_percentiles(walls),

@@ -13,6 +13,7 @@ from flipnlp.plots import _save
 
 STYLE = {
     "open_loop": {"color": "#c0392b", "ls": "--", "label": "open loop (nominal optimum played back)"},
+    "lqr": {"color": "#7f8c8d", "ls": ":", "label": "LQR tracking of the nominal optimum"},
     "closed_loop_naive": {"color": "#e67e22", "ls": "-.", "label": "re-planning, no estimation or reserve"},
     "closed_loop": {"color": "#1f4e79", "ls": "-", "label": "re-planning + estimation + reserve"},
 }
@@ -39,7 +40,8 @@ def figure_closed_loop(rows: list[dict], case: Case):
     """Touchdown position against speed error per method (envelope drawn), and landing rate per disturbance."""
     fig, axes = plt.subplots(1, 1 + len(DRIVERS), figsize=(18, 4.4))
     ax, env = axes[0], case.touchdown
-    for method in METHODS:
+    flown = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    for method in flown:
         mine = [r for r in rows if r["method"] == method and "position_m" in r]
         pos = np.maximum([r["position_m"] for r in mine], 1e-4)
         vel = np.maximum([r["velocity_mps"] for r in mine], 1e-4)
@@ -55,7 +57,7 @@ def figure_closed_loop(rows: list[dict], case: Case):
     ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3, which="both")
     for ax, (key, label, factor) in zip(axes[1:], DRIVERS, strict=True):
-        for method in METHODS:
+        for method in flown:
             centres, rates = landing_rates(rows, method, key, getattr(case.disturbance, key))
             style = STYLE[method]
             ax.plot(centres * factor, 100 * rates, marker="o", color=style["color"], ls=style["ls"],
@@ -71,16 +73,21 @@ def plot_closed_loop(rows: list[dict], case: Case, path: Path) -> list[Path]:
     return _save(figure_closed_loop(rows, case), path, ("png",))
 
 
+def _flown(flights: dict) -> list[str]:
+    return [m for m in METHODS if m in flights]
+
+
 def _paths(ax, flights: dict, case: Case, zoom_m: float | None = None) -> None:
-    plans = flights["closed_loop"].plans
+    plans = flights["closed_loop"].plans if "closed_loop" in flights else []
     shades = plt.get_cmap("Blues")(np.linspace(0.25, 0.85, max(len(plans), 1)))
     tx, ty = case.target.position_m
     length = flights["truth"].problem.scales.length_m
     for plan, shade in zip(plans, shades, strict=False):
         x, y = plan.states[0] * length, plan.states[1] * length
         ax.plot(x, y - ty, color=shade, lw=0.7, alpha=0.7, gid=f"plan-{plan.start_s:.2f}")
-    ax.plot([], [], color=shades[-1], lw=0.7, label=f"{len(plans)} successive plans (light: early)")
-    for method in METHODS:
+    if plans:
+        ax.plot([], [], color=shades[-1], lw=0.7, label=f"{len(plans)} successive plans (light: early)")
+    for method in _flown(flights):
         states = np.array(flights[method].states).T
         style = STYLE[method]
         ax.plot(states[0], states[1] - ty, color=style["color"], ls=style["ls"], lw=1.8, label=style["label"],
@@ -104,7 +111,7 @@ def figure_closed_loop_run(flights: dict, case: Case, zoom_m: float = 40.0):
     _paths(axes[1], flights, case, zoom_m)
     axes[1].set_title(f"the last {zoom_m:g} m", fontsize=9)
     ax = axes[2]
-    for method in METHODS:
+    for method in _flown(flights):
         seg = flights[method].segments
         t = np.append(seg["t_start_s"], seg["t_end_s"][-1])
         style = STYLE[method]
@@ -115,7 +122,7 @@ def figure_closed_loop_run(flights: dict, case: Case, zoom_m: float = 40.0):
     ax.grid(alpha=0.3)
     ax = axes[3]
     d = truth.draw
-    estimates = np.array(flights["closed_loop"].estimates)
+    estimates = np.array(flights["closed_loop"].estimates if "closed_loop" in flights else [])
     rows = (("thrust", 1, "#1f4e79"), ("aero", 2, "#27ae60"))
     if estimates.size:
         for name, column, color in rows:
@@ -128,9 +135,12 @@ def figure_closed_loop_run(flights: dict, case: Case, zoom_m: float = 40.0):
         wind.plot(estimates[:, 0], estimates[:, 3], color="#8e44ad", lw=1.0, label="estimated wind x")
         wind.axhline(d.wind_mps, color="#8e44ad", ls=":", lw=1.0)
         wind.set_ylabel("wind x [m/s] (purple; dotted: the steady truth)", fontsize=8)
+        ax.legend(fontsize=7, loc="lower left")
+    else:
+        ax.text(0.5, 0.5, "no estimator flown (closed_loop not among the methods)", ha="center", fontsize=8,
+                transform=ax.transAxes)  # fmt: skip
     ax.set(xlabel="t [s]", ylabel="factor over nominal [-]")
     ax.set_title("what the guidance learned in flight", fontsize=9)
-    ax.legend(fontsize=7, loc="lower left")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig

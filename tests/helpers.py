@@ -34,6 +34,14 @@ def write_case(tmp_path: Path, table: dict, name: str = "case.toml") -> Path:
     return path
 
 
+def small_case_file(tmp_path: Path) -> Path:
+    """Case 1 as a file with the closed-loop tests' small settings (``conftest.small_case``)."""
+    table = case1_table()
+    table["time"].update(nodes=30, rk4_substeps=6)
+    table["guidance"].update(replan_every_s=1.0, flyout_s=1.5)
+    return write_case(tmp_path, table)
+
+
 def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
     """Run ``python -m flipnlp`` as a subprocess and capture its output (``env``: the whole environment)."""
     return subprocess.run(

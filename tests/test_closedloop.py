@@ -13,23 +13,16 @@ import pytest
 
 from flipnlp.backends import numpy_ops
 from flipnlp.batch import read_rows
-from flipnlp.case import CaseError, load_case, with_overrides, with_settings
-from flipnlp.closedloop import METHODS, RunSpec, draw_runs, fly_methods, fly_run, run_batch, summarize
+from flipnlp.case import CaseError, with_settings
+from flipnlp.closedloop import METHODS, REPLANNING, RunSpec, draw_runs, fly_methods, fly_run, run_batch, summarize
 from flipnlp.guidance import FactorEstimator, fly_closed_loop
 from flipnlp.model import dynamics
 from flipnlp.nlp import FlipNlp
 from flipnlp.truth import Truth, draw_disturbances, refly, zero_draw
 
-from helpers import run_cli
+from helpers import run_cli, small_case_file
 
 TIMING = ("resolve_p50_s", "resolve_max_s", "resolve_times_s")
-
-
-@pytest.fixture(scope="module")
-def small_case():
-    case = with_overrides(load_case(1), nodes=30)
-    case = dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=6))
-    return with_settings(case, ["guidance.replan_every_s=1.0", "guidance.flyout_s=1.5"])
 
 
 @pytest.fixture(scope="module")
@@ -264,19 +257,19 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
     rows = run_batch(specs, tmp_path, workers=1, progress=False)
     path = tmp_path / "rows.jsonl"
     lines = path.read_text().splitlines()
-    path.write_text("\n".join(lines[:4]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
+    path.write_text("\n".join(lines[: len(METHODS) + 1]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
     with pytest.raises(CaseError, match="--resume"):
         run_batch(specs, tmp_path, workers=1, progress=False)
     again = run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
     ids = [r["id"] for r in read_rows(path)]
-    assert sorted(ids) == sorted(r["id"] for r in rows) and len(ids) == len(set(ids)) == 6
+    assert sorted(ids) == sorted(r["id"] for r in rows) and len(ids) == len(set(ids)) == 2 * len(METHODS)
     assert [r["id"] for r in again] == [r["id"] for r in rows]
     summary = summarize(again, small_case)
     assert set(summary) == set(METHODS)
     for method, s in summary.items():
         assert s["runs"] == 2 and s["landed"] == 2 and s["landing_rate"] == 1.0
         assert set(s["position_m"]) == {"p50", "p95", "max"} and s["fuel_kg"]["p50"] > 8000
-        if method != "open_loop":
+        if method in REPLANNING:
             assert s["replan_interval_s"] == 1.0 and s["failed_resolves"] == 0
             assert 0 < s["resolve_time_s"]["p50"] <= s["resolve_time_s"]["p95"] <= s["resolve_time_s"]["max"]
 
@@ -317,15 +310,6 @@ def test_a_bad_disturbance_table_in_a_case_file_is_refused(tmp_path):
     assert result.returncode == 2 and "disturbance.gust_time_constant_s: must be > 0" in result.stderr
 
 
-def small_case_file(tmp_path):
-    from helpers import case1_table, write_case
-
-    table = case1_table()
-    table["time"].update(nodes=30, rk4_substeps=6)
-    table["guidance"].update(replan_every_s=1.0, flyout_s=1.5)
-    return write_case(tmp_path, table)
-
-
 def test_closed_loop_cli_writes_rows_summary_figures_and_runs(tmp_path):
     out = tmp_path / "cl"
     args = ["closed-loop", "--case", str(small_case_file(tmp_path)), "--runs", "2", "--seed", "5", "--workers", "1"]
@@ -334,7 +318,7 @@ def test_closed_loop_cli_writes_rows_summary_figures_and_runs(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "closed_loop_naive" in result.stdout and "re-solve" in result.stdout
     rows = read_rows(out / "rows.jsonl")
-    assert len(rows) == 6 and {r["method"] for r in rows} == set(METHODS)
+    assert len(rows) == 2 * len(METHODS) and {r["method"] for r in rows} == set(METHODS)
     assert all(r["thrust_bias"] == 0.0 and abs(r["aero_factor"]) <= 0.05 for r in rows)
     summary = json.loads((out / "summary.json").read_text())["summary"]
     assert summary["closed_loop"]["runs"] == 2
