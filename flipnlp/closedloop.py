@@ -1,13 +1,15 @@
-"""``flipnlp closed-loop``: disturbed runs flown three ways, every touchdown measured in the truth.
+"""``flipnlp closed-loop``: disturbed runs flown four ways, every touchdown measured in the truth.
 
-Each run draws its disturbances (:mod:`flipnlp.truth`) and flies them with
+Each run draws its disturbances (:mod:`flipnlp.truth`) and flies them with each
+of its methods (all four, or the subset ``RunSpec.methods`` names; the draws do
+not depend on it):
 
 - ``open_loop``: the nominal optimum's controls played back;
 - ``lqr``: the nominal optimum tracked by time-varying LQR (:mod:`flipnlp.lqr`), no re-planning;
 - ``closed_loop_naive``: re-planning from the measured state, no estimation, no reserve;
 - ``closed_loop``: re-planning with the case's ``[guidance]`` aids (estimation, reserve).
 
-(or a chosen subset of these methods). One row per run and method goes to ``rows.jsonl`` (resumable, as ``sweep``);
+One row per run and method goes to ``rows.jsonl`` (resumable, as ``sweep``);
 :func:`summarize` gives ``summary.json``. With ``save_runs`` every run is
 written as ``runs/NNNN.json``: the truth case, the draw (gusts included) and,
 per method, the segments the engine flew and the truth states, enough to
