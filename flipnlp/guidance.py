@@ -231,21 +231,28 @@ class Planner:
 
 
 ORACLE_ITERATIONS = 500  # generous: the question is whether a solution exists, not how fast
+ORACLE_LATER_GUESSES_S = (0.0, 5.0, 10.0)  # free-time starts: the nominal landing, and these much later [s]
 
 
 def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     """Could any guidance land this run? The planner's NLP from the truth's initial state at t = 0,
     given the truth's constant thrust and aerodynamic factors and steady wind (not its drift, gusts,
-    I_sp, lag or misalignment), has a converged solution for the fixed landing time or a free one.
+    I_sp, lag or misalignment), has a converged solution for the fixed landing time, or a free one
+    started from each of :data:`ORACLE_LATER_GUESSES_S` after the nominal landing.
 
-    ``None`` when the truth flies another aerodynamic model: the planner's cannot represent it.
+    ``False`` means that no start converged: a local solver's verdict, very likely but not provably
+    beyond the vehicle. ``None`` when the truth flies another aerodynamic model: the planner's
+    cannot represent it.
     """
     if truth.case.disturbance.truth_aero:
         return None
     d, end = truth.draw, nominal.start_s + nominal.duration_s
     factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps])
-    for free_time in (False, True):
-        plan, _, _ = planner.solve(truth.problem.x0, 0.0, end, factors, nominal, None, free_time, ORACLE_ITERATIONS)
+    starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
+    for free_time, later in starts:
+        plan, _, _ = planner.solve(
+            truth.problem.x0, 0.0, end + later, factors, nominal, None, free_time, ORACLE_ITERATIONS
+        )
         if plan is not None:
             return True
     return False

@@ -234,6 +234,23 @@ def test_landable_says_whether_any_guidance_could_land(small_case):
     assert landable(Truth(other, zero_draw(other)), planner, plan) is None  # the planner cannot model it
 
 
+def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small_case, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+    from flipnlp.guidance import ORACLE_ITERATIONS, Planner, landable
+
+    plan, planner = nominal_plan(small_case, False, None)
+    starts = []
+
+    def never(self, x, t_s, final_time_s, estimate, previous, cap=None, free_time=False, max_iter=None):
+        starts.append((free_time, final_time_s, max_iter))
+        return None, "Infeasible_Problem_Detected", max_iter
+
+    monkeypatch.setattr(Planner, "solve", never)
+    assert landable(Truth(small_case, zero_draw(small_case)), planner, plan) is False
+    n = ORACLE_ITERATIONS
+    assert starts == [(False, 20.0, n), (True, 20.0, n), (True, 25.0, n), (True, 30.0, n)]
+
+
 def test_saved_run_reflies_from_the_file_alone(small_case, tmp_path):
     spec = RunSpec(0, small_case, mild_draw(small_case), save_dir=str(tmp_path))
     rows = fly_run(spec)
