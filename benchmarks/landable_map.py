@@ -7,10 +7,11 @@ For each (thrust bias, aerodynamic error) on a grid spanning the case's
 for a steady wind of -w, 0 and +w (``disturbance.wind_mps``), the planner's
 NLP is solved from the nominal initial state with those constant factors (the
 oracle of ``flipnlp.guidance.landable``, 500 Ipopt iterations): first with the
-fixed landing time, then with a free one. A point where neither converges
-cannot be landed by any guidance, whatever it knows. The share of such points
-bounds the landing rate a closed-loop study of the uniform box can reach
-(before gusts, drift and initial-state dispersion).
+fixed landing time, then with a free one from each of the oracle's starts. A
+point where none converges is, very likely (Ipopt is a local solver), beyond
+any guidance, whatever it knows. The share of such points bounds the landing
+rate a closed-loop study of the uniform box can reach (before gusts, drift and
+initial-state dispersion).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 
 from flipnlp import load_case
 from flipnlp.closedloop import nominal_plan
-from flipnlp.guidance import ORACLE_ITERATIONS
+from flipnlp.guidance import ORACLE_ITERATIONS, ORACLE_LATER_GUESSES_S
 
 VERDICTS = ("fixed landing time", "free landing time only", "no solution")
 
@@ -36,10 +37,12 @@ def verdict(planner, plan, thrust_bias: float, aero_error: float, wind_mps: floa
     """0: the fixed-time NLP converges; 1: only the free-time one; 2: neither."""
     factors = np.array([1.0 + thrust_bias, 1.0 + aero_error, wind_mps])
     end = plan.start_s + plan.duration_s
-    for code, free_time in enumerate((False, True)):
-        found, _, _ = planner.solve(planner.problem.x0, 0.0, end, factors, plan, None, free_time, ORACLE_ITERATIONS)
+    starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
+    for free_time, later in starts:
+        found, _, _ = planner.solve(planner.problem.x0, 0.0, end + later, factors, plan, None, free_time,
+                                    ORACLE_ITERATIONS)  # fmt: skip
         if found is not None:
-            return code
+            return int(free_time)
     return 2
 
 
