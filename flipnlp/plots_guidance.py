@@ -18,19 +18,19 @@ STYLE = {
     "closed_loop": {"color": "#1f4e79", "ls": "-", "label": "re-planning + estimation + reserve"},
 }
 DRIVERS = (
-    ("thrust_bias", "|thrust bias| [%]", 100.0),
-    ("aero_factor", "|aerodynamic error| [%]", 100.0),
-    ("wind_mps", "|steady wind| [m/s]", 1.0),
+    ("thrust_bias", "thrust bias [%]", 100.0),
+    ("aero_factor", "aerodynamic error [%]", 100.0),
+    ("wind_mps", "steady wind [m/s] (+: towards +x)", 1.0),
 )
 
 
-def landing_rates(rows: list[dict], method: str, key: str, top: float, bins: int = 5) -> tuple[np.ndarray, np.ndarray]:
-    """Bin centres of ``|row[key]|`` on ``[0, top]`` and the landing rate of ``method`` per bin (NaN: empty)."""
+def landing_rates(rows: list[dict], method: str, key: str, top: float, bins: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Bin centres of ``row[key]`` on ``[-top, top]`` and the landing rate of ``method`` per bin (NaN: empty)."""
     mine = [r for r in rows if r["method"] == method and key in r]
-    values = np.abs([r[key] for r in mine])
+    values = np.array([r[key] for r in mine], float)
     landed = np.array([bool(r["landed"]) for r in mine])
     top = top if top > 0 else 1.0
-    edges = np.linspace(0.0, top, bins + 1)
+    edges = np.linspace(-top, top, bins + 1)
     index = np.clip(np.digitize(values, edges) - 1, 0, bins - 1)
     rates = np.array([landed[index == i].mean() if np.any(index == i) else np.nan for i in range(bins)])
     return 0.5 * (edges[1:] + edges[:-1]), rates
@@ -63,7 +63,7 @@ def figure_closed_loop(rows: list[dict], case: Case):
             ax.plot(centres * factor, 100 * rates, marker="o", color=style["color"], ls=style["ls"],
                     gid=f"rate-{key}-{method}")  # fmt: skip
         ax.set(xlabel=label, ylabel="landing rate [%]", ylim=(-3, 103))
-        ax.set_title(f"landing rate per {label.split(' [')[0].strip('|')}", fontsize=9)
+        ax.set_title(f"landing rate per {label.split(' [')[0]}", fontsize=9)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
