@@ -315,11 +315,15 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     it first and the fixed time second: the fixed-time problem that just
     failed would most likely fail again. Each attempt may spend
     ``guidance.max_iterations`` Ipopt iterations and starts from the previous
-    plan and its multipliers. A plan that fails every attempt, or misses the
-    deadline, is not flown.
+    plan and its multipliers; after a re-plan that failed every attempt, the
+    free-time attempt starts from a landing ``guidance.retime_guess_s`` later
+    than the plan's. A plan that fails every attempt, or misses the deadline,
+    is not flown.
     """
     start = time.perf_counter()
     tf = plan.start_s + plan.duration_s
+    stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
+    later_s = planner.guidance.retime_guess_s if stuck else 0.0
     if plan.free_time:
         attempts = [(None, True), (None, False)]
     else:
@@ -327,7 +331,7 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
         attempts += [(None, True)] * planner.guidance.free_time_fallback
     iterations, released, retimed = 0, False, False
     for attempt_cap, free_time in attempts:
-        new, status, more = planner.solve(measured, t, tf, factors, plan, attempt_cap, free_time)
+        new, status, more = planner.solve(measured, t, tf + later_s * free_time, factors, plan, attempt_cap, free_time)
         iterations, retimed = iterations + more, retimed or free_time
         if new is not None:
             break

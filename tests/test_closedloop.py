@@ -163,11 +163,13 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     from flipnlp.closedloop import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
-    real, calls = FlipNlp.solve, []
+    real, calls, left = FlipNlp.solve, [], []
+    ts = planner.problem.scales.time_s
 
-    def failing(self, *args, **kwargs):  # every attempt "fails" after 3 iterations
+    def failing(self, guess, **kwargs):  # every attempt "fails" after 3 iterations
         calls.append((kwargs["max_iter"], kwargs["throttle_cap"], self.free_time))
-        result = real(self, *args, **kwargs)
+        left.append(guess.final_time * ts)  # the time to the landing the attempt starts from [s]
+        result = real(self, guess, **kwargs)
         result.status, result.iterations = "Infeasible_Problem_Detected", 3
         return result
 
@@ -178,8 +180,13 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert calls[:3] == [(10, pytest.approx(1.0 - 0.05), False), (10, None, False), (10, None, True)]
     first = flight.resolves[0]
     assert first["iterations"] == 9 and first["released"] and first["retimed"] and not first["accepted"]
-    # the reserve stays released: every later re-plan tries the fixed t_f, then a free one
+    assert left[:3] == pytest.approx([20.0, 20.0, 20.0], abs=1e-9)  # all from the plan's landing
+    # the reserve stays released: every later re-plan tries the fixed t_f, then a free one, which after
+    # a wholly failed re-plan starts from a landing retime_guess_s later
     assert calls[3:] == [(10, None, False), (10, None, True)] * (len(flight.resolves) - 1)
+    later = small_case.guidance.retime_guess_s
+    assert later == 5.0
+    assert all(left[k + 1] == pytest.approx(left[k] + later, abs=1e-9) for k in range(3, len(left), 2))
     assert not any(r["accepted"] for r in flight.resolves)
 
 
@@ -299,6 +306,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("disturbance.gusty=1", "disturbance.gusty: unknown key"),
         ("guidance.estimate=3", "guidance.estimate: expected true or false"),
         ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),
+        ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, guidance, touchdown"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
     ],
