@@ -331,7 +331,8 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
         attempts += [(None, True)] * planner.guidance.free_time_fallback
     iterations, released, retimed = 0, False, False
     for attempt_cap, free_time in attempts:
-        new, status, more = planner.solve(measured, t, tf + later_s * free_time, factors, plan, attempt_cap, free_time)
+        landing_s = tf + later_s if free_time else tf
+        new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time)
         iterations, retimed = iterations + more, retimed or free_time
         if new is not None:
             break
