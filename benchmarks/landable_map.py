@@ -28,22 +28,16 @@ import numpy as np
 
 from flipnlp import load_case
 from flipnlp.closedloop import nominal_plan
-from flipnlp.guidance import ORACLE_ITERATIONS, ORACLE_LATER_GUESSES_S
+from flipnlp.guidance import oracle_verdict
 
 VERDICTS = ("fixed landing time", "free landing time only", "no solution")
 
 
 def verdict(planner, plan, thrust_bias: float, aero_error: float, wind_mps: float) -> int:
-    """0: the fixed-time NLP converges; 1: only the free-time one; 2: neither."""
+    """0: the fixed-time NLP converges; 1: only the free-time one; 2: neither (:func:`oracle_verdict`)."""
     factors = np.array([1.0 + thrust_bias, 1.0 + aero_error, wind_mps])
-    end = plan.start_s + plan.duration_s
-    starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
-    for free_time, later in starts:
-        found, _, _ = planner.solve(planner.problem.x0, 0.0, end + later, factors, plan, None, free_time,
-                                    ORACLE_ITERATIONS)  # fmt: skip
-        if found is not None:
-            return int(free_time)
-    return 2
+    found = oracle_verdict(planner, planner.problem.x0, plan.start_s + plan.duration_s, factors, plan)
+    return 2 if found is None else int(found)
 
 
 def main() -> None:

@@ -234,11 +234,28 @@ ORACLE_ITERATIONS = 500  # generous: the question is whether a solution exists, 
 ORACLE_LATER_GUESSES_S = (0.0, 5.0, 10.0)  # free-time starts: the nominal landing, and these much later [s]
 
 
+def oracle_verdict(
+    planner: Planner, x0: np.ndarray, landing_s: float, factors: np.ndarray, nominal: Plan
+) -> bool | None:
+    """Does the planner's NLP from ``x0`` at t = 0 with the :data:`ESTIMATED` ``factors`` have a solution?
+    Tried with the fixed landing ``landing_s`` [s], then with a free one started from each of
+    :data:`ORACLE_LATER_GUESSES_S` after it, :data:`ORACLE_ITERATIONS` each.
+
+    Returns ``None`` when no start converged, else whether the first that did needed a free landing time.
+    """
+    starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
+    for free_time, later in starts:
+        plan, _, _ = planner.solve(x0, 0.0, landing_s + later, factors, nominal, None, free_time, ORACLE_ITERATIONS)
+        if plan is not None:
+            return free_time
+    return None
+
+
 def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     """Could any guidance land this run? The planner's NLP from the truth's initial state at t = 0,
     given the truth's constant thrust and aerodynamic factors and steady wind (not its drift, gusts,
-    I_sp, lag or misalignment), has a converged solution for the fixed landing time, or a free one
-    started from each of :data:`ORACLE_LATER_GUESSES_S` after the nominal landing.
+    I_sp, lag or misalignment), has a solution from one of :func:`oracle_verdict`'s starts (the
+    nominal landing time fixed, or free from it and from later landings).
 
     ``False`` means that no start converged: a local solver's verdict, very likely but not provably
     beyond the vehicle. ``None`` when the truth flies another aerodynamic model: the planner's
@@ -246,16 +263,10 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     """
     if truth.case.disturbance.truth_aero:
         return None
-    d, end = truth.draw, nominal.start_s + nominal.duration_s
+    d = truth.draw
     factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps])
-    starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
-    for free_time, later in starts:
-        plan, _, _ = planner.solve(
-            truth.problem.x0, 0.0, end + later, factors, nominal, None, free_time, ORACLE_ITERATIONS
-        )
-        if plan is not None:
-            return True
-    return False
+    landing_s = nominal.start_s + nominal.duration_s
+    return oracle_verdict(planner, truth.problem.x0, landing_s, factors, nominal) is not None
 
 
 def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
