@@ -21,15 +21,14 @@ from flipnlp.case import Lqr
 from flipnlp.guidance import Flight, Plan, fly, measure, navigation_noise
 from flipnlp.model import model_parameter_values
 from flipnlp.problem import Problem
-from flipnlp.transcription import discrete_map
+from flipnlp.transcription import interval_expression, interval_symbols
 from flipnlp.truth import Truth
 
 
 def linearise(problem: Problem, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
     """``A`` (K, 8, 8) and ``B`` (K, 8, 2): the planner's RK4 map differentiated at ``plan``'s nodes."""
-    F = discrete_map(problem)
-    x, u, dt, theta = F.sx_in()
-    x_next = F(x, u, dt, theta)
+    x, u, dt, theta = interval_symbols()
+    x_next = interval_expression(problem, x, u, dt, theta)
     jac = ca.Function("rk4_jacobians", [x, u, dt, theta], [ca.jacobian(x_next, x), ca.jacobian(x_next, u)])
     K = plan.controls.shape[1]
     h = plan.duration_s / problem.scales.time_s / K
