@@ -1,14 +1,14 @@
 """Shared fixtures: the shipped case 1 and its scaled problem; hypothesis made reproducible; a fresh code cache."""
 
-import dataclasses
 import os
 import tempfile
 
 import pytest
 from hypothesis import settings
 
-from flipnlp import build_problem, load_case, with_overrides
-from flipnlp.case import with_settings
+from flipnlp import build_problem, load_case
+
+from helpers import small_case_file
 
 # Property-based tests draw the same examples on every machine and every run (derandomised), and keep no
 # example database in the working directory, so no run's inputs depend on an earlier run.
@@ -27,11 +27,9 @@ def problem1(case1):
 
 
 @pytest.fixture(scope="session")
-def small_case(case1):
-    """Case 1 for closed-loop tests: K = 30 with six RK4 substeps, a re-plan every second."""
-    case = with_overrides(case1, nodes=30)
-    case = dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=6))
-    return with_settings(case, ["guidance.replan_every_s=1.0", "guidance.flyout_s=1.5"])
+def small_case(tmp_path_factory):
+    """Case 1 for closed-loop tests (``helpers.small_case_file``): K = 30, six RK4 substeps, a re-plan every second."""
+    return load_case(small_case_file(tmp_path_factory.mktemp("small_case")))
 
 
 @pytest.fixture(scope="session", autouse=True)
