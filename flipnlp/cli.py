@@ -704,7 +704,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     )
     table = Table(title=title, title_justify="left")
     columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]",
-               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed re-solves")  # fmt: skip
+               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
     for col in columns:
         table.add_column(escape(col), justify="right", no_wrap=col == "method")
     for method in METHODS:
@@ -722,7 +722,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
             "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
             "—" if fuel is None else f"{fuel:.0f}",
             "—" if not times or times["p50"] is None else "{p50:.3f}/{p95:.3f}".format(**times),
-            "—" if times is None else str(s["failed_resolves"]),
+            "—" if times is None else f"{s['failed_resolves']}/{s['late_resolves']}",
         )
     print_table(table)
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))

@@ -197,6 +197,7 @@ def method_row(spec: RunSpec, flight, landing: dict) -> dict:
     row.update(
         replans=len(resolves),
         failed_replans=sum(not r["accepted"] for r in resolves),
+        late_replans=sum(r["latency_s"] > 0 for r in resolves),
         reserve_released=any(r["released"] for r in resolves),
         retimed_at_s=next((r["t_s"] for r in resolves if r["retimed"]), None),
         resolve_p50_s=float(np.median(walls)) if walls else None,
@@ -330,6 +331,7 @@ def summarize(rows: list[dict], case: Case) -> dict:
             entry.update(
                 resolve_time_s=_percentiles(walls),
                 failed_resolves=sum(r.get("failed_replans", 0) for r in group),
+                late_resolves=sum(r.get("late_replans", 0) for r in group),
                 replan_interval_s=case.guidance.replan_every_s,
             )
         out[method] = entry

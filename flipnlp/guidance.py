@@ -6,8 +6,12 @@ over the time left to the fixed t_f, warm-started from the previous plan
 resampled on the new grid. The engine flies the newest accepted plan's
 commands (zero-order hold on the plan's own grid). A re-solve that fails, or
 is slower than ``guidance.deadline_s`` when that is set, is counted and the
-previous plan flown on. With less than ``guidance.flyout_s`` left the last
-plan is flown out.
+previous plan flown on. The solver runs ``guidance.solver_iterations_per_s``
+Ipopt iterations per second (the flight computer's speed, as a count so that
+runs are reproducible): a re-solve that needs more than one re-plan interval's
+worth is late, and the previous plan is flown on until its result arrives,
+when the next re-solve starts. With less
+than ``guidance.flyout_s`` left the last plan is flown out.
 
 Two switchable aids (docs/model.md): an online least-squares estimate of the
 thrust and aerodynamic factors from the measured velocity (:class:`FactorEstimator`),
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -301,11 +306,17 @@ def fly_closed_loop(
     flight = Flight(method)
     x = truth.problem.x0.copy()
     flight.states.append(x * truth.problem.scales.state_si)
-    plan, t = nominal, 0.0
+    plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
     measured = measure(x, noise, rng)
     while t < plan.start_s + plan.duration_s - EPS_S:
-        if plan.start_s + plan.duration_s - t > g.flyout_s + EPS_S or t == 0.0:
-            plan, cap = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
+        if arrival is not None and t > arrival[0] - EPS_S:
+            plan, arrival = arrival[1] or plan, None
+        if arrival is None and (plan.start_s + plan.duration_s - t > g.flyout_s + EPS_S or t == 0.0):
+            new, cap, latency_s = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
+            if latency_s > 0:
+                arrival = t + latency_s, new
+            else:
+                plan = new or plan
         tf = plan.start_s + plan.duration_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         x, flown = fly(truth, flight, x, t, t_next, plan)
@@ -318,7 +329,7 @@ def fly_closed_loop(
 
 
 def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, cap, record_plans) -> tuple:
-    """One re-plan: ``(the plan to fly, the throttle cap from now on)``.
+    """One re-plan: ``(the new plan or None, the throttle cap from now on, its latency [s])``.
 
     Fixed landing time with the reserve; without it (released for good);
     then with a free landing time (the next re-plan aims at the time it
@@ -329,17 +340,19 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     plan and its multipliers; after a re-plan that failed every attempt, the
     free-time attempt starts from a landing ``guidance.retime_guess_s`` later
     than the plan's. A plan that fails every attempt, or misses the deadline,
-    is not flown.
+    is not flown. The latency is the whole re-plan intervals beyond the first
+    that its iterations need at ``guidance.solver_iterations_per_s`` (0: none,
+    as if the solver took no time).
     """
-    start = time.perf_counter()
+    start, g = time.perf_counter(), planner.guidance
     tf = plan.start_s + plan.duration_s
     stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
-    later_s = planner.guidance.retime_guess_s if stuck else 0.0
+    later_s = g.retime_guess_s if stuck else 0.0
     if plan.free_time:
         attempts = [(None, True), (None, False)]
     else:
         attempts = [(cap, False)] + [(None, False)] * (cap is not None)
-        attempts += [(None, True)] * planner.guidance.free_time_fallback
+        attempts += [(None, True)] * g.free_time_fallback
     iterations, released, retimed = 0, False, False
     for attempt_cap, free_time in attempts:
         landing_s = tf + later_s if free_time else tf
@@ -351,21 +364,21 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     if released:
         cap = None
     wall = time.perf_counter() - start
-    deadline = planner.guidance.deadline_s
-    accepted = new is not None and not (deadline > 0 and wall > deadline)
+    accepted = new is not None and not (g.deadline_s > 0 and wall > g.deadline_s)
+    per_interval = g.solver_iterations_per_s * g.replan_every_s
+    latency_s = g.replan_every_s * max(math.ceil(iterations / per_interval) - 1, 0) if per_interval else 0.0
     flight.resolves.append(
         {
             "t_s": t,
             "wall_s": wall,
             "status": status,
             "iterations": iterations,
+            "latency_s": latency_s,
             "accepted": accepted,
             "released": released,
             "retimed": retimed,
         }
     )
-    if not accepted:
-        return plan, cap
-    if record_plans:
+    if accepted and record_plans:
         flight.plans.append(new)
-    return new, cap
+    return (new if accepted else None), cap, latency_s

@@ -210,6 +210,38 @@ def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_
     assert all(r["accepted"] and r["retimed"] for r in flight.resolves)
 
 
+def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_case, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+
+    plan, planner = nominal_plan(small_case, False, None)
+    real, calls = FlipNlp.solve, []
+
+    def slow(self, guess, **kwargs):  # every re-solve converges, after 10 iterations
+        calls.append(len(calls) + 1)
+        result = real(self, guess, **kwargs)
+        result.iterations = 10
+        result.controls = result.controls.copy()
+        result.controls[1] = 1e-3 * calls[-1]  # marks this plan's gimbal [rad]
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", slow)
+    # 4 iterations per second with a re-plan every second: a 10-iteration re-solve needs 3 intervals
+    every = small_case.guidance.replan_every_s
+    assert every == 1.0
+    monkeypatch.setattr(planner, "guidance", dataclasses.replace(small_case.guidance, solver_iterations_per_s=4.0))
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.0)
+    starts = [r["t_s"] for r in flight.resolves]
+    assert starts[:4] == pytest.approx([0.0, 2.0, 4.0, 6.0])  # the solver is busy for two more intervals
+    assert [r["latency_s"] for r in flight.resolves[:3]] == pytest.approx([2.0, 2.0, 2.0])
+    assert all(r["accepted"] for r in flight.resolves[:3])  # late, not failed: each is flown when it arrives
+    segments = flight.segments
+    for t0, gimbal_deg in zip(segments["t_start_s"], segments["gimbal_cmd_deg"], strict=True):
+        if t0 < 2.0 - 1e-9:  # the nominal plan until the first result arrives at 2 s ...
+            assert gimbal_deg == pytest.approx(math.degrees(plan.command(t0 + 1e-6)[1]))
+        elif t0 < 6.0 - 1e-9:  # ... then the plan of the re-solve that started two intervals earlier
+            assert gimbal_deg == pytest.approx(math.degrees(1e-3 * (int(t0 // 2.0))))
+
+
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
     from flipnlp.closedloop import nominal_plan
     from flipnlp.nlp import Guess, shared_nlp
@@ -307,6 +339,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.estimate=3", "guidance.estimate: expected true or false"),
         ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),
         ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
+        ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, guidance, touchdown"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
     ],
