@@ -234,6 +234,11 @@ def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_c
     assert starts[:4] == pytest.approx([0.0, 2.0, 4.0, 6.0])  # the solver is busy for two more intervals
     assert [r["latency_s"] for r in flight.resolves[:3]] == pytest.approx([2.0, 2.0, 2.0])
     assert all(r["accepted"] for r in flight.resolves[:3])  # late, not failed: each is flown when it arrives
+    from flipnlp.closedloop import method_row, touchdown
+
+    spec = RunSpec(0, small_case, zero_draw(small_case))
+    row = method_row(spec, flight, touchdown(Truth(small_case, spec.draw), flight, small_case))
+    assert row["late_replans"] == len(flight.resolves) and row["replans"] == len(flight.resolves)
     segments = flight.segments
     for t0, gimbal_deg in zip(segments["t_start_s"], segments["gimbal_cmd_deg"], strict=True):
         if t0 < 2.0 - 1e-9:  # the nominal plan until the first result arrives at 2 s ...
@@ -326,7 +331,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         assert s["runs"] == 2 and s["landed"] == 2 and s["landing_rate"] == 1.0
         assert set(s["position_m"]) == {"p50", "p95", "max"} and s["fuel_kg"]["p50"] > 8000
         if method in REPLANNING:
-            assert s["replan_interval_s"] == 1.0 and s["failed_resolves"] == 0
+            assert s["replan_interval_s"] == 1.0 and s["failed_resolves"] == s["late_resolves"] == 0
             assert 0 < s["resolve_time_s"]["p50"] <= s["resolve_time_s"]["p95"] <= s["resolve_time_s"]["max"]
 
 
