@@ -336,10 +336,11 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     chose). Once a free landing time has been needed, the next re-plan tries
     it first and the fixed time second: the fixed-time problem that just
     failed would most likely fail again. Each attempt may spend
-    ``guidance.max_iterations`` Ipopt iterations and starts from the previous
-    plan and its multipliers; after a re-plan that failed every attempt, the
-    free-time attempt starts from a landing ``guidance.retime_guess_s`` later
-    than the plan's. A plan that fails every attempt, or misses the deadline,
+    ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at
+    most one re-plan interval's (``guidance.solver_iterations_per_s``), and
+    starts from the previous plan and its multipliers; after a re-plan that
+    failed every attempt, the free-time attempt starts from a landing
+    ``guidance.retime_guess_s`` later than the plan's. A plan that fails every attempt, or misses the deadline,
     is not flown. The latency is the whole re-plan intervals beyond the first
     that its iterations need at ``guidance.solver_iterations_per_s`` (0: none,
     as if the solver took no time).
@@ -353,10 +354,13 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     else:
         attempts = [(cap, False)] + [(None, False)] * (cap is not None)
         attempts += [(None, True)] * g.free_time_fallback
+    per_interval = g.solver_iterations_per_s * g.replan_every_s
+    reserve_limit = min(g.max_iterations, max(int(per_interval), 1)) if per_interval else g.max_iterations
     iterations, released, retimed = 0, False, False
     for attempt_cap, free_time in attempts:
         landing_s = tf + later_s if free_time else tf
-        new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time)
+        limit = reserve_limit if attempt_cap is not None else g.max_iterations
+        new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time, limit)
         iterations, retimed = iterations + more, retimed or free_time
         if new is not None:
             break
@@ -365,7 +369,6 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
         cap = None
     wall = time.perf_counter() - start
     accepted = new is not None and not (g.deadline_s > 0 and wall > g.deadline_s)
-    per_interval = g.solver_iterations_per_s * g.replan_every_s
     latency_s = g.replan_every_s * max(math.ceil(iterations / per_interval) - 1, 0) if per_interval else 0.0
     flight.resolves.append(
         {

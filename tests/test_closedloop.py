@@ -190,6 +190,25 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert not any(r["accepted"] for r in flight.resolves)
 
 
+def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+
+    plan, planner = nominal_plan(small_case, False, None)
+    real, calls = FlipNlp.solve, []
+
+    def failing(self, guess, **kwargs):
+        calls.append((kwargs["max_iter"], kwargs["throttle_cap"] is not None, self.free_time))
+        result = real(self, guess, **kwargs)
+        result.status = "Infeasible_Problem_Detected"
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", failing)
+    slow = dataclasses.replace(small_case.guidance, max_iterations=10, solver_iterations_per_s=4.0)  # 4 per 1 s
+    monkeypatch.setattr(planner, "guidance", slow)
+    fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
+    assert calls[:3] == [(4, True, False), (10, False, False), (10, False, True)]
+
+
 def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):
     from flipnlp.closedloop import nominal_plan
 
