@@ -10,8 +10,8 @@ previous plan flown on. The solver runs ``guidance.solver_iterations_per_s``
 Ipopt iterations per second (the flight computer's speed, as a count so that
 runs are reproducible): a re-solve that needs more than one re-plan interval's
 worth is late, and the previous plan is flown on until its result arrives,
-when the next re-solve starts. With less
-than ``guidance.flyout_s`` left the last plan is flown out.
+when the next re-solve starts. With less than ``guidance.flyout_s`` left the
+last plan is flown out.
 
 Two switchable aids (docs/model.md): an online least-squares estimate of the
 thrust and aerodynamic factors from the measured velocity (:class:`FactorEstimator`),
@@ -340,10 +340,10 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     most one re-plan interval's (``guidance.solver_iterations_per_s``), and
     starts from the previous plan and its multipliers; after a re-plan that
     failed every attempt, the free-time attempt starts from a landing
-    ``guidance.retime_guess_s`` later than the plan's. A plan that fails every attempt, or misses the deadline,
-    is not flown. The latency is the whole re-plan intervals beyond the first
-    that its iterations need at ``guidance.solver_iterations_per_s`` (0: none,
-    as if the solver took no time).
+    ``guidance.retime_guess_s`` later than the plan's. A plan that fails every
+    attempt, or misses the deadline, is not flown. The latency is the whole
+    re-plan intervals beyond the first that its iterations need at
+    ``guidance.solver_iterations_per_s`` (0: none, as if the solver took no time).
     """
     start, g = time.perf_counter(), planner.guidance
     tf = plan.start_s + plan.duration_s
