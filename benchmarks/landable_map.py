@@ -36,7 +36,7 @@ VERDICTS = ("fixed landing time", "free landing time only", "no solution")
 def verdict(planner, plan, thrust_bias: float, aero_error: float, wind_mps: float) -> int:
     """0: the fixed-time NLP converges; 1: only the free-time one; 2: neither (:func:`oracle_verdict`)."""
     factors = np.array([1.0 + thrust_bias, 1.0 + aero_error, wind_mps])
-    found = oracle_verdict(planner, planner.problem.x0, plan.start_s + plan.duration_s, factors, plan)
+    found = oracle_verdict(planner, planner.problem.x0, plan.end_s, factors, plan)
     return 2 if found is None else int(found)
 
 

@@ -52,6 +52,11 @@ class Plan:
     free_time: bool = False  # solved with a free landing time
 
     @property
+    def end_s(self) -> float:
+        """The plan's landing time [s]."""
+        return self.start_s + self.duration_s
+
+    @property
     def node_times_s(self) -> np.ndarray:
         return self.start_s + self.duration_s * np.linspace(0.0, 1.0, self.controls.shape[1] + 1)
 
@@ -270,8 +275,7 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
         return None
     d = truth.draw
     factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps])
-    landing_s = nominal.start_s + nominal.duration_s
-    return oracle_verdict(planner, truth.problem.x0, landing_s, factors, nominal) is not None
+    return oracle_verdict(planner, truth.problem.x0, nominal.end_s, factors, nominal) is not None
 
 
 def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -308,16 +312,16 @@ def fly_closed_loop(
     flight.states.append(x * truth.problem.scales.state_si)
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
     measured = measure(x, noise, rng)
-    while t < plan.start_s + plan.duration_s - EPS_S:
+    while t < plan.end_s - EPS_S:
         if arrival is not None and t > arrival[0] - EPS_S:
             plan, arrival = arrival[1] or plan, None
-        if arrival is None and (plan.start_s + plan.duration_s - t > g.flyout_s + EPS_S or t == 0.0):
+        if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
             new, cap, latency_s = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
             if latency_s > 0:
                 arrival = t + latency_s, new
             else:
                 plan = new or plan
-        tf = plan.start_s + plan.duration_s
+        tf = plan.end_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         x, flown = fly(truth, flight, x, t, t_next, plan)
         previous, measured = measured, measure(x, noise, rng)
@@ -346,7 +350,7 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     ``guidance.solver_iterations_per_s`` (0: none, as if the solver took no time).
     """
     start, g = time.perf_counter(), planner.guidance
-    tf = plan.start_s + plan.duration_s
+    tf = plan.end_s
     stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
     later_s = g.retime_guess_s if stuck else 0.0
     if plan.free_time:

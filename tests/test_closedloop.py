@@ -230,7 +230,7 @@ def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_
 
 
 def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_case, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.closedloop import method_row, nominal_plan, touchdown
 
     plan, planner = nominal_plan(small_case, False, None)
     real, calls = FlipNlp.solve, []
@@ -245,16 +245,13 @@ def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_c
 
     monkeypatch.setattr(FlipNlp, "solve", slow)
     # 4 iterations per second with a re-plan every second: a 10-iteration re-solve needs 3 intervals
-    every = small_case.guidance.replan_every_s
-    assert every == 1.0
+    assert small_case.guidance.replan_every_s == 1.0
     monkeypatch.setattr(planner, "guidance", dataclasses.replace(small_case.guidance, solver_iterations_per_s=4.0))
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.0)
     starts = [r["t_s"] for r in flight.resolves]
     assert starts[:4] == pytest.approx([0.0, 2.0, 4.0, 6.0])  # the solver is busy for two more intervals
     assert [r["latency_s"] for r in flight.resolves[:3]] == pytest.approx([2.0, 2.0, 2.0])
     assert all(r["accepted"] for r in flight.resolves[:3])  # late, not failed: each is flown when it arrives
-    from flipnlp.closedloop import method_row, touchdown
-
     spec = RunSpec(0, small_case, zero_draw(small_case))
     row = method_row(spec, flight, touchdown(Truth(small_case, spec.draw), flight, small_case))
     assert row["late_replans"] == len(flight.resolves) and row["replans"] == len(flight.resolves)
