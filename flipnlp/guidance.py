@@ -4,9 +4,8 @@ Every ``guidance.replan_every_s`` the parametric NLP (:class:`~flipnlp.nlp.FlipN
 one built solver for the whole flight) is re-solved from the measured state
 over the time left to the fixed t_f, warm-started from the previous plan
 resampled on the new grid. The engine flies the newest accepted plan's
-commands (zero-order hold on the plan's own grid). A re-solve that fails, or
-is slower than ``guidance.deadline_s`` when that is set, is counted and the
-previous plan flown on. The solver runs ``guidance.solver_iterations_per_s``
+commands (zero-order hold on the plan's own grid). A re-solve that fails is
+counted and the previous plan flown on. The solver runs ``guidance.solver_iterations_per_s``
 Ipopt iterations per second (the flight computer's speed, as a count so that
 runs are reproducible): a re-solve that needs more than one re-plan interval's
 worth is late, and the previous plan is flown on until its result arrives,
@@ -344,9 +343,8 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     most one re-plan interval's (``guidance.solver_iterations_per_s``), and
     starts from the previous plan and its multipliers; after a re-plan that
     failed every attempt, the free-time attempt starts from a landing
-    ``guidance.retime_guess_s`` later than the plan's. A plan that fails every
-    attempt, or misses the deadline, is not flown. The latency is the whole
-    re-plan intervals beyond the first that its iterations need at
+    ``guidance.retime_guess_s`` later than the plan's. The latency is the
+    whole re-plan intervals beyond the first that its iterations need at
     ``guidance.solver_iterations_per_s`` (0: none, as if the solver took no time).
     """
     start, g = time.perf_counter(), planner.guidance
@@ -372,7 +370,6 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     if released:
         cap = None
     wall = time.perf_counter() - start
-    accepted = new is not None and not (g.deadline_s > 0 and wall > g.deadline_s)
     latency_s = g.replan_every_s * max(math.ceil(iterations / per_interval) - 1, 0) if per_interval else 0.0
     flight.resolves.append(
         {
@@ -381,11 +378,11 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
             "status": status,
             "iterations": iterations,
             "latency_s": latency_s,
-            "accepted": accepted,
+            "accepted": new is not None,
             "released": released,
             "retimed": retimed,
         }
     )
-    if accepted and record_plans:
+    if new is not None and record_plans:
         flight.plans.append(new)
-    return (new if accepted else None), cap, latency_s
+    return new, cap, latency_s
