@@ -299,12 +299,18 @@ def fly_closed_loop(
     reserve: float,
     method: str = "closed_loop",
     record_plans: bool = False,
+    estimator: FactorEstimator | None = None,
 ) -> Flight:
-    """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``."""
+    """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``.
+
+    ``estimator`` (default: a :class:`FactorEstimator` for this run) is anything with its
+    ``estimate`` and ``update``, used when ``estimate`` is true.
+    """
     g, p = planner.guidance, planner.problem
     rng = np.random.default_rng(truth.draw.nav_seed)
     noise = navigation_noise(truth)
-    estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
+    if estimator is None:
+        estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
     cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
     flight = Flight(method)
     x = truth.problem.x0.copy()

@@ -130,6 +130,33 @@ def test_the_estimator_finds_a_thrust_bias_and_a_wind(small_case):
     assert FactorEstimator.MEASURED == (3, 4, 6)
 
 
+def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatch):
+    from flipnlp.closedloop import nominal_plan
+
+    plan, planner = nominal_plan(small_case, False, None)
+
+    class Known:
+        estimate = np.array([0.97, 1.1, 2.0])  # thrust and aero factors [-], wind [m/s]
+        updates = 0
+
+        def update(self, *_):
+            Known.updates += 1
+            return self.estimate
+
+    real, thrusts = FlipNlp.solve, []
+
+    def recording(self, guess, **kwargs):
+        thrusts.append((kwargs["problem"].params.thrust_max, kwargs["problem"].params.wind_x))
+        return real(self, guess, **kwargs)
+
+    monkeypatch.setattr(FlipNlp, "solve", recording)
+    truth = Truth(small_case, zero_draw(small_case))
+    flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.0, estimator=Known())
+    nominal, wind = planner.problem.params.thrust_max, 2.0 / planner.problem.scales.velocity_mps
+    assert thrusts and all(t == pytest.approx(0.97 * nominal, rel=1e-12) and w == wind for t, w in thrusts)
+    assert Known.updates == len(flight.estimates) > 0
+
+
 def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, calm, monkeypatch):
     from flipnlp.closedloop import nominal_plan
 
