@@ -33,12 +33,12 @@ def _median(values) -> float:
     return statistics.median(values)
 
 
-def ipopt_row(label: str, problem, cache: Path, repeats: int, hessian: str = "blocks") -> list[str]:
+def ipopt_row(label: str, problem, cache: Path, repeats: int, derivatives: str = "blocks") -> list[str]:
     t0 = time.perf_counter()
-    compiled = FlipNlp(problem, compile=True, cache_dir=cache, hessian=hessian)
+    compiled = FlipNlp(problem, compile=True, cache_dir=cache, derivatives=derivatives)
     first_build = time.perf_counter() - t0
-    again = FlipNlp(problem, compile=True, cache_dir=cache, hessian=hessian)  # as a second process: a cache hit
-    vm = FlipNlp(problem, hessian=hessian)
+    again = FlipNlp(problem, compile=True, cache_dir=cache, derivatives=derivatives)  # as a second process: a cache hit
+    vm = FlipNlp(problem, derivatives=derivatives)
     times = {}
     for name, nlp in (("vm", vm), ("c", compiled)):
         runs = [nlp.solve() for _ in range(repeats)]
@@ -107,12 +107,14 @@ def main() -> None:
     for col in columns:
         table.add_column(escape(col), justify="right")
     table.add_row(*ipopt_row("Ipopt cold, case 1, K = 90", case1, cache, args.repeats))
-    generic = "Ipopt cold, case 1, K = 90, CasADi's generic Hessian"  # the VM path as the issue measured it
-    table.add_row(*ipopt_row(generic, case1, cache, args.repeats, hessian="generic"))
+    generic = "Ipopt cold, case 1, K = 90, CasADi's generic derivatives"  # the VM path as the issue measured it
+    table.add_row(*ipopt_row(generic, case1, cache, args.repeats, derivatives="generic"))
     if not args.skip_1440:
         fine = build_problem(with_overrides(load_case(1), drag_coefficient=1.0, nodes=1440))
         table.add_row(*ipopt_row("Ipopt cold, case 1, K = 1440", fine, cache, args.repeats))
     table.add_row(*ipopt_row("Ipopt cold, case 2, K = 90", case2, cache, args.repeats))
+    generic = "Ipopt cold, case 2, K = 90, CasADi's generic derivatives"
+    table.add_row(*ipopt_row(generic, case2, cache, args.repeats, derivatives="generic"))
     table.add_row(*adam_row("Adam 5000 iterations, case 1", case1, cache, max(1, args.repeats // 2)))
     table.add_row(*adam_row("Adam 5000 iterations, case 2", case2, cache, max(1, args.repeats // 2)))
     console = Console(width=160)

@@ -36,10 +36,15 @@ EXPANDED_LIMIT = 20_000
 runs at the same speed."""
 
 
+def interval_variables(x, u, time_input, free_time: bool):
+    """An interval's own decision variables: ``(x, u)``, and t_f when it is free (``time_input``)."""
+    return ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
+
+
 def _block(interval_map, x, u, time_input, theta, lam, nodes: int, free_time: bool):
     """Upper triangle of ``∇²(−λᵀ F(x, u, Δt, θ))`` over ``(x, u[, t_f])`` (``time_input``: Δt, or t_f when free)."""
-    variables = ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
     step = time_input / nodes if free_time else time_input
+    variables = interval_variables(x, u, time_input, free_time)
     return ca.triu(ca.hessian(-ca.dot(lam, interval_map(x, u, step, theta)), variables)[0])
 
 
@@ -60,7 +65,7 @@ def interval_hessian(problem: Problem, free_time: bool) -> ca.Function:
     return ca.Function("interval_hessian", calls, [expression])
 
 
-def _global_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
+def global_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
     """Position in the decision vector ``[vec X, vec U, t_f]`` of interval ``k``'s local variable ``local``."""
     controls_start = N_STATES * (nodes + 1)
     return np.where(
@@ -82,8 +87,8 @@ def lagrangian_hessian(problem: Problem, nlp: dict, free_time: bool) -> ca.Funct
     block = interval_hessian(problem, free_time)
     local = block.sparsity_out(0)
     rows_local, cols_local = np.array(local.row()), np.array(local.get_col())
-    rows = np.concatenate([_global_index(rows_local, k, K, size) for k in range(K)])
-    cols = np.concatenate([_global_index(cols_local, k, K, size) for k in range(K)])
+    rows = np.concatenate([global_index(rows_local, k, K, size) for k in range(K)])
+    cols = np.concatenate([global_index(cols_local, k, K, size) for k in range(K)])
     keys, position = np.unique(cols * size + rows, return_inverse=True)  # column-major order: CasADi's
     counts = np.bincount(keys // size, minlength=size)
     pattern = ca.Sparsity(size, size, np.concatenate([[0], np.cumsum(counts)]).tolist(), (keys % size).tolist())

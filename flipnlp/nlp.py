@@ -23,6 +23,7 @@ import numpy as np
 
 from flipnlp.codegen import COMPILED, VM, BuildInfo, CompileError, cached_library, generate
 from flipnlp.hessian import lagrangian_hessian
+from flipnlp.jacobian import constraint_jacobian
 from flipnlp.model import N_CONTROLS, N_STATES
 from flipnlp.problem import (
     N_PARAMETERS,
@@ -37,7 +38,7 @@ from flipnlp.problem import (
 from flipnlp.transcription import TRANSCRIPTIONS
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-HESSIANS = ("blocks", "generic")
+DERIVATIVES = ("blocks", "generic")
 NLP_FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
 
 
@@ -90,9 +91,10 @@ class FlipNlp:
         cached on disk; falls back to the VM, with :attr:`build` ``.notice``, when
         there is no C compiler.
     cache_dir : where compiled libraries live (default :func:`flipnlp.codegen.default_cache_dir`).
-    hessian : ``"blocks"`` (multiple shooting: the Lagrangian Hessian assembled from
-        one block per interval, :mod:`flipnlp.hessian`) or ``"generic"`` (CasADi's
-        Hessian of the whole graph; collocation always uses it). The same numbers.
+    derivatives : ``"blocks"`` (multiple shooting: the Lagrangian Hessian and the
+        constraint Jacobian assembled from one block per interval, :mod:`flipnlp.hessian`
+        and :mod:`flipnlp.jacobian`) or ``"generic"`` (CasADi's derivatives of the whole
+        graph; collocation always uses them). The same numbers.
     """
 
     def __init__(
@@ -104,12 +106,12 @@ class FlipNlp:
         ipopt_options: dict | None = None,
         compile: bool = False,
         cache_dir: Path | None = None,
-        hessian: str = "blocks",
+        derivatives: str = "blocks",
     ):
         if transcription not in TRANSCRIPTIONS:
             raise ValueError(f"transcription: expected one of {sorted(TRANSCRIPTIONS)}, got {transcription!r}")
-        if hessian not in HESSIANS:
-            raise ValueError(f"hessian: expected one of {list(HESSIANS)}, got {hessian!r}")
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"derivatives: expected one of {list(DERIVATIVES)}, got {derivatives!r}")
         t0 = time.perf_counter()
         self.problem, self.free_time, self.expand = problem, free_time, expand
         self.structure = structure_key(problem)
@@ -130,9 +132,10 @@ class FlipNlp:
         g = ca.veccat(*self.method.defects(X, U, dt, P["model"], sym), *boundary)
         J = objective(X[6, 0], X[6, K], U, dt, problem)
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
-        self._derivatives = {}  # the Lagrangian Hessian from per-interval blocks (flipnlp.hessian)
-        if transcription == "multiple-shooting" and hessian == "blocks":
+        self._derivatives = {}  # Ipopt's Hessian and Jacobian from per-interval blocks
+        if transcription == "multiple-shooting" and derivatives == "blocks":
             self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
+            self._derivatives["jac_g"] = constraint_jacobian(problem, self._nlp, free_time)
         self._solvers: dict = {}
         self._library = None
         self.build = BuildInfo(VM)

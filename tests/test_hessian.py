@@ -35,12 +35,12 @@ def test_small_blocks_are_expanded_and_the_surrogates_are_calls():
     assert kinds == {1: "SXFunction", 2: "MXFunction"}
 
 
-def test_generic_and_block_hessians_reach_the_same_optimum():
+def test_generic_and_block_derivatives_reach_the_same_optimum():
     problem = small_problem()
-    blocks, generic = FlipNlp(problem).solve(), FlipNlp(problem, hessian="generic").solve()
+    blocks, generic = FlipNlp(problem).solve(), FlipNlp(problem, derivatives="generic").solve()
     assert blocks.converged and generic.converged
     # the same Newton steps up to rounding: the same iterations, the optimum to Ipopt's tolerance
     assert blocks.iterations == generic.iterations
     assert blocks.objective == pytest.approx(generic.objective, rel=1e-9)
-    with pytest.raises(ValueError, match="hessian"):
-        FlipNlp(problem, hessian="exact")
+    with pytest.raises(ValueError, match="derivatives"):
+        FlipNlp(problem, derivatives="exact")
