@@ -22,9 +22,16 @@ import functools
 import casadi as ca
 import numpy as np
 
-from flipnlp.model import N_CONTROLS, N_STATES
-from flipnlp.problem import Problem, split_parameters
-from flipnlp.transcription import discrete_map, interval_expression, interval_symbols
+from flipnlp.model import N_STATES
+from flipnlp.problem import Problem
+from flipnlp.transcription import (
+    decision_index,
+    discrete_map,
+    interval_arguments,
+    interval_expression,
+    interval_symbols,
+    interval_variables,
+)
 
 NAMES_IN, NAMES_OUT = ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]  # Ipopt's nlp_hess_l signature
 
@@ -34,11 +41,6 @@ EXPANDED_LIMIT = 20_000
 (both cores busy): case 1's block (8 400) compiles in 4 s instead of 11 s as calls and Ipopt runs
 17 % faster; case 2's (77 000, the MLP) compiles in 50 s expanded against 27 s as calls, and
 runs at the same speed."""
-
-
-def interval_variables(x, u, time_input, free_time: bool):
-    """An interval's own decision variables: ``(x, u)``, and t_f when it is free (``time_input``)."""
-    return ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
 
 
 def _block(interval_map, x, u, time_input, theta, lam, nodes: int, free_time: bool):
@@ -65,16 +67,6 @@ def interval_hessian(problem: Problem, free_time: bool) -> ca.Function:
     return ca.Function("interval_hessian", calls, [expression])
 
 
-def global_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
-    """Position in the decision vector ``[vec X, vec U, t_f]`` of interval ``k``'s local variable ``local``."""
-    controls_start = N_STATES * (nodes + 1)
-    return np.where(
-        local < N_STATES,
-        local + N_STATES * k,
-        np.where(local < N_STATES + N_CONTROLS, controls_start + (local - N_STATES) + N_CONTROLS * k, size - 1),
-    )
-
-
 def lagrangian_hessian(problem: Problem, nlp: dict, free_time: bool) -> ca.Function:
     """Ipopt's ``nlp_hess_l(x, p, lam_f, lam_g)`` for the multiple-shooting ``nlp`` (its ``x``, ``p``, ``f``, ``g``).
 
@@ -87,20 +79,16 @@ def lagrangian_hessian(problem: Problem, nlp: dict, free_time: bool) -> ca.Funct
     block = interval_hessian(problem, free_time)
     local = block.sparsity_out(0)
     rows_local, cols_local = np.array(local.row()), np.array(local.get_col())
-    rows = np.concatenate([global_index(rows_local, k, K, size) for k in range(K)])
-    cols = np.concatenate([global_index(cols_local, k, K, size) for k in range(K)])
+    rows = np.concatenate([decision_index(rows_local, k, K, size) for k in range(K)])
+    cols = np.concatenate([decision_index(cols_local, k, K, size) for k in range(K)])
     keys, position = np.unique(cols * size + rows, return_inverse=True)  # column-major order: CasADi's
     counts = np.bincount(keys // size, minlength=size)
     pattern = ca.Sparsity(size, size, np.concatenate([[0], np.cumsum(counts)]).tolist(), (keys % size).tolist())
     scatter = ca.DM(ca.Sparsity.triplet(keys.size, position.size, position.tolist(), list(range(position.size))), 1.0)
 
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", nlp["g"].numel())
-    X = ca.reshape(w[: N_STATES * (K + 1)], N_STATES, K + 1)
-    U = ca.reshape(w[N_STATES * (K + 1) : N_STATES * (K + 1) + N_CONTROLS * K], N_CONTROLS, K)
-    P = split_parameters(p)
-    time_input = w[size - 1] if free_time else P["final_time"] / K
     lam_defects = ca.reshape(lam_g[: N_STATES * K], N_STATES, K)
-    blocks = block.map(K)(X[:, :-1], U, time_input, P["model"], lam_defects)
+    blocks = block.map(K)(*interval_arguments(w, p, K, free_time), lam_defects)
     constraints = ca.MX(pattern, ca.mtimes(scatter, blocks.nz[:]))
     hessian = ca.triu(ca.hessian(lam_f * nlp["f"], w)[0]) + constraints
     return ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hessian], NAMES_IN, NAMES_OUT)

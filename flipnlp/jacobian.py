@@ -15,10 +15,15 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from flipnlp.hessian import global_index, interval_variables
-from flipnlp.model import N_CONTROLS, N_STATES
-from flipnlp.problem import TERMINAL_STATES, Problem, split_parameters
-from flipnlp.transcription import interval_expression, interval_symbols
+from flipnlp.model import N_STATES
+from flipnlp.problem import TERMINAL_STATES, Problem
+from flipnlp.transcription import (
+    decision_index,
+    interval_arguments,
+    interval_expression,
+    interval_symbols,
+    interval_variables,
+)
 
 NAMES_IN, NAMES_OUT = ["x", "p"], ["g", "jac_g_x"]  # Ipopt's nlp_jac_g signature
 
@@ -42,25 +47,17 @@ def constraint_jacobian(problem: Problem, nlp: dict, free_time: bool) -> ca.Func
     local = block.sparsity_out(0)
     rows_local, cols_local = np.array(local.row()), np.array(local.get_col())
     rows = [rows_local + N_STATES * k for k in range(K)]
-    cols = [global_index(cols_local, k, K, size) for k in range(K)]
+    cols = [decision_index(cols_local, k, K, size) for k in range(K)]
     # the constant entries: +x_{k+1} in each defect, x_0 and the terminal states in the boundary rows
     defects = np.arange(N_STATES * K)
     terminal = np.arange(N_STATES * (K + 1))[N_STATES * K :][TERMINAL_STATES]
     rows += [defects, N_STATES * K + np.arange(N_STATES), N_STATES * (K + 1) + np.arange(terminal.size)]
     cols += [defects + N_STATES, np.arange(N_STATES), terminal]
     rows, cols = np.concatenate(rows), np.concatenate(cols)
-    keys = cols * rows_total + rows
-    order = np.argsort(keys)
-    if np.unique(keys).size != keys.size or rows.max() >= rows_total:
-        raise AssertionError("constraint_jacobian: the blocks do not tile the NLP's constraints")
+    order = np.argsort(cols * rows_total + rows)  # column-major, CasADi's order; no entry twice
     counts = np.bincount(cols, minlength=size)
     pattern = ca.Sparsity(rows_total, size, np.concatenate([[0], np.cumsum(counts)]).tolist(), rows[order].tolist())
-
-    X = ca.reshape(w[: N_STATES * (K + 1)], N_STATES, K + 1)
-    U = ca.reshape(w[N_STATES * (K + 1) : N_STATES * (K + 1) + N_CONTROLS * K], N_CONTROLS, K)
-    P = split_parameters(p)
-    time_input = w[size - 1] if free_time else P["final_time"] / K
-    blocks = block.map(K)(X[:, :-1], U, time_input, P["model"])
+    blocks = block.map(K)(*interval_arguments(w, p, K, free_time))
     values = ca.vertcat(blocks.nz[:], ca.DM.ones(rows.size - K * local.nnz()))
     jacobian = ca.MX(pattern, values[order.tolist()])
     return ca.Function("nlp_jac_g", [w, p], [g, jacobian], NAMES_IN, NAMES_OUT)

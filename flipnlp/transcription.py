@@ -14,7 +14,7 @@ import numpy as np
 
 from flipnlp.backends import casadi_ops
 from flipnlp.model import MODEL_PARAMETERS, N_CONTROLS, N_STATES, dynamics, rk4_step, with_model_parameters
-from flipnlp.problem import Problem
+from flipnlp.problem import Problem, split_parameters
 
 
 def continuous_rhs(problem: Problem) -> ca.Function:
@@ -45,6 +45,32 @@ def interval_expression(problem: Problem, x, u, dt, theta, ops=casadi_ops):
 
 def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:
     return ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("theta", len(MODEL_PARAMETERS))
+
+
+def interval_variables(x, u, time_input, free_time: bool):
+    """An interval's own decision variables: ``(x, u)``, and t_f when it is free (``time_input``)."""
+    return ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
+
+
+def decision_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
+    """Position in the multiple-shooting decision vector ``[vec X, vec U, t_f]`` (of ``size``) of
+    interval ``k``'s local variable ``local`` (:func:`interval_variables` order)."""
+    controls_start = N_STATES * (nodes + 1)
+    return np.where(
+        local < N_STATES,
+        local + N_STATES * k,
+        np.where(local < N_STATES + N_CONTROLS, controls_start + (local - N_STATES) + N_CONTROLS * k, size - 1),
+    )
+
+
+def interval_arguments(w, p, nodes: int, free_time: bool) -> tuple:
+    """The K intervals' ``(x_k, u_k, Δt or t_f, θ)`` from the decision vector ``w`` and parameters ``p``, for a
+    mapped interval function."""
+    X = ca.reshape(w[: N_STATES * (nodes + 1)], N_STATES, nodes + 1)
+    U = ca.reshape(w[N_STATES * (nodes + 1) : N_STATES * (nodes + 1) + N_CONTROLS * nodes], N_CONTROLS, nodes)
+    P = split_parameters(p)
+    time_input = w[w.numel() - 1] if free_time else P["final_time"] / nodes
+    return X[:, :-1], U, time_input, P["model"]
 
 
 class MultipleShooting:
