@@ -120,7 +120,7 @@ def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
             raise RuntimeError(f"the nominal optimum did not verify ({result.status}; {', '.join(check.failures)})")
         tf = result.final_time * problem.scales.time_s
         plan = Plan(0.0, tf, result.states, result.controls, result.multipliers)
-        planner = Planner(nlp, problem, case.guidance, lambda: shared_nlp(problem, free_time=True, **options))
+        planner = Planner(nlp, problem, case.guidance, shared_nlp(problem, free_time=True, **options))
         _NOMINAL[key] = plan, planner
     return _NOMINAL[key]
 

@@ -174,14 +174,14 @@ class FactorEstimator:
 class Planner:
     """Re-solves the parametric NLP from a measured state for the time left.
 
-    ``nlp`` fixes the landing time; ``free_nlp`` (built on first use by
-    ``free_nlp_factory``) lets it move within ``time.final_time_max_s``, the
-    last resort when the fixed-time problem has become infeasible.
+    ``nlp`` fixes the landing time; ``free_nlp`` lets it move within
+    ``time.final_time_max_s``, the last resort when the fixed-time problem has
+    become infeasible. Both are built before the flight, so that no re-solve's
+    time includes building (or compiling) one.
     """
 
-    def __init__(self, nlp: FlipNlp, problem: Problem, guidance: Guidance, free_nlp_factory=None):
-        self.nlp, self.problem, self.guidance = nlp, problem, guidance
-        self._free_factory, self._free = free_nlp_factory, None
+    def __init__(self, nlp: FlipNlp, problem: Problem, guidance: Guidance, free_nlp: FlipNlp):
+        self.nlp, self.problem, self.guidance, self.free_nlp = nlp, problem, guidance, free_nlp
 
     @property
     def nominal_final_time_s(self) -> float:
@@ -225,10 +225,7 @@ class Planner:
         ``(plan or None, Ipopt status, iterations)``."""
         problem = self.problem_at(x, t_s, final_time_s, estimate)
         guess = self.guess(previous, x, t_s, final_time_s)
-        nlp = self.nlp
-        if free_time:
-            self._free = self._free or self._free_factory()
-            nlp = self._free
+        nlp = self.free_nlp if free_time else self.nlp
         guess.multipliers = nlp.fitted_multipliers(guess.multipliers)
         max_iter = self.guidance.max_iterations if max_iter is None else max_iter
         result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=cap)
