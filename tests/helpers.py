@@ -24,6 +24,20 @@ def small_problem(cd: float = 1.0, nodes: int = 30, substeps: int = 6):
     return build_problem(case)
 
 
+def block_and_generic(case_number: int, free_time: bool, name: str, option: str) -> tuple:
+    """A K = 6 NLP of the case, its block-assembled ``option`` function and CasADi's generic ``name`` one:
+    ``(problem, nlp, blocks, generic)``."""
+    import casadi as ca
+
+    from flipnlp import FlipNlp
+
+    problem = build_problem(with_overrides(load_case(case_number), nodes=6))
+    nlp = FlipNlp(problem, free_time=free_time)
+    options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
+    generic = ca.nlpsol("generic", "ipopt", nlp._nlp, options).get_function(name)
+    return problem, nlp, nlp._derivatives[option], generic
+
+
 def case1_table() -> dict:
     return copy.deepcopy(tomllib.loads(CASE1.read_text()))
 

@@ -4,21 +4,17 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flipnlp import FlipNlp, build_problem, load_case, with_overrides
+from flipnlp import FlipNlp, build_problem, load_case
 from flipnlp.hessian import interval_hessian
 from flipnlp.problem import parameter_vector
 
-from helpers import small_problem
+from helpers import block_and_generic, small_problem
 
 
 @pytest.mark.parametrize("free_time", [False, True])
 @pytest.mark.parametrize("case_number", [1, 2])
 def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time):
-    problem = build_problem(with_overrides(load_case(case_number), nodes=6))
-    nlp = FlipNlp(problem, free_time=free_time)
-    options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
-    generic = ca.nlpsol("generic", "ipopt", nlp._nlp, options).get_function("nlp_hess_l")
-    blocks = nlp._derivatives["hess_lag"]
+    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_hess_l", "hess_lag")
     pattern = blocks.sparsity_out(0)
     assert pattern.is_triu() and pattern.nnz() == generic.sparsity_out(0).nnz()
     rng = np.random.default_rng(case_number)

@@ -4,26 +4,21 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.nlp import Guess
 from flipnlp.problem import parameter_vector, simple_initial_guess
+
+from helpers import block_and_generic
 
 
 @pytest.mark.parametrize("free_time", [False, True])
 @pytest.mark.parametrize("case_number", [1, 2])
 def test_block_jacobian_equals_casadis_generic_jacobian(case_number, free_time):
-    problem = build_problem(with_overrides(load_case(case_number), nodes=6))
-    nlp = FlipNlp(problem, free_time=free_time)
-    options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
-    generic = ca.nlpsol("generic", "ipopt", nlp._nlp, options).get_function("nlp_jac_g")
-    blocks = nlp._derivatives["jac_g"]
+    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_jac_g", "jac_g")
     assert blocks.name_out() == generic.name_out() == ["g", "jac_g_x"]
     assert blocks.sparsity_out(1) == generic.sparsity_out(1)
     states, controls = simple_initial_guess(problem)
     rng = np.random.default_rng(case_number)
     for _ in range(3):  # around the cold start: states and controls of flight, with t_f when free
-        guess = Guess(states * (1 + 0.05 * rng.normal(size=states.shape)), controls, problem.final_time)
-        parts = {"X": guess.states, "U": guess.controls}
+        parts = {"X": states * (1 + 0.05 * rng.normal(size=states.shape)), "U": controls}
         if free_time:
             parts["tf"] = np.array([[problem.final_time * rng.uniform(0.8, 1.2)]])
         args = (nlp._flatten(parts), parameter_vector(problem))
