@@ -29,6 +29,7 @@ from flipnlp.transcription import (
     discrete_map,
     interval_arguments,
     interval_expression,
+    interval_step,
     interval_symbols,
     interval_variables,
 )
@@ -45,7 +46,7 @@ runs at the same speed."""
 
 def _block(interval_map, x, u, time_input, theta, lam, nodes: int, free_time: bool):
     """Upper triangle of ``∇²(−λᵀ F(x, u, Δt, θ))`` over ``(x, u[, t_f])`` (``time_input``: Δt, or t_f when free)."""
-    step = time_input / nodes if free_time else time_input
+    step = interval_step(time_input, nodes, free_time)
     variables = interval_variables(x, u, time_input, free_time)
     return ca.triu(ca.hessian(-ca.dot(lam, interval_map(x, u, step, theta)), variables)[0])
 

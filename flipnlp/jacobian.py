@@ -21,6 +21,7 @@ from flipnlp.transcription import (
     decision_index,
     interval_arguments,
     interval_expression,
+    interval_step,
     interval_symbols,
     interval_variables,
 )
@@ -32,8 +33,7 @@ def interval_jacobian(problem: Problem, free_time: bool) -> ca.Function:
     """``(x, u, Δt or t_f, θ) -> −∂F/∂(x, u[, t_f])`` as one SX function (8 × 10, or 8 × 11)."""
     x, u, dt, theta = interval_symbols()
     time_input = ca.SX.sym("tf") if free_time else dt
-    step = time_input / problem.nodes if free_time else time_input
-    x_next = interval_expression(problem, x, u, step, theta)
+    x_next = interval_expression(problem, x, u, interval_step(time_input, problem.nodes, free_time), theta)
     block = -ca.jacobian(x_next, interval_variables(x, u, time_input, free_time))
     return ca.Function("interval_jacobian", [x, u, time_input, theta], [block])
 
@@ -50,7 +50,7 @@ def constraint_jacobian(problem: Problem, nlp: dict, free_time: bool) -> ca.Func
     cols = [decision_index(cols_local, k, K, size) for k in range(K)]
     # the constant entries: +x_{k+1} in each defect, x_0 and the terminal states in the boundary rows
     defects = np.arange(N_STATES * K)
-    terminal = np.arange(N_STATES * (K + 1))[N_STATES * K :][TERMINAL_STATES]
+    terminal = N_STATES * K + np.arange(N_STATES)[TERMINAL_STATES]  # the last node's terminal states
     rows += [defects, N_STATES * K + np.arange(N_STATES), N_STATES * (K + 1) + np.arange(terminal.size)]
     cols += [defects + N_STATES, np.arange(N_STATES), terminal]
     rows, cols = np.concatenate(rows), np.concatenate(cols)

@@ -47,6 +47,11 @@ def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:
     return ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("theta", len(MODEL_PARAMETERS))
 
 
+def interval_step(time_input, nodes: int, free_time: bool):
+    """One interval's Δt from its time input: Δt itself, or t_f / K when t_f is free (a decision variable)."""
+    return time_input / nodes if free_time else time_input
+
+
 def interval_variables(x, u, time_input, free_time: bool):
     """An interval's own decision variables: ``(x, u)``, and t_f when it is free (``time_input``)."""
     return ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
