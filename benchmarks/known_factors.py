@@ -17,13 +17,13 @@ estimate, one that misses both to the planning or to what the oracle ignores.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
 from flipnlp import load_case
+from flipnlp.batch import read_rows
 from flipnlp.closedloop import draw_runs, nominal_plan, touchdown
 from flipnlp.guidance import fly_closed_loop
 from flipnlp.truth import Truth
@@ -41,7 +41,7 @@ class KnownFactors:
 
 def missed_landable(directory: Path) -> list[int]:
     """The runs of ``directory/rows.jsonl`` that ``closed_loop`` missed though judged landable."""
-    rows = [json.loads(line) for line in (directory / "rows.jsonl").read_text().splitlines()]
+    rows = read_rows(directory / "rows.jsonl")
     return sorted(r["run"] for r in rows if r["method"] == "closed_loop" and r["landable"] and not r["landed"])
 
 
