@@ -5,12 +5,12 @@ one built solver for the whole flight) is re-solved from the measured state
 over the time left to the fixed t_f, warm-started from the previous plan
 resampled on the new grid. The engine flies the newest accepted plan's
 commands (zero-order hold on the plan's own grid). A re-solve that fails is
-counted and the previous plan flown on. The solver runs ``guidance.solver_iterations_per_s``
-Ipopt iterations per second (the flight computer's speed, as a count so that
-runs are reproducible): a re-solve that needs more than one re-plan interval's
-worth is late, and the previous plan is flown on until its result arrives,
-when the next re-solve starts. With less than ``guidance.flyout_s`` left the
-last plan is flown out.
+counted and the previous plan flown on. The solver runs
+``guidance.solver_iterations_per_s`` Ipopt iterations per second (the flight
+computer's speed, as a count so that runs are reproducible): a re-solve that
+needs more than one re-plan interval's worth is late, and the previous plan is
+flown on until its result arrives, when the next re-solve starts. With less
+than ``guidance.flyout_s`` left the last plan is flown out.
 
 Two switchable aids (docs/model.md): an online least-squares estimate of the
 thrust and aerodynamic factors from the measured velocity (:class:`FactorEstimator`),
