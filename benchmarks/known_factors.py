@@ -38,6 +38,9 @@ class KnownFactors:
     def update(self, *_) -> np.ndarray:
         return self.estimate
 
+    def alternative(self, *_) -> None:
+        return None  # the factors are known: no other hypothesis
+
 
 def missed_landable(directory: Path) -> list[int]:
     """The runs of ``directory/rows.jsonl`` that ``closed_loop`` missed though judged landable."""

@@ -49,6 +49,7 @@ class Plan:
     controls: np.ndarray
     multipliers: dict | None = None
     free_time: bool = False  # solved with a free landing time
+    hypothesis: bool = False  # solved with the estimator's alternative hypothesis, not its estimate
 
     @property
     def end_s(self) -> float:
@@ -148,7 +149,9 @@ class FactorEstimator:
         self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])
         self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
         self.estimate = np.array([1.0, 1.0, 0.0])
-        self.covariance = np.diag([g.estimation_prior**2, g.estimation_prior**2, g.estimation_wind_mps**2])
+        self.prior = np.diag([g.estimation_prior**2, g.estimation_prior**2, g.estimation_wind_mps**2])
+        self.covariance = self.prior.copy()
+        self.measurements = 0
 
     def _predict(self, estimate: np.ndarray, x: np.ndarray, segments: list) -> np.ndarray:
         params = planner_parameters(self.problem, estimate)
@@ -168,7 +171,19 @@ class FactorEstimator:
         self.estimate = self.estimate + gain @ (x_end[list(self.MEASURED)] - base)
         self.estimate[:2] = np.clip(self.estimate[:2], 0.5, 1.5)
         self.covariance = (np.eye(3) - gain @ H) @ P
+        self.measurements += 1
         return self.estimate
+
+    def alternative(self, x: np.ndarray, sigmas: float) -> np.ndarray | None:
+        """The estimate moved ``sigmas`` standard deviations along its least-certain direction, to the side
+        where the wind opposes the horizontal velocity of ``x``: the same drag now, more as the vehicle slows.
+        None before the first measurement (every direction is as uncertain as the prior)."""
+        if not self.measurements:
+            return None
+        prior = np.sqrt(np.diag(self.prior))  # directions compared in prior standard deviations, not units
+        variances, directions = np.linalg.eigh(self.covariance / np.outer(prior, prior))
+        step = sigmas * math.sqrt(variances[-1]) * directions[:, -1] * prior
+        return self.estimate + (step if step[2] * x[3] < 0 else -step)
 
 
 class Planner:
@@ -301,7 +316,7 @@ def fly_closed_loop(
     """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``.
 
     ``estimator`` (default: a :class:`FactorEstimator` for this run) is anything with its
-    ``estimate`` and ``update``, used when ``estimate`` is true.
+    ``estimate``, ``update`` and ``alternative``, used when ``estimate`` is true.
     """
     g, p = planner.guidance, planner.problem
     rng = np.random.default_rng(truth.draw.nav_seed)
@@ -309,6 +324,7 @@ def fly_closed_loop(
     if estimator is None:
         estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
     cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
+    use_alternative = estimate and g.hypothesis_sigmas > 0
     flight = Flight(method)
     x = truth.problem.x0.copy()
     flight.states.append(x * truth.problem.scales.state_si)
@@ -318,7 +334,9 @@ def fly_closed_loop(
         if arrival is not None and t > arrival[0] - EPS_S:
             plan, arrival = arrival[1] or plan, None
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
-            new, cap, latency_s = _replan(planner, flight, plan, measured, t, estimator.estimate, cap, record_plans)
+            alternative = estimator.alternative(measured, g.hypothesis_sigmas) if use_alternative else None
+            hypotheses = estimator.estimate, alternative
+            new, cap, latency_s = _replan(planner, flight, plan, measured, t, hypotheses, cap, record_plans)
             if latency_s > 0:
                 arrival = t + latency_s, new
             else:
@@ -334,16 +352,18 @@ def fly_closed_loop(
     return flight
 
 
-def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, cap, record_plans) -> tuple:
+def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypotheses, cap, record_plans) -> tuple:
     """One re-plan: ``(the new plan or None, the throttle cap from now on, its latency [s])``.
 
-    Fixed landing time with the reserve; without it (released for good);
-    then with a free landing time (the next re-plan aims at the time it
-    chose). Once a free landing time has been needed, the next re-plan tries
-    it first and the fixed time second: the fixed-time problem that just
-    failed would most likely fail again. Each attempt may spend
-    ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at
-    most one re-plan interval's (``guidance.solver_iterations_per_s``), and
+    ``hypotheses`` are the estimate and its alternative (:meth:`FactorEstimator.alternative`,
+    or None). Fixed landing time: with the estimate and the reserve; without
+    the reserve (released for good) with the alternative, then with the
+    estimate; then with a free landing time (the next re-plan aims at the
+    time it chose). Once a free landing time or the alternative has been
+    needed, the next re-plan tries that first: the problem that just failed
+    would most likely fail again. Each attempt may
+    spend ``guidance.max_iterations`` Ipopt iterations, the one with the
+    reserve at most one re-plan interval's (``guidance.solver_iterations_per_s``), and
     starts from the previous plan and its multipliers; after a re-plan that
     failed every attempt, the free-time attempt starts from a landing
     ``guidance.retime_guess_s`` later than the plan's. The latency is the
@@ -354,20 +374,26 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
     tf = plan.end_s
     stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
     later_s = g.retime_guess_s if stuck else 0.0
+    estimate, alternative = hypotheses
+    fixed, other, free = (None, False, False), (None, False, True), (None, True, False)  # (cap, free time, alternative)
+    others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
     if plan.free_time:
-        attempts = [(None, True), (None, False)]
+        attempts = [free, fixed]
+    elif plan.hypothesis and others:
+        attempts = [*others, fixed, *frees]
     else:
-        attempts = [(cap, False)] + [(None, False)] * (cap is not None)
-        attempts += [(None, True)] * g.free_time_fallback
+        attempts = [(cap, False, False)] * (cap is not None) + [*others, fixed, *frees]
     per_interval = g.solver_iterations_per_s * g.replan_every_s
     reserve_limit = min(g.max_iterations, max(int(per_interval), 1)) if per_interval else g.max_iterations
     iterations, released, retimed = 0, False, False
-    for attempt_cap, free_time in attempts:
+    for attempt_cap, free_time, hypothesis in attempts:
         landing_s = tf + later_s if free_time else tf
         limit = reserve_limit if attempt_cap is not None else g.max_iterations
+        factors = alternative if hypothesis else estimate
         new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time, limit)
         iterations, retimed = iterations + more, retimed or free_time
         if new is not None:
+            new.hypothesis = hypothesis
             break
         released = released or attempt_cap is not None
     if released:
@@ -384,6 +410,7 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, factors, 
             "accepted": new is not None,
             "released": released,
             "retimed": retimed,
+            "hypothesis": new is not None and new.hypothesis,
         }
     )
     if new is not None and record_plans:

@@ -143,6 +143,9 @@ def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatc
             Known.updates += 1
             return self.estimate
 
+        def alternative(self, *_):
+            return None
+
     real, thrusts = FlipNlp.solve, []
 
     def recording(self, guess, **kwargs):
