@@ -160,6 +160,77 @@ def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatc
     assert Known.updates == len(flight.estimates) > 0
 
 
+def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direction(small_case):
+    from flipnlp.closedloop import nominal_plan
+
+    _, planner = nominal_plan(small_case, False, None)
+    estimator = FactorEstimator(planner.problem, small_case.guidance, 0.05)
+    x = planner.problem.x0.copy()  # falling towards -x: a wind towards +x opposes it
+    assert x[3] < 0 and estimator.alternative(x, 1.0) is None  # no measurement yet: no direction stands out
+    rng = np.random.default_rng(0)
+    root = rng.normal(size=(3, 3)) * np.array([0.01, 0.02, 1.0])
+    estimator.covariance, estimator.measurements = root @ root.T, 1
+    step = estimator.alternative(x, 2.0) - estimator.estimate
+    assert step @ np.linalg.solve(estimator.covariance, step) == pytest.approx(4.0, rel=1e-9)  # 2 sigma
+    assert step[2] > 0  # the wind side that opposes the horizontal velocity
+    x[3] = -x[3]
+    np.testing.assert_allclose(estimator.alternative(x, 2.0) - estimator.estimate, -step, rtol=1e-12)
+    # least certain in prior standard deviations: no other direction has a larger share of its prior
+    prior = np.sqrt(np.diag(estimator.prior))
+    normalised = estimator.covariance / np.outer(prior, prior)
+
+    def share(d):  # the variance along d over the prior's
+        n = d / prior
+        return n @ normalised @ n / (n @ n)
+
+    assert share(step) == pytest.approx(np.linalg.eigvalsh(normalised)[-1], rel=1e-9)
+    assert all(share(step) >= share(d) for d in rng.normal(size=(200, 3)) * prior)
+
+
+def test_an_infeasible_estimate_retries_the_alternative_and_keeps_it(small_case, monkeypatch):
+    from flipnlp.closedloop import method_row, nominal_plan, touchdown
+
+    plan, planner = nominal_plan(small_case, False, None)
+
+    class Doubtful:
+        estimate = np.array([0.5, 1.0, 0.0])  # half the thrust: no plan can land
+        asked = 0
+
+        def update(self, *_):
+            return self.estimate
+
+        def alternative(self, *_):
+            Doubtful.asked += 1
+            return np.array([1.0, 1.0, 0.0])  # the truth
+
+    real, thrusts, limits = FlipNlp.solve, [], []
+
+    def recording(self, guess, **kwargs):
+        thrusts.append(kwargs["problem"].params.thrust_max / planner.problem.params.thrust_max)
+        limits.append(kwargs["max_iter"])
+        return real(self, guess, **kwargs)
+
+    monkeypatch.setattr(FlipNlp, "solve", recording)
+    slow = dataclasses.replace(small_case.guidance, solver_iterations_per_s=20.0)  # 20 per 1 s interval
+    monkeypatch.setattr(planner, "guidance", slow)
+    truth = Truth(small_case, zero_draw(small_case))
+    flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
+    # the estimate with the reserve and without it, each for one interval's 20 iterations, fails; the
+    # alternative lands, and from then on it is tried first and converges
+    assert thrusts == pytest.approx([0.5, 0.5] + [1.0] * len(flight.resolves), rel=1e-12)
+    assert limits[:3] == [20, 20, small_case.guidance.max_iterations]
+    assert all(r["accepted"] and r["hypothesis"] for r in flight.resolves) and Doubtful.asked == len(flight.resolves)
+    td = touchdown(truth, flight, small_case)
+    assert td["landed"] and method_row(RunSpec(0, small_case, truth.draw), flight, td)["alternative_plans"] > 0
+    thrusts.clear()
+    asked = Doubtful.asked
+    off = dataclasses.replace(slow, hypothesis_sigmas=0.0)
+    monkeypatch.setattr(planner, "guidance", off)
+    flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
+    assert Doubtful.asked == asked and all(t == pytest.approx(0.5) for t in thrusts)  # switched off: never asked
+    assert not any(r["accepted"] for r in flight.resolves)
+
+
 def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, calm, monkeypatch):
     from flipnlp.closedloop import nominal_plan
 
