@@ -356,15 +356,15 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypothese
     """One re-plan: ``(the new plan or None, the throttle cap from now on, its latency [s])``.
 
     ``hypotheses`` are the estimate and its alternative (:meth:`FactorEstimator.alternative`,
-    or None). Fixed landing time: the estimate with the reserve; without it
-    (released for good); the alternative; the estimate again; then a free
-    landing time (the next re-plan aims at the time it chose). Once a free
-    landing time or the alternative has been needed, the next re-plan tries
-    that first: the problem that just failed would most likely fail again.
-    Each attempt may spend ``guidance.max_iterations`` Ipopt iterations; the
-    estimate's first two (with and, when an alternative follows, without the
-    reserve) at most one re-plan interval's (``guidance.solver_iterations_per_s``).
-    Every attempt starts from the previous plan and its multipliers; after a re-plan that
+    or None). Fixed landing time: the estimate with the reserve; without the
+    reserve (released for good) the alternative, then the estimate; then a
+    free landing time (the next re-plan aims at the time it chose). Once a
+    free landing time or the alternative has been needed, the next re-plan
+    tries that first: the problem that just failed would most likely fail
+    again. Each attempt may spend ``guidance.max_iterations`` Ipopt
+    iterations, the one with the reserve at most one re-plan interval's
+    (``guidance.solver_iterations_per_s``). Every attempt starts from the
+    previous plan and its multipliers; after a re-plan that
     failed every attempt, the free-time attempt starts from a landing
     ``guidance.retime_guess_s`` later than the plan's. The latency is the
     whole re-plan intervals beyond the first that its iterations need at
@@ -375,22 +375,20 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypothese
     stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
     later_s = g.retime_guess_s if stuck else 0.0
     estimate, alternative = hypotheses
-    # an attempt: (throttle cap, free landing time, the alternative, at most one interval's iterations)
-    fixed, free, other = (None, False, False, False), (None, True, False, False), (None, False, True, False)
-    doubted, frees = alternative is not None, [free] * g.free_time_fallback
+    fixed, free, other = (None, False, False), (None, True, False), (None, False, True)  # (cap, free time, alternative)
+    others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
     if plan.free_time:
         attempts = [free, fixed]
-    elif plan.hypothesis and doubted:
-        attempts = [other, fixed, *frees]
+    elif plan.hypothesis and others:
+        attempts = [*others, fixed, *frees]
     else:
-        capped = [(cap, False, False, True)] * (cap is not None)
-        attempts = [*capped, *[(None, False, False, True), other] * doubted, fixed, *frees]
+        attempts = [(cap, False, False)] * (cap is not None) + [*others, fixed, *frees]
     per_interval = g.solver_iterations_per_s * g.replan_every_s
-    interval_limit = min(g.max_iterations, max(int(per_interval), 1)) if per_interval else g.max_iterations
+    reserve_limit = min(g.max_iterations, max(int(per_interval), 1)) if per_interval else g.max_iterations
     iterations, released, retimed = 0, False, False
-    for attempt_cap, free_time, hypothesis, short in attempts:
+    for attempt_cap, free_time, hypothesis in attempts:
         landing_s = tf + later_s if free_time else tf
-        limit = interval_limit if short else g.max_iterations
+        limit = reserve_limit if attempt_cap is not None else g.max_iterations
         factors = alternative if hypothesis else estimate
         new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time, limit)
         iterations, retimed = iterations + more, retimed or free_time

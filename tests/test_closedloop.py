@@ -215,10 +215,10 @@ def test_an_infeasible_estimate_retries_the_alternative_and_keeps_it(small_case,
     monkeypatch.setattr(planner, "guidance", slow)
     truth = Truth(small_case, zero_draw(small_case))
     flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
-    # the estimate with the reserve and without it, each for one interval's 20 iterations, fails; the
-    # alternative lands, and from then on it is tried first and converges
-    assert thrusts == pytest.approx([0.5, 0.5] + [1.0] * len(flight.resolves), rel=1e-12)
-    assert limits[:3] == [20, 20, small_case.guidance.max_iterations]
+    # the estimate with the reserve fails within one interval's 20 iterations; the alternative, without
+    # the reserve, lands, and from then on it is tried first and converges
+    assert thrusts == pytest.approx([0.5] + [1.0] * len(flight.resolves), rel=1e-12)
+    assert limits[:2] == [20, small_case.guidance.max_iterations]
     assert all(r["accepted"] and r["hypothesis"] for r in flight.resolves) and Doubtful.asked == len(flight.resolves)
     td = touchdown(truth, flight, small_case)
     assert td["landed"] and method_row(RunSpec(0, small_case, truth.draw), flight, td)["alternative_plans"] > 0
