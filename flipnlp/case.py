@@ -165,7 +165,7 @@ class Guidance:
     estimation_wind_mps: float
     estimation_noise_mps: float
     estimation_noise_kg: float
-    hypothesis_sigmas: float
+    alternative_sigmas: float
     thrust_reserve: float
 
 
@@ -369,7 +369,7 @@ def _validate_closed_loop(case: Case) -> None:
         _check(getattr(d, name) < 1, f"disturbance.{name}", f"a relative spread must be < 1, got {getattr(d, name)}")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
-    for name in ("solver_iterations_per_s", "flyout_s", "retime_guess_s", "estimation_drift", "hypothesis_sigmas"):
+    for name in ("solver_iterations_per_s", "flyout_s", "retime_guess_s", "estimation_drift", "alternative_sigmas"):
         _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg"):
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")

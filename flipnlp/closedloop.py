@@ -200,7 +200,7 @@ def method_row(spec: RunSpec, flight, landing: dict) -> dict:
         late_replans=sum(r["latency_s"] > 0 for r in resolves),
         reserve_released=any(r["released"] for r in resolves),
         retimed_at_s=next((r["t_s"] for r in resolves if r["retimed"]), None),
-        alternative_plans=sum(r["hypothesis"] for r in resolves),
+        alternative_plans=sum(r["alternative"] for r in resolves),
         resolve_p50_s=float(np.median(walls)) if walls else None,
         resolve_max_s=max(walls) if walls else None,
         resolve_times_s=walls,

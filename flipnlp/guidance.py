@@ -49,7 +49,6 @@ class Plan:
     controls: np.ndarray
     multipliers: dict | None = None
     free_time: bool = False  # solved with a free landing time
-    hypothesis: bool = False  # solved with the estimator's alternative hypothesis, not its estimate
 
     @property
     def end_s(self) -> float:
@@ -324,7 +323,7 @@ def fly_closed_loop(
     if estimator is None:
         estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
     cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
-    use_alternative = estimate and g.hypothesis_sigmas > 0
+    use_alternative = estimate and g.alternative_sigmas > 0
     flight = Flight(method)
     x = truth.problem.x0.copy()
     flight.states.append(x * truth.problem.scales.state_si)
@@ -334,7 +333,7 @@ def fly_closed_loop(
         if arrival is not None and t > arrival[0] - EPS_S:
             plan, arrival = arrival[1] or plan, None
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
-            alternative = estimator.alternative(measured, g.hypothesis_sigmas) if use_alternative else None
+            alternative = estimator.alternative(measured, g.alternative_sigmas) if use_alternative else None
             hypotheses = estimator.estimate, alternative
             new, cap, latency_s = _replan(planner, flight, plan, measured, t, hypotheses, cap, record_plans)
             if latency_s > 0:
@@ -356,12 +355,13 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypothese
     """One re-plan: ``(the new plan or None, the throttle cap from now on, its latency [s])``.
 
     ``hypotheses`` are the estimate and its alternative (:meth:`FactorEstimator.alternative`,
-    or None). Fixed landing time: the estimate with the reserve; without the
-    reserve (released for good) the alternative, then the estimate; then a
-    free landing time (the next re-plan aims at the time it chose). Once a
-    free landing time or the alternative has been needed, the next re-plan
-    tries that first: the problem that just failed would most likely fail
-    again. Each attempt may spend ``guidance.max_iterations`` Ipopt
+    or None). Fixed landing time: the estimate with the reserve, while it is
+    kept; without the reserve (released for good by the first attempt with it
+    that fails) the alternative, then the estimate; then a free landing time
+    (the next re-plan aims at the time it chose). Once a free landing time
+    has been needed, the next re-plan tries it first and the fixed time
+    second: the problem that just failed would most likely fail again. Each
+    attempt may spend ``guidance.max_iterations`` Ipopt
     iterations, the one with the reserve at most one re-plan interval's
     (``guidance.solver_iterations_per_s``). Every attempt starts from the
     previous plan and its multipliers; after a re-plan that
@@ -379,21 +379,18 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypothese
     others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
     if plan.free_time:
         attempts = [free, fixed]
-    elif plan.hypothesis and others:
-        attempts = [*others, fixed, *frees]
     else:
         attempts = [(cap, False, False)] * (cap is not None) + [*others, fixed, *frees]
     per_interval = g.solver_iterations_per_s * g.replan_every_s
     reserve_limit = min(g.max_iterations, max(int(per_interval), 1)) if per_interval else g.max_iterations
     iterations, released, retimed = 0, False, False
-    for attempt_cap, free_time, hypothesis in attempts:
+    for attempt_cap, free_time, on_alternative in attempts:
         landing_s = tf + later_s if free_time else tf
         limit = reserve_limit if attempt_cap is not None else g.max_iterations
-        factors = alternative if hypothesis else estimate
+        factors = alternative if on_alternative else estimate
         new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time, limit)
         iterations, retimed = iterations + more, retimed or free_time
         if new is not None:
-            new.hypothesis = hypothesis
             break
         released = released or attempt_cap is not None
     if released:
@@ -410,7 +407,7 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypothese
             "accepted": new is not None,
             "released": released,
             "retimed": retimed,
-            "hypothesis": new is not None and new.hypothesis,
+            "alternative": new is not None and on_alternative,
         }
     )
     if new is not None and record_plans:

@@ -187,7 +187,7 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
     assert all(share(step) >= share(d) for d in rng.normal(size=(200, 3)) * prior)
 
 
-def test_an_infeasible_estimate_retries_the_alternative_and_keeps_it(small_case, monkeypatch):
+def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small_case, monkeypatch):
     from flipnlp.closedloop import method_row, nominal_plan, touchdown
 
     plan, planner = nominal_plan(small_case, False, None)
@@ -215,16 +215,16 @@ def test_an_infeasible_estimate_retries_the_alternative_and_keeps_it(small_case,
     monkeypatch.setattr(planner, "guidance", slow)
     truth = Truth(small_case, zero_draw(small_case))
     flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
-    # the estimate with the reserve fails within one interval's 20 iterations; the alternative, without
-    # the reserve, lands, and from then on it is tried first and converges
+    # the estimate with the reserve fails within one interval's 20 iterations; without the reserve the
+    # alternative comes first, and it converges at every re-plan
     assert thrusts == pytest.approx([0.5] + [1.0] * len(flight.resolves), rel=1e-12)
     assert limits[:2] == [20, small_case.guidance.max_iterations]
-    assert all(r["accepted"] and r["hypothesis"] for r in flight.resolves) and Doubtful.asked == len(flight.resolves)
+    assert all(r["accepted"] and r["alternative"] for r in flight.resolves) and Doubtful.asked == len(flight.resolves)
     td = touchdown(truth, flight, small_case)
     assert td["landed"] and method_row(RunSpec(0, small_case, truth.draw), flight, td)["alternative_plans"] > 0
     thrusts.clear()
     asked = Doubtful.asked
-    off = dataclasses.replace(slow, hypothesis_sigmas=0.0)
+    off = dataclasses.replace(slow, alternative_sigmas=0.0)
     monkeypatch.setattr(planner, "guidance", off)
     flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
     assert Doubtful.asked == asked and all(t == pytest.approx(0.5) for t in thrusts)  # switched off: never asked
