@@ -462,6 +462,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),
         ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
         ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
+        ("guidance.alternative_sigmas=-1", "guidance.alternative_sigmas: must be >= 0"),
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, guidance, touchdown"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
     ],
