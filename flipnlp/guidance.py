@@ -16,7 +16,9 @@ Two switchable aids (docs/model.md): an online least-squares estimate of the
 thrust and aerodynamic factors from the measured velocity (:class:`FactorEstimator`),
 fed to the planner's model parameters, and a throttle reserve (plans keep the
 throttle ``thrust_reserve`` below its maximum; the reserve is released for a
-re-solve that is infeasible with it).
+re-solve that is infeasible with it). Once it is released, a re-plan first
+tries the estimate's alternative hypothesis (:meth:`FactorEstimator.alternative`,
+``guidance.alternative_sigmas``), then the estimate.
 """
 
 from __future__ import annotations
