@@ -150,8 +150,8 @@ class FactorEstimator:
         self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])
         self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
         self.estimate = np.array([1.0, 1.0, 0.0])
-        self.prior = np.diag([g.estimation_prior**2, g.estimation_prior**2, g.estimation_wind_mps**2])
-        self.covariance = self.prior.copy()
+        self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps])
+        self.covariance = np.diag(self.prior_std**2)
         self.measurements = 0
 
     def _predict(self, estimate: np.ndarray, x: np.ndarray, segments: list) -> np.ndarray:
@@ -181,7 +181,7 @@ class FactorEstimator:
         None before the first measurement (every direction is as uncertain as the prior)."""
         if not self.measurements:
             return None
-        prior = np.sqrt(np.diag(self.prior))  # directions compared in prior standard deviations, not units
+        prior = self.prior_std  # directions compared in prior standard deviations, not units
         variances, directions = np.linalg.eigh(self.covariance / np.outer(prior, prior))
         step = sigmas * math.sqrt(variances[-1]) * directions[:, -1] * prior
         return self.estimate + (step if step[2] * x[3] < 0 else -step)

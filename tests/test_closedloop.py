@@ -176,7 +176,7 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
     x[3] = -x[3]
     np.testing.assert_allclose(estimator.alternative(x, 2.0) - estimator.estimate, -step, rtol=1e-12)
     # least certain in prior standard deviations: no other direction has a larger share of its prior
-    prior = np.sqrt(np.diag(estimator.prior))
+    prior = estimator.prior_std
     normalised = estimator.covariance / np.outer(prior, prior)
 
     def share(d):  # the variance along d over the prior's
