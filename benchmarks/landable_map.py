@@ -1,6 +1,7 @@
 """Which thrust and aerodynamic errors can any guidance land? A map over the [disturbance] box.
 
 Usage: python benchmarks/landable_map.py [--case 2] [--thrust-steps 9] [--aero-steps 11] [--out docs/img/landable-case2]
+       python benchmarks/landable_map.py --case 2 --draws 200 --seed 7 [--wind 0]
 
 For each (thrust bias, aerodynamic error) on a grid spanning the case's
 ``disturbance.thrust_bias`` and ``disturbance.aero_factor`` half-widths, and
@@ -12,6 +13,11 @@ point where none converges is, very likely (Ipopt is a local solver), beyond
 any guidance, whatever it knows. The share of such points bounds the landing
 rate a closed-loop study of the uniform box can reach (before gusts, drift and
 initial-state dispersion).
+
+With ``--draws N`` the box is sampled instead: N uniform (thrust bias,
+aerodynamic error) pairs of ``--seed`` at one steady ``--wind`` (default: still
+air), each judged as above, and the share with no solution is printed with its
+95 % Clopper-Pearson interval: the ceiling of a landing rate over that box alone.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from scipy.stats import binomtest
 
 from flipnlp import load_case
 from flipnlp.closedloop import nominal_plan
@@ -46,10 +53,16 @@ def main() -> None:
     parser.add_argument("--thrust-steps", type=int, default=9)
     parser.add_argument("--aero-steps", type=int, default=11)
     parser.add_argument("--out", type=Path, default=None, help="figure path without suffix (default: none)")
+    parser.add_argument("--draws", type=int, default=0, help="sample the box N times instead of the grid")
+    parser.add_argument("--seed", type=int, default=7, help="seed of --draws")
+    parser.add_argument("--wind", type=float, default=0.0, help="steady wind of --draws [m/s, towards +x]")
     args = parser.parse_args()
     case = load_case(args.case)
     d = case.disturbance
     plan, planner = nominal_plan(case, True, None)
+    if args.draws:
+        sample(planner, plan, d, args.draws, args.seed, args.wind)
+        return
     biases = np.linspace(-d.thrust_bias, d.thrust_bias, args.thrust_steps)
     errors = np.linspace(-d.aero_factor, d.aero_factor, args.aero_steps)
     winds = (-d.wind_mps, 0.0, d.wind_mps)
@@ -70,6 +83,23 @@ def main() -> None:
     if args.out is not None:
         figure(maps, biases, errors, case.name).savefig(args.out.with_suffix(".png"), dpi=130)
         print(f"wrote {args.out.with_suffix('.png')}")
+
+
+def sample(planner, plan, d, draws: int, seed: int, wind_mps: float) -> None:
+    """Judge ``draws`` uniform points of the (thrust bias, aerodynamic error) box; print the unsolvable share."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-1.0, 1.0, (draws, 2)) * [d.thrust_bias, d.aero_factor]
+    start = time.perf_counter()
+    unsolved = [(b, e) for b, e in points if verdict(planner, plan, b, e, wind_mps) == 2]
+    wall = time.perf_counter() - start
+    low, high = binomtest(len(unsolved), draws).proportion_ci(0.95)
+    print(f"thrust bias +-{100 * d.thrust_bias:g} %, aerodynamic error +-{100 * d.aero_factor:g} %, "
+          f"steady wind {wind_mps:+g} m/s, nominal initial state, seed {seed}: {wall:.0f} s")  # fmt: skip
+    for b, e in sorted(unsolved):
+        print(f"  no solution: thrust bias {100 * b:+.2f} %, aerodynamic error {100 * e:+.1f} %")
+    share = 100 * len(unsolved) / draws
+    print(f"no solution: {len(unsolved)}/{draws} ({share:.1f} %, 95 % interval {100 * low:.1f}-{100 * high:.1f} %); "
+          f"landing-rate ceiling {100 - share:.1f} %")  # fmt: skip
 
 
 def figure(maps: dict, biases: np.ndarray, errors: np.ndarray, name: str):
