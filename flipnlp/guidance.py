@@ -39,6 +39,7 @@ from flipnlp.problem import Problem
 from flipnlp.truth import Truth
 
 EPS_S = 1e-9  # time comparisons [s]
+FACTOR_RANGE = (0.5, 1.5)  # the thrust and aerodynamic factors a hypothesis may take [-]
 
 
 @dataclass
@@ -170,7 +171,7 @@ class FactorEstimator:
         S = H @ P @ H.T + np.diag(self.noise**2)
         gain = P @ H.T @ np.linalg.inv(S)
         self.estimate = self.estimate + gain @ (x_end[list(self.MEASURED)] - base)
-        self.estimate[:2] = np.clip(self.estimate[:2], 0.5, 1.5)
+        self.estimate[:2] = np.clip(self.estimate[:2], *FACTOR_RANGE)
         self.covariance = (np.eye(3) - gain @ H) @ P
         self.measurements += 1
         return self.estimate
@@ -178,13 +179,16 @@ class FactorEstimator:
     def alternative(self, x: np.ndarray, sigmas: float) -> np.ndarray | None:
         """The estimate moved ``sigmas`` standard deviations along its least-certain direction, to the side
         where the wind opposes the horizontal velocity of ``x``: the same drag now, more as the vehicle slows.
+        Its factors are kept in :data:`FACTOR_RANGE`, as the estimate's are.
         None before the first measurement (every direction is as uncertain as the prior)."""
         if not self.measurements:
             return None
         prior = self.prior_std  # directions compared in prior standard deviations, not units
         variances, directions = np.linalg.eigh(self.covariance / np.outer(prior, prior))
         step = sigmas * math.sqrt(variances[-1]) * directions[:, -1] * prior
-        return self.estimate + (step if step[2] * x[3] < 0 else -step)
+        moved = self.estimate + (step if step[2] * x[3] < 0 else -step)
+        moved[:2] = np.clip(moved[:2], *FACTOR_RANGE)
+        return moved
 
 
 class Planner:

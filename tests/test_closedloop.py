@@ -168,7 +168,7 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
     x = planner.problem.x0.copy()  # falling towards -x: a wind towards +x opposes it
     assert x[3] < 0 and estimator.alternative(x, 1.0) is None  # no measurement yet: no direction stands out
     rng = np.random.default_rng(0)
-    root = rng.normal(size=(3, 3)) * np.array([0.01, 0.02, 1.0])
+    root = np.array([[0.01], [0.02], [1.0]]) * rng.normal(size=(3, 3))  # factors to a few %, wind to m/s
     estimator.covariance, estimator.measurements = root @ root.T, 1
     step = estimator.alternative(x, 2.0) - estimator.estimate
     assert step @ np.linalg.solve(estimator.covariance, step) == pytest.approx(4.0, rel=1e-9)  # 2 sigma
@@ -185,6 +185,14 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
 
     assert share(step) == pytest.approx(np.linalg.eigvalsh(normalised)[-1], rel=1e-9)
     assert all(share(step) >= share(d) for d in rng.normal(size=(200, 3)) * prior)
+    # an estimate at the edge of the factors' range: the alternative stays inside it, as the estimate does
+    estimator.estimate = np.array([1.5, 0.5, 0.0])
+    estimator.covariance = np.diag(estimator.prior_std**2)
+    estimator.covariance[0, 1] = estimator.covariance[1, 0] = -0.9 * estimator.prior_std[0] * estimator.prior_std[1]
+    for vx in (-1.0, 1.0):  # both sides of the doubt: 3 sigma outwards on one of them
+        x[3] = vx
+        edge = estimator.alternative(x, 3.0)
+        assert np.all((edge[:2] >= 0.5) & (edge[:2] <= 1.5))
 
 
 def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small_case, monkeypatch):
