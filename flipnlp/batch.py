@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import os
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -93,9 +95,31 @@ def execute(function: Callable, jobs: Iterable, workers: int | None, dask_addres
             for future in dask_completed(client.map(function, jobs, pure=False)):
                 yield future.result()
         return
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, mp_context=get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(
+        max_workers=workers or os.cpu_count() or 1,
+        mp_context=get_context("spawn"),
+        initializer=end_with_parent,
+        initargs=(os.getpid(),),
+    )
+    with pool:
         for future in as_completed([pool.submit(function, job) for job in jobs]):
             yield future.result()
+
+
+def end_with_parent(parent: int, poll_s: float = 0.5) -> None:
+    """Pool-worker initializer: the worker ends itself once ``parent`` is no longer its parent.
+
+    A batch killed by a signal (``kill``, a CI timeout, even SIGKILL) cannot stop its
+    workers; without this they would fly on through the jobs already queued to them
+    and then wait forever for more.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="end-with-parent", daemon=True).start()
 
 
 def collect(

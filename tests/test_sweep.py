@@ -97,6 +97,41 @@ def test_killed_sweep_resumes_without_losing_or_duplicating_rows(tmp_path):
     assert sorted(ids) == [f"cd1-000{i}" for i in range(4)]  # none lost, none twice
 
 
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie, dead but not yet reaped, is not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_workers_end_when_their_batch_is_killed(tmp_path):
+    # a batch killed by a signal (here SIGKILL: no handler runs) cannot stop its pool; its workers stop themselves
+    (tmp_path / "slowjob.py").write_text(
+        "import os, time\n\ndef job(path):\n    open(path, 'w').write(str(os.getpid()))\n    time.sleep(300)\n"
+    )
+    marker = tmp_path / "worker.pid"
+    script = tmp_path / "batch.py"
+    script.write_text(
+        f"import sys\nsys.path.insert(0, {str(tmp_path)!r})\n"
+        "from flipnlp.batch import execute\nfrom slowjob import job\n"
+        f"if __name__ == '__main__':\n    list(execute(job, [{str(marker)!r}], 1, None))\n"
+    )
+    parent = subprocess.Popen([sys.executable, str(script)])
+    deadline = time.time() + 120
+    while time.time() < deadline and not (marker.exists() and marker.read_text()):
+        time.sleep(0.1)
+    worker = int(marker.read_text())
+    assert _running(worker)
+    parent.kill()
+    parent.wait()
+    deadline = time.time() + 10  # the worker looks for its parent every 0.5 s
+    while time.time() < deadline and _running(worker):
+        time.sleep(0.1)
+    assert not _running(worker), "the orphaned worker is still running its job"
+
+
 def test_read_rows_repairs_a_truncated_line(tmp_path):
     path = tmp_path / "rows.jsonl"
     path.write_text('{"id": "a"}\n{"id": "b"}\n{"id": "c", "x"')
