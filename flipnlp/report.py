@@ -82,6 +82,9 @@ def sensitivity_table(sensitivities: dict, label: str) -> Table:
 
 
 def print_table(table: Table) -> None:
-    """Print to the terminal, or at 120 columns when the output is a file or pipe."""
+    """Print to the terminal, or when the output is a file or pipe as wide as the table needs
+    (at least 120 columns): a log keeps every digit."""
     console = Console()
-    (console if console.is_terminal else Console(width=120)).print(table)
+    if not console.is_terminal:
+        console = Console(width=max(120, Console(width=10_000).measure(table).maximum))
+    console.print(table)

@@ -162,3 +162,18 @@ def test_non_string_aero_model_is_refused(tmp_path):
     table["aero"]["model"] = []  # found by the property-based test
     result = run_cli("solve", "--case", str(write_case(tmp_path, table)), "--out", str(tmp_path / "run"))
     assert result.returncode == 2 and "aero.model: expected one of" in result.stderr
+
+
+def test_a_table_piped_to_a_file_keeps_every_digit(capsys):
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+
+    table = Table(title="nine wide columns")
+    values = [f"{k}.0123456789/{k}.9876543210" for k in range(9)]  # 23 characters each: 200+ columns in all
+    for k in range(9):
+        table.add_column(f"column {k} p50/p95 [s]", justify="right")
+    table.add_row(*values)
+    print_table(table)  # pytest's capture is not a terminal
+    out = capsys.readouterr().out
+    assert all(v in out for v in values) and "…" not in out
