@@ -106,7 +106,10 @@ def execute(function: Callable, jobs: Iterable, workers: int | None, dask_addres
             yield future.result()
 
 
-def end_with_parent(parent: int, poll_s: float = 0.5) -> None:
+PARENT_POLL_S = 0.5  # how often a pool worker checks that its batch is still running [s]
+
+
+def end_with_parent(parent: int) -> None:
     """Pool-worker initializer: the worker ends itself once ``parent`` is no longer its parent.
 
     A batch killed by a signal (``kill``, a CI timeout, even SIGKILL) cannot stop its
@@ -116,7 +119,7 @@ def end_with_parent(parent: int, poll_s: float = 0.5) -> None:
 
     def watch() -> None:
         while os.getppid() == parent:
-            time.sleep(poll_s)
+            time.sleep(PARENT_POLL_S)
         os._exit(1)
 
     threading.Thread(target=watch, name="end-with-parent", daemon=True).start()
