@@ -95,13 +95,12 @@ def execute(function: Callable, jobs: Iterable, workers: int | None, dask_addres
             for future in dask_completed(client.map(function, jobs, pure=False)):
                 yield future.result()
         return
-    pool = ProcessPoolExecutor(
+    with ProcessPoolExecutor(
         max_workers=workers or os.cpu_count() or 1,
         mp_context=get_context("spawn"),
         initializer=end_with_parent,
         initargs=(os.getpid(),),
-    )
-    with pool:
+    ) as pool:
         for future in as_completed([pool.submit(function, job) for job in jobs]):
             yield future.result()
 
