@@ -25,11 +25,10 @@ DRIVERS = (
 
 
 def landing_rates(rows: list[dict], method: str, key: str, top: float, bins: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """Bin centres of ``row[key]`` on ``[-top, top]`` and the landing rate of ``method`` per bin (NaN: empty)."""
+    """Bin centres of ``row[key]`` on ``[-top, top]`` (top > 0) and ``method``'s landing rate per bin (NaN: empty)."""
     mine = [r for r in rows if r["method"] == method and key in r]
     values = np.array([r[key] for r in mine], float)
     landed = np.array([bool(r["landed"]) for r in mine])
-    top = top if top > 0 else 1.0
     edges = np.linspace(-top, top, bins + 1)
     index = np.clip(np.digitize(values, edges) - 1, 0, bins - 1)
     rates = np.array([landed[index == i].mean() if np.any(index == i) else np.nan for i in range(bins)])
@@ -37,8 +36,11 @@ def landing_rates(rows: list[dict], method: str, key: str, top: float, bins: int
 
 
 def figure_closed_loop(rows: list[dict], case: Case):
-    """Touchdown position against speed error per method (envelope drawn), and landing rate per disturbance."""
-    fig, axes = plt.subplots(1, 1 + len(DRIVERS), figsize=(18, 4.4))
+    """Touchdown position against speed error per method (envelope drawn), and landing rate per disturbance
+    that the case varies (a spread of 0 draws no panel)."""
+    drivers = [d for d in DRIVERS if getattr(case.disturbance, d[0]) > 0]
+    fig, axes = plt.subplots(1, 1 + len(drivers), figsize=(4.5 * (1 + len(drivers)), 4.4), squeeze=False)
+    axes = axes[0]
     ax, env = axes[0], case.touchdown
     flown = [m for m in METHODS if any(r["method"] == m for r in rows)]
     for method in flown:
@@ -56,7 +58,7 @@ def figure_closed_loop(rows: list[dict], case: Case):
     ax.set_title("touchdown errors (landed: inside the envelope)", fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3, which="both")
-    for ax, (key, label, factor) in zip(axes[1:], DRIVERS, strict=True):
+    for ax, (key, label, factor) in zip(axes[1:], drivers, strict=True):
         for method in flown:
             centres, rates = landing_rates(rows, method, key, getattr(case.disturbance, key))
             style = STYLE[method]
