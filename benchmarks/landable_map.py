@@ -1,11 +1,13 @@
 """Which thrust and aerodynamic errors can any guidance land? A map over the [disturbance] box.
 
-Usage: python benchmarks/landable_map.py [--case 2] [--thrust-steps 9] [--aero-steps 11] [--out docs/img/landable-case2]
+Usage: python benchmarks/landable_map.py [--case 2] [--thrust-steps 9] [--aero-steps 11] [--wind-spread 5]
+                                         [--out docs/img/landable-case2]
        python benchmarks/landable_map.py --case 2 --draws 200 --seed 7 [--wind 0]
 
 For each (thrust bias, aerodynamic error) on a grid spanning the case's
 ``disturbance.thrust_bias`` and ``disturbance.aero_factor`` half-widths, and
-for a steady wind of -w, 0 and +w (``disturbance.wind_mps``), the planner's
+for a steady wind of -w, 0 and +w (``--wind-spread``, default the case's
+``disturbance.wind_mps``; still air alone when it is 0), the planner's
 NLP is solved from the nominal initial state with those constant factors (the
 oracle of ``flipnlp.guidance.landable``, 500 Ipopt iterations): first with the
 fixed landing time, then with a free one from each of the oracle's starts. A
@@ -56,6 +58,8 @@ def main() -> None:
     parser.add_argument("--draws", type=int, default=0, help="sample the box N times instead of the grid")
     parser.add_argument("--seed", type=int, default=7, help="seed of --draws")
     parser.add_argument("--wind", type=float, default=0.0, help="steady wind of --draws [m/s, towards +x]")
+    parser.add_argument("--wind-spread", type=float, default=None,
+                        help="grid winds -w, 0, +w [m/s] (default: the case's disturbance.wind_mps)")  # fmt: skip
     args = parser.parse_args()
     case = load_case(args.case)
     d = case.disturbance
@@ -65,7 +69,8 @@ def main() -> None:
         return
     biases = np.linspace(-d.thrust_bias, d.thrust_bias, args.thrust_steps)
     errors = np.linspace(-d.aero_factor, d.aero_factor, args.aero_steps)
-    winds = (-d.wind_mps, 0.0, d.wind_mps)
+    spread = d.wind_mps if args.wind_spread is None else args.wind_spread
+    winds = (-spread, 0.0, spread) if spread else (0.0,)
     maps = {}
     for wind in winds:
         start = time.perf_counter()
@@ -79,7 +84,8 @@ def main() -> None:
         counts = ", ".join(f"{name} {np.sum(grid == code)}/{grid.size}" for code, name in enumerate(VERDICTS))
         print(f"(. fixed landing time, F free landing time only, X no solution): {counts}")
     every = np.concatenate([g.ravel() for g in maps.values()])
-    print(f"\nno solution over the three winds: {np.sum(every == 2)}/{every.size} ({100 * np.mean(every == 2):.1f} %)")
+    share = 100 * np.mean(every == 2)
+    print(f"\nno solution over the {len(winds)} wind(s): {np.sum(every == 2)}/{every.size} ({share:.1f} %)")
     if args.out is not None:
         figure(maps, biases, errors, case.name).savefig(args.out.with_suffix(".png"), dpi=130)
         print(f"wrote {args.out.with_suffix('.png')}")
@@ -108,15 +114,15 @@ def figure(maps: dict, biases: np.ndarray, errors: np.ndarray, name: str):
     step_b, step_e = np.diff(biases)[0] / 2, np.diff(errors)[0] / 2
     extent = (100 * (biases[0] - step_b), 100 * (biases[-1] + step_b), 100 * (errors[0] - step_e),
               100 * (errors[-1] + step_e))  # fmt: skip
-    fig, axes = plt.subplots(1, len(maps), figsize=(5.0 * len(maps), 4.2), sharey=True)
-    for ax, (wind, grid) in zip(axes, maps.items(), strict=True):
+    fig, axes = plt.subplots(1, len(maps), figsize=(5.0 * len(maps), 4.2), sharey=True, squeeze=False)
+    for ax, (wind, grid) in zip(axes[0], maps.items(), strict=True):
         ax.imshow(grid, origin="lower", cmap=colours, vmin=0, vmax=2, extent=extent, aspect="auto")
         for code, verdict_name in enumerate(VERDICTS):
             ax.plot([], [], "s", color=colours(code), ms=9, label=f"{verdict_name}: {np.sum(grid == code)}/{grid.size}")
         ax.set(xlabel="thrust bias [%]")
         ax.set_title(f"steady wind {wind:+g} m/s (+: towards +x)", fontsize=9)
         ax.legend(fontsize=7, loc="upper left")
-    axes[0].set_ylabel("aerodynamic force error [%]")
+    axes[0, 0].set_ylabel("aerodynamic force error [%]")
     fig.suptitle(f"{name}: can any guidance land? The planner's NLP from the nominal state with the true factors",
                  fontsize=10)  # fmt: skip
     fig.tight_layout()
