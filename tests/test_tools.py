@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from flipnlp import load_case, load_trajectory
+from flipnlp import build_problem, load_case, load_trajectory
+from flipnlp.backends import numpy_ops
+from flipnlp.model import dynamics
 
 from helpers import run_cli
 
@@ -34,9 +36,12 @@ def test_case_show_prints_a_case_file_that_loads_back(tmp_path):
         if check == "drag":
             assert again.aero.drag_coefficient == 1.5 and again.time.nodes == 45
             assert again.vehicle == original.vehicle and again.target == original.target
-        else:  # the surrogate's weights are found from the new place too
-            result = run_cli("solve", "--case", str(path), "--no-adam", "--no-plots", "--out", str(tmp_path / "c2"))
-            assert result.returncode == 0, result.stderr
+        else:  # the surrogate's weights are found from the new place too: the same dynamics, to every digit
+            moved, shipped = build_problem(again), build_problem(original)
+            u = np.array([0.6, 0.05])
+            np.testing.assert_array_equal(
+                dynamics(moved.x0, u, moved.params, numpy_ops), dynamics(shipped.x0, u, shipped.params, numpy_ops)
+            )
 
 
 def test_export_csv_and_mat_hold_the_solution(two_runs):
