@@ -23,6 +23,9 @@ from flipnlp.truth import Truth, draw_disturbances, refly, zero_draw
 from helpers import run_cli, small_case_file
 
 TIMING = ("resolve_p50_s", "resolve_max_s", "resolve_times_s")
+# Naive re-planning fails most re-plans of a disturbed run (27 of its 31 s on a mild draw); the tests that
+# are about rows and files fly the other three, which share its code.
+QUICK = ("open_loop", "lqr", "closed_loop")
 
 
 @pytest.fixture(scope="module")
@@ -67,14 +70,14 @@ def test_same_seed_same_draws_and_rows_other_seed_other_draws(small_case):
     assert [s.draw for s in a] == [s.draw for s in b]
     c = draw_runs(small_case, 3, 12)
     assert all(x.draw != y.draw for x, y in zip(a, c, strict=True))
-    spec = RunSpec(0, small_case, mild_draw(small_case))
+    spec = RunSpec(0, small_case, mild_draw(small_case), methods=QUICK)
     first, second = fly_run(spec), fly_run(spec)
 
     def strip(rows):
         return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
 
     assert strip(first) == strip(second)
-    assert [r["id"] for r in first] == [f"0000/{m}" for m in METHODS]
+    assert [r["id"] for r in first] == [f"0000/{m}" for m in QUICK]
 
 
 def test_wind_changes_the_drag_the_way_it_should(small_case):
@@ -121,7 +124,7 @@ def test_model_mismatch_flies_two_aerodynamic_models(small_case):
 
 def test_the_estimator_finds_a_thrust_bias_and_a_wind(small_case):
     draw = dataclasses.replace(zero_draw(small_case), thrust_bias=-0.03, wind_mps=4.0)
-    spec = RunSpec(0, small_case, draw)
+    spec = RunSpec(0, small_case, draw, methods=("closed_loop",))
     flight = fly_methods(spec)["closed_loop"]
     _t, thrust, aero, wind = flight.estimates[-1]
     assert thrust == pytest.approx(0.97, abs=0.005)  # the mass flow tells the thrust within I_sp's 0 % error
@@ -421,11 +424,12 @@ def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small
 
 
 def test_saved_run_reflies_from_the_file_alone(small_case, tmp_path):
-    spec = RunSpec(0, small_case, mild_draw(small_case), save_dir=str(tmp_path))
+    spec = RunSpec(0, small_case, mild_draw(small_case), save_dir=str(tmp_path), methods=QUICK)
     rows = fly_run(spec)
     doc = json.loads((tmp_path / "0000.json").read_text())
     assert doc["format"] == "flipnlp-closed-loop-run" and len(doc["draw"]["gust_mps"]) > 100
-    for method, row in zip(METHODS, rows, strict=True):
+    assert set(doc["methods"]) == set(QUICK)
+    for method, row in zip(QUICK, rows, strict=True):
         record = {**doc["methods"][method], "truth_case_toml": doc["truth_case_toml"], "draw": doc["draw"]}
         states = refly(record)
         saved = np.array([doc["methods"][method]["states"][k] for k in ("x", "y", "theta", "vx", "vy")])
@@ -434,7 +438,7 @@ def test_saved_run_reflies_from_the_file_alone(small_case, tmp_path):
 
 
 def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
-    specs = [RunSpec(i, small_case, zero_draw(small_case)) for i in range(2)]
+    specs = [RunSpec(i, small_case, zero_draw(small_case), methods=QUICK) for i in range(2)]
     specs = [dataclasses.replace(s, draw=dataclasses.replace(s.draw, nav_seed=s.index)) for s in specs]
     rows = run_batch(specs[:1], tmp_path, workers=1, progress=False)  # another batch: refused on resume
     with pytest.raises(CaseError, match="another closed-loop batch"):
@@ -443,15 +447,15 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
     rows = run_batch(specs, tmp_path, workers=1, progress=False)
     path = tmp_path / "rows.jsonl"
     lines = path.read_text().splitlines()
-    path.write_text("\n".join(lines[: len(METHODS) + 1]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
+    path.write_text("\n".join(lines[: len(QUICK) + 1]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
     with pytest.raises(CaseError, match="--resume"):
         run_batch(specs, tmp_path, workers=1, progress=False)
     again = run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
     ids = [r["id"] for r in read_rows(path)]
-    assert sorted(ids) == sorted(r["id"] for r in rows) and len(ids) == len(set(ids)) == 2 * len(METHODS)
+    assert sorted(ids) == sorted(r["id"] for r in rows) and len(ids) == len(set(ids)) == 2 * len(QUICK)
     assert [r["id"] for r in again] == [r["id"] for r in rows]
     summary = summarize(again, small_case)
-    assert set(summary) == set(METHODS)
+    assert set(summary) == set(QUICK)
     for method, s in summary.items():
         assert s["runs"] == 2 and s["landed"] == 2 and s["landing_rate"] == 1.0
         assert set(s["position_m"]) == {"p50", "p95", "max"} and s["fuel_kg"]["p50"] > 8000
@@ -524,7 +528,8 @@ def test_closed_loop_figures_draw_every_row(small_case, calm):
     from flipnlp.plots_guidance import figure_closed_loop, figure_closed_loop_run
 
     spec, flights = calm
-    rows = [dict(r, run=i) for i in range(3) for r in fly_run(spec)]
+    once = fly_run(spec)
+    rows = [dict(r, run=i) for i in range(3) for r in once]
     fig = figure_closed_loop(rows, small_case)
     points = {c.get_gid(): len(c.get_offsets()) for ax in fig.axes for c in ax.collections if c.get_gid()}
     assert points == {f"touchdown-{m}": 3 for m in METHODS}
