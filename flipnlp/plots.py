@@ -95,7 +95,7 @@ def load_run(run_dir: Path) -> dict[Method, dict]:
     if "solution_adam.json" in listed:
         out[Method.ADAM] = read_solution(run_dir / "solution_adam.json")
     if not out:
-        raise CaseError(f"plot: no solution_ipopt.json or solution_adam.json in {run_dir}")
+        raise CaseError(f"{run_dir}: no solution_ipopt.json or solution_adam.json (is it a flipnlp solve run?)")
     return out
 
 

@@ -93,10 +93,11 @@ def test_solve_writes_figures_by_default_and_plot_command_works(tmp_path):
     assert json.loads((out / "solution_ipopt.json").read_text())["method"].startswith("ipopt")
 
 
-def test_plot_of_an_empty_directory_is_a_one_line_error(tmp_path):
-    result = run_cli("plot", str(tmp_path))
-    assert result.returncode == 2 and "no solution_ipopt.json" in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+def test_plot_or_animate_of_an_empty_directory_is_a_one_line_error(tmp_path):
+    for command in ("plot", "animate"):
+        result = run_cli(command, str(tmp_path))
+        assert result.returncode == 2 and "no solution_ipopt.json" in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and "plot:" not in result.stderr  # not another command's
 
 
 def test_trajectory_marks_start_pad_and_flip(run_dir):
