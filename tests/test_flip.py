@@ -1,7 +1,7 @@
 """The fuel cost of a fast flip: a hard flip-time limit from the command line, and the Pareto fronts.
 
 The limited NLP itself (the limit holds in the verified flip and costs fuel) is tested in test_nlp.py;
-a flip-limited solve searches its start node over some 15 NLPs, so each one here is worth its time.
+a flip-limited solve searches its start node over some 15 NLPs (20 s at K = 30), so this file runs one, in the front.
 """
 
 import json
