@@ -37,7 +37,8 @@ def test_pareto_fronts_are_verified_and_a_tighter_flip_costs_fuel(tmp_path):
     front = json.loads((tmp_path / "p" / "pareto.json").read_text())
     fuel = [p["fuel_kg"] for p in front["flip"]]
     assert [p["limit_s"] for p in front["flip"]] == [None, 4.0]
-    # the unconstrained optimum flips in 9.3 s; limited to 4 s it costs about 49 kg more (0.5 kg: Ipopt's tolerance)
+    # the unconstrained optimum flips in 9.3 s; limited to 4 s it cost 49 kg more here (10 kg: far above Ipopt's
+    # tolerance, far below the measured cost)
     assert all(p["verified"] for p in front["flip"]) and fuel[0] + 10.0 <= fuel[1]
     assert all(p["flip_time_s"] <= (p["limit_s"] or math.inf) for p in front["flip"])
     assert front["flip"][0]["flip_time_s"] > 4.0
