@@ -122,10 +122,19 @@ def test_model_mismatch_flies_two_aerodynamic_models(small_case):
     assert truth.problem.params.aero(x, numpy_ops)[1] != pytest.approx(planner(x, numpy_ops)[1], rel=0.05)
 
 
-def test_the_estimator_finds_a_thrust_bias_and_a_wind(small_case):
+def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misses(small_case):
+    """3 % less thrust and a 4 m/s wind: the estimator finds both and the re-planned flight lands."""
+    from flipnlp.closedloop import touchdown
+
     draw = dataclasses.replace(zero_draw(small_case), thrust_bias=-0.03, wind_mps=4.0)
-    spec = RunSpec(0, small_case, draw, methods=("closed_loop",))
-    flight = fly_methods(spec)["closed_loop"]
+    spec = RunSpec(0, small_case, draw, methods=("open_loop", "closed_loop"))
+    flights = fly_methods(spec)
+    open_loop, guided = (touchdown(flights["truth"], flights[m], small_case) for m in spec.methods)
+    # 3 % of ~17 m/s² of thrust missing over a ~10 s burn: the open loop arrives metres per second too fast
+    # (16 m/s measured), far outside the 0.5 m/s envelope; re-planning on the estimates lands inside it
+    assert not open_loop["landed"] and open_loop["velocity_mps"] > 10 * small_case.touchdown.velocity_mps
+    assert guided["landed"] and guided["position_m"] < 0.1 * small_case.touchdown.position_m
+    flight = flights["closed_loop"]
     _t, thrust, aero, wind = flight.estimates[-1]
     assert thrust == pytest.approx(0.97, abs=0.005)  # the mass flow tells the thrust within I_sp's 0 % error
     assert aero == pytest.approx(1.0, abs=0.03)
