@@ -1,18 +1,20 @@
-"""The fuel cost of a fast flip: a hard flip-time limit from the command line, and the Pareto fronts.
+"""The fuel cost of a fast flip: the node window by hand, its search, the limit from the command line, the fronts.
 
-The limited NLP itself (the limit holds in the verified flip and costs fuel) is tested in test_nlp.py;
-a flip-limited solve searches its start node over some 15 NLPs (20 s at K = 30), so this file runs one, in the front.
+A flip-limited solve searches its start node over some 15 NLPs (10-20 s at K = 30 in the VM), so this file runs
+two: ``solve --max-flip-time`` end to end, and the Pareto front, whose limited point must be the same optimum.
 """
 
 import json
 import math
 
+import numpy as np
 import pytest
 
 from flipnlp import build_problem, load_case
 from flipnlp.case import with_overrides
+from flipnlp.flip import MARGIN_DEG, pitch_bounds, search, start_nodes, window_nodes
 
-from helpers import case1_table, run_cli, write_case
+from helpers import case1_table, run_cli, small_problem, write_case
 
 
 def small_case_file(tmp_path):
@@ -29,7 +31,76 @@ def test_max_flip_time_enforces_the_limit_and_needs_a_fixed_final_time(tmp_path)
     assert refused.returncode == 2 and "--max-flip-time: needs a fixed t_f" in refused.stderr
 
 
-def test_pareto_fronts_are_verified_and_a_tighter_flip_costs_fuel(tmp_path):
+def test_the_window_counts_nodes_as_worked_out_by_hand(problem1):
+    # K = 90 over 20 s: Δt = 2/9 s. A 2.4 s limit is 10.8 intervals: the arrival node may lie at most
+    # ⌊10.8⌋ + 1 = 11 nodes after the last node in the start band, so the measured flip is at most 10 Δt = 2.22 s
+    limited = build_problem(with_overrides(problem1.case, max_flip_time=2.4))
+    assert window_nodes(limited) == 11
+    assert start_nodes(limited) == list(range(0, 90 - 11 + 1))
+    # a limit of exactly 4 intervals (8/9 s) allows exactly 4 of them: the window is 5 nodes, not one fewer
+    exact = build_problem(with_overrides(problem1.case, max_flip_time=8.0 / 9.0))
+    assert window_nodes(exact) == 5
+    lo, hi = pitch_bounds(limited, 7)
+    band = math.radians(limited.flip_band_deg - MARGIN_DEG)
+    theta0, thetaf = limited.x0[2], limited.target[2]
+    np.testing.assert_allclose(lo[:8], theta0 - band, rtol=1e-15)
+    np.testing.assert_allclose(hi[:8], theta0 + band, rtol=1e-15)
+    assert lo[18] == pytest.approx(thetaf - band, rel=1e-15) and hi[18] == pytest.approx(thetaf + band, rel=1e-15)
+    free = np.ones(91, bool)
+    free[:8] = free[18] = False
+    assert np.all(np.isneginf(lo[free])) and np.all(np.isposinf(hi[free]))  # after arrival the pitch is free
+
+
+def test_the_search_finds_the_best_start_node_from_a_coarse_grid_and_its_neighbours():
+    problem = small_problem()  # K = 30 over 20 s
+    limited = build_problem(with_overrides(problem.case, max_flip_time=4.0))
+    nodes = start_nodes(limited)
+    assert nodes == list(range(0, 30 - 7 + 1))  # 4 s = 6 intervals: a 7-node window
+
+    def result(start, converges=True):
+        return type("Result", (), {"start": start, "objective": (start - 13) ** 2, "converged": converges})
+
+    tried = []
+
+    def solve(start):
+        tried.append(start)
+        return result(start, converges=start != 12)
+
+    best, results = search(solve, limited)
+    # every second node first (24 nodes, 12 candidates): 12 wins among them but does not converge, so 14
+    # (objective 1) leads the coarse grid and its neighbour 13 (objective 0) is found next
+    assert tried[:12] == nodes[::2] and best.start == 13 and set(results) == set(tried)
+    assert len(tried) == len(set(tried))  # no start node solved twice
+    assert search(lambda start: result(start, converges=False), limited)[0] is None
+
+
+@pytest.fixture(scope="module")
+def limited_solve(tmp_path_factory):
+    """``flipnlp solve --max-flip-time 4`` on the K = 30 case file: its solution file, and the case file."""
+    tmp = tmp_path_factory.mktemp("flip")
+    case = small_case_file(tmp)
+    args = ["solve", "--case", str(case), "--no-adam", "--no-plots", "--no-compile"]
+    result = run_cli(*args, "--max-flip-time", "4", "--out", str(tmp / "run"))
+    assert result.returncode == 0, result.stderr
+    assert "flip time [s]" in result.stdout
+    return json.loads((tmp / "run" / "solution_ipopt.json").read_text()), case
+
+
+def test_solve_max_flip_time_holds_the_limit_on_the_verified_flip_and_costs_fuel(tmp_path, limited_solve):
+    data, case = limited_solve
+    assert data["success"] and data["case"]["flip"] == {"max_time_s": 4.0, "pitch_band_deg": 5.0, "enforce": True}
+    # Δt = 2/3 s: the limit allows 6 intervals, and the optimum uses them all (a shorter flip costs fuel), so
+    # the measured flip is 4 s to rounding; a window one node too strict would give 3.33 s
+    assert data["verification"]["flip_time_s"] == pytest.approx(4.0, abs=1e-9)
+    args = ["solve", "--case", str(case), "--no-adam", "--no-plots", "--no-compile"]
+    free = run_cli(*args, "--out", str(tmp_path / "f"))
+    unlimited = json.loads((tmp_path / "f" / "solution_ipopt.json").read_text())["verification"]
+    assert free.returncode == 0 and unlimited["flip_time_s"] > 4.0
+    # the limited optimum costs more (49 kg measured; 10 kg: far above Ipopt's tolerance, far below the cost)
+    assert data["verification"]["fuel_kg"] >= unlimited["fuel_kg"] + 10.0
+
+
+def test_pareto_fronts_are_verified_and_a_tighter_flip_costs_fuel(tmp_path, limited_solve):
     case = str(small_case_file(tmp_path))
     result = run_cli("pareto", "--case", case, "--no-compile", "--flip-times", "4", "--final-times", "25",
                      "--out", str(tmp_path / "p"))  # fmt: skip
@@ -42,6 +113,8 @@ def test_pareto_fronts_are_verified_and_a_tighter_flip_costs_fuel(tmp_path):
     assert all(p["verified"] for p in front["flip"]) and fuel[0] + 10.0 <= fuel[1]
     assert all(p["flip_time_s"] <= (p["limit_s"] or math.inf) for p in front["flip"])
     assert front["flip"][0]["flip_time_s"] > 4.0
+    # the front's limited point is the solve command's optimum (kg: Ipopt's tolerance; both search the same nodes)
+    assert fuel[1] == pytest.approx(limited_solve[0]["verification"]["fuel_kg"], abs=0.5)
     late, free = front["final_time"], front["free_time_optimum"]
     assert [p["final_time_s"] for p in late] == [25.0] and late[0]["verified"] and free["verified"]
     assert free["fuel_kg"] <= min(fuel[0], late[0]["fuel_kg"]) + 0.5  # the least fuel over every t_f (kg: tolerance)

@@ -114,21 +114,6 @@ def test_extra_ipopt_options_are_applied():
     assert adaptive.objective == pytest.approx(default.objective, rel=1e-6)
 
 
-def test_an_enforced_flip_limit_holds_in_the_verified_flip_and_costs_fuel():
-    from flipnlp.verify import verify
-
-    free = small_problem()
-    nlp = FlipNlp(free)
-    base = nlp.solve()
-    unconstrained = verify(free, base.controls, base.final_time, base.states)
-    limited = dataclasses.replace(free, flip_limit=4.0 / free.scales.time_s)
-    result = nlp.solve(problem=limited)  # the same built solver: the limit is bounds
-    check = verify(limited, result.controls, result.final_time, result.states)
-    assert result.converged and check.passed, check.failures
-    assert unconstrained.flip_time_s > 4.0 >= check.flip_time_s  # the report's own measurement
-    assert check.fuel_kg >= unconstrained.fuel_kg - 0.5  # kg: Ipopt's tolerance on a costlier optimum
-
-
 def test_the_active_set_comes_from_the_multipliers_and_agrees_with_the_values(problem1):
     result = FlipNlp(problem1).solve()
     active = result.active_bounds
