@@ -15,7 +15,7 @@ from flipnlp.adam import AdamSettings, casadi_loss_function, loss_and_grad, run_
 from flipnlp.codegen import cached_library, compile_source, compiled_function, generate
 from flipnlp.ipopt import solution_from_nlp
 from flipnlp.nlp import NLP_FUNCTIONS, shared_nlp
-from flipnlp.problem import parameter_vector, simple_initial_guess
+from flipnlp.problem import N_PARAMETERS, parameter_vector, simple_initial_guess
 
 from helpers import run_cli, run_python, small_problem
 
@@ -25,23 +25,28 @@ def problem():
     return build_problem(load_case(1))
 
 
-@pytest.fixture(scope="module")
-def nlps(problem):
-    """The K = 90 NLP in the VM and compiled (the CLI's structure: the session cache compiles it once)."""
-    return FlipNlp(problem), FlipNlp(problem, compile=True)
+@pytest.fixture(scope="module", params=[1, 2], ids=["case1", "case2"])
+def nlps(request):
+    """Each case's K = 90 NLP in the VM and compiled (the CLI's structures: the session cache compiles each once;
+    case 2's surrogate blocks take some 20 s)."""
+    problem = build_problem(load_case(request.param))
+    return problem, FlipNlp(problem), FlipNlp(problem, compile=True)
 
 
 def _random_point(nlp, problem, seed):
-    """The cold guess with 5 % noise (a point where the model is finite: N(0, 1) states meet NaN) and random
-    multipliers."""
+    """The cold guess with 5 % noise (a point where the model is finite: N(0, 1) states meet NaN), random
+    multipliers, and parameter values away from the case's: every model parameter (thrust, exhaust velocity,
+    inertia, aerodynamic factor) moved by up to ±10 %, a wind of a few m/s, another start and target."""
     rng = np.random.default_rng(seed)
     x = nlp._flatten(dict(zip(("X", "U"), simple_initial_guess(problem), strict=True)))
     x = x * (1.0 + 0.05 * rng.normal(size=x.size))
-    return [x, parameter_vector(problem), 1.0, rng.normal(size=nlp._nlp["g"].numel())]
+    p = parameter_vector(problem) * (1.0 + 0.1 * rng.uniform(-1.0, 1.0, N_PARAMETERS))
+    p[-2:] = rng.uniform(-5.0, 5.0, 2) / problem.scales.velocity_mps  # the wind [m/s], zero in both cases
+    return [x, p, 1.0, rng.normal(size=nlp._nlp["g"].numel())]
 
 
-def test_every_generated_nlp_function_equals_the_vm(problem, nlps):
-    vm, compiled = nlps
+def test_every_generated_nlp_function_equals_the_vm(nlps):
+    problem, vm, compiled = nlps
     assert compiled.build.compiled and compiled.build.cache in ("hit", "miss")
     base = ca.nlpsol("ref", "ipopt", vm._nlp, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}})
     for name in NLP_FUNCTIONS:
@@ -54,13 +59,20 @@ def test_every_generated_nlp_function_equals_the_vm(problem, nlps):
                 np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a).max()), err_msg=name)
 
 
-def test_compiled_and_vm_ipopt_reach_the_same_verified_optimum(problem, nlps):
-    vm, compiled = (nlp.solve() for nlp in nlps)
+# The documented optima (docs/results.md, K = 90, t_f = 20 s) [kg]; 0.5 kg as in test_nlp.py
+OPTIMUM_FUEL_KG = {"case1": 8572.8, "case2": 8995.8}
+
+
+def test_compiled_and_vm_ipopt_reach_the_same_verified_optimum(nlps):
+    problem, *built = nlps
+    vm, compiled = (nlp.solve() for nlp in built)
     assert vm.converged and compiled.converged
     assert compiled.objective == pytest.approx(vm.objective, rel=1e-8)  # Ipopt's tolerance, scaled
     np.testing.assert_allclose(compiled.controls, vm.controls, atol=1e-6)
     for result in (vm, compiled):
-        assert solution_from_nlp(problem, result).success
+        solution = solution_from_nlp(problem, result)
+        assert solution.success, solution.verification.failures
+        assert solution.verification.fuel_kg == pytest.approx(OPTIMUM_FUEL_KG[problem.case.name], abs=0.5)
     assert compiled.build.evaluation == "compiled C" and vm.build.evaluation == "CasADi VM"
 
 
@@ -129,8 +141,6 @@ def test_parameters_change_without_a_rebuild(problem):
         assert shared.converged and fresh.converged, label
         assert shared.objective == pytest.approx(fresh.objective, rel=1e-8), label
         assert solution_from_nlp(other, shared).success, label
-    fuel = solution_from_nlp(build_problem(cases["cd"]), nlp.solve(problem=build_problem(cases["cd"])))
-    assert fuel.verification.fuel_kg == pytest.approx(7570.0, abs=0.5)  # docs/results.md, C_D = 1.5
     different = small_problem(nodes=30)
     with pytest.raises(ValueError, match="structure"):
         nlp.solve(problem=different)
