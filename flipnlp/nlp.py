@@ -149,15 +149,20 @@ class FlipNlp:
             base = ca.nlpsol("nlp", "ipopt", self._nlp, options)
             return generate([base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)])
 
-        method = (type(self.method).__name__, getattr(self.method, "degree", None))
-        provenance = repr((self.structure, method, self.free_time, sorted(self._derivatives)))
         try:
-            library, hit, seconds = cached_library(source, "flipnlp_nlp", provenance, cache_dir)
+            library, hit, seconds = cached_library(source, "flipnlp_nlp", self.provenance, cache_dir)
         except CompileError as exc:
             self.build.notice = f"{exc}; Ipopt evaluates the NLP in CasADi's VM"
             return
         self._library = str(library)
         self.build = BuildInfo(COMPILED, "hit" if hit else "miss", 0.0, seconds, self._library)
+
+    @property
+    def provenance(self) -> str:
+        """What this NLP's generated code depends on besides flipnlp's sources (the compiled cache's key):
+        the structure (:func:`~flipnlp.problem.structure_key`), the transcription, free t_f, the derivatives."""
+        method = (type(self.method).__name__, getattr(self.method, "degree", None))
+        return repr((self.structure, method, self.free_time, sorted(self._derivatives)))
 
     def _solver(self, verbose: bool, warm: bool, max_iter: int):
         key = (verbose, warm, max_iter)

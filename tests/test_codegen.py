@@ -146,6 +146,36 @@ def test_parameters_change_without_a_rebuild(problem):
         nlp.solve(problem=different)
 
 
+def test_the_compiled_code_key_changes_with_every_field_the_code_depends_on():
+    """Each field that changes the generated NLP changes the key its cached library is found by; parameter
+    values (C_D, start, target, t_f) do not, so one library serves them all."""
+    base = with_overrides(load_case(1), nodes=6)
+
+    def key(case, **options):
+        return FlipNlp(build_problem(case), **options).provenance
+
+    reference = key(base)
+    structural = {
+        "rk4_substeps": key(_edited(base, "time", rk4_substeps=base.time.rk4_substeps + 1)),
+        "smoothness weight": key(_edited(base, "objective", smoothness_weight_s=0.5)),
+        "nodes": key(with_overrides(base, nodes=7)),
+        "free t_f": key(base, free_time=True),
+        "generic derivatives": key(base, derivatives="generic"),
+        "collocation": key(base, transcription="collocation"),
+        "collocation degree": key(_edited(base, "time", collocation_degree=2), transcription="collocation"),
+        "case 2 (the surrogate)": key(with_overrides(load_case(2), nodes=6)),
+    }
+    assert base.objective.smoothness_weight_s != 0.5 and base.time.collocation_degree != 2
+    assert len({reference, *structural.values()}) == len(structural) + 1, structural  # all distinct
+    values = {
+        "C_D": with_overrides(base, drag_coefficient=1.5),
+        "initial": _edited(base, "initial", velocity_mps=(-20.0, -105.0)),
+        "target": _edited(base, "target", position_m=(-350.0, -1200.0)),
+        "t_f": _edited(base, "time", final_time_s=25.0),
+    }
+    assert all(key(case) == reference for case in values.values())
+
+
 def _edited(case, section, **values):
     return dataclasses.replace(case, **{section: dataclasses.replace(getattr(case, section), **values)})
 
