@@ -51,27 +51,40 @@ def test_the_window_counts_nodes_as_worked_out_by_hand(problem1):
     assert np.all(np.isneginf(lo[free])) and np.all(np.isposinf(hi[free]))  # after arrival the pitch is free
 
 
-def test_the_search_finds_the_best_start_node_from_a_coarse_grid_and_its_neighbours():
-    problem = small_problem()  # K = 30 over 20 s
-    limited = build_problem(with_overrides(problem.case, max_flip_time=4.0))
-    nodes = start_nodes(limited)
-    assert nodes == list(range(0, 30 - 7 + 1))  # 4 s = 6 intervals: a 7-node window
-
-    def result(start, converges=True):
-        return type("Result", (), {"start": start, "objective": (start - 13) ** 2, "converged": converges})
-
+def _search_order(limited, best_start, failing=()):
+    """The start nodes ``search`` solves, in order, for an objective ``(start - best_start)²``, and its winner."""
     tried = []
 
     def solve(start):
         tried.append(start)
-        return result(start, converges=start != 12)
+        converges = start not in failing
+        return type("Result", (), {"start": start, "objective": (start - best_start) ** 2, "converged": converges})
 
     best, results = search(solve, limited)
-    # every second node first (24 nodes, 12 candidates): 12 wins among them but does not converge, so 14
-    # (objective 1) leads the coarse grid and its neighbour 13 (objective 0) is found next
-    assert tried[:12] == nodes[::2] and best.start == 13 and set(results) == set(tried)
-    assert len(tried) == len(set(tried))  # no start node solved twice
-    assert search(lambda start: result(start, converges=False), limited)[0] is None
+    assert set(results) == set(tried) and len(tried) == len(set(tried))  # no start node solved twice
+    return tried, best
+
+
+def test_the_search_finds_the_best_start_node_from_a_coarse_grid_and_its_neighbours():
+    problem = small_problem()  # K = 30 over 20 s
+    limited = build_problem(with_overrides(problem.case, max_flip_time=4.0))
+    nodes = start_nodes(limited)
+    assert nodes == list(range(0, 30 - 7 + 1))  # 4 s = 6 intervals: a 7-node window, 24 start nodes
+    coarse = nodes[::2]  # 24 nodes over 12 candidates: every second node first
+    # 12 would win the coarse grid but does not converge: 14 (objective 1) leads, its neighbours 13 and 15 follow
+    tried, best = _search_order(limited, 13, failing=(12,))
+    assert tried == [*coarse, 13, 15] and best.start == 13
+    tried, best = _search_order(limited, 23)  # at the end: 22 leads, 21 and 23 follow
+    assert tried == [*coarse, 21, 23] and best.start == 23
+    tried, best = _search_order(limited, 1)  # at the start: 0 and 2 tie, the first wins; only 1 follows
+    assert tried == [*coarse, 1] and best.start == 1
+    # a 10 s limit leaves 15 start nodes, fewer than two per candidate: every one is tried, in order
+    wide = build_problem(with_overrides(problem.case, max_flip_time=10.0))
+    tried, best = _search_order(wide, 7)
+    assert tried == start_nodes(wide) == list(range(15)) and best.start == 7
+    failed, _ = _search_order(limited, 13, failing=nodes)
+    assert search(lambda start: type("R", (), {"objective": 0.0, "converged": False}), limited)[0] is None
+    assert failed == coarse  # nothing converged: no neighbours to refine around
 
 
 @pytest.fixture(scope="module")

@@ -38,10 +38,11 @@ CASE_FILE = {
 }
 
 
-def edited_problem(tmp_path, name: str, steps: float):
+def edited_problem(tmp_path, name: str, steps: float, drag_coefficient: float = 1.0):
     """Case 1 with ``name`` moved by ``steps`` of its reported unit in the case file itself, rebuilt."""
     section, key, index, unit = CASE_FILE[name]
     table = case1_table()
+    table["aero"]["drag_coefficient"] = drag_coefficient
     if index is None:
         table[section][key] += steps * unit
     else:
@@ -49,18 +50,20 @@ def edited_problem(tmp_path, name: str, steps: float):
     return build_problem(load_case(write_case(tmp_path, table, f"{name}{steps:+g}.toml")))
 
 
+@pytest.mark.parametrize("steps", [1.0, -2.5])
 @pytest.mark.parametrize("name", list(PARAMETERS))
-def test_each_shift_is_the_edited_case_file(tmp_path, problem1, name):
-    """``shifted`` moves exactly what editing the case file by one unit moves: a unit slip (I_sp without g0,
-    N for kN) shows here to every digit."""
+def test_each_shift_is_the_edited_case_file(tmp_path, name, steps):
+    """``shifted`` moves exactly what editing the case file by ``steps`` units moves: a unit slip (I_sp without g0,
+    N for kN) shows here to every digit. At C_D 1.5, so that a ratio to C_D is not hidden by C_D = 1."""
     assert set(CASE_FILE) == set(PARAMETERS)
-    moved, edited = shifted(problem1, name), edited_problem(tmp_path, name, 1.0)
+    base = edited_problem(tmp_path, name, 0.0, drag_coefficient=1.5)
+    moved, edited = shifted(base, name, steps), edited_problem(tmp_path, name, steps, drag_coefficient=1.5)
     np.testing.assert_allclose(parameter_vector(moved), parameter_vector(edited), rtol=1e-13, atol=1e-15)
     for field in ("throttle_bounds", "gimbal_max", "height_min", "mass_bounds", "final_time"):
         np.testing.assert_allclose(getattr(moved, field), getattr(edited, field), rtol=1e-13, err_msg=field)
     np.testing.assert_allclose(moved.params.aero.drag_factor, edited.params.aero.drag_factor, rtol=1e-13)
     if name not in ("throttle_min", "gimbal_max_deg"):  # those two move bounds, not the parameter vector
-        assert np.any(parameter_vector(moved) != parameter_vector(problem1))
+        assert np.any(parameter_vector(moved) != parameter_vector(base))
 
 
 def _central_difference(tmp_path, nlp, name, step):

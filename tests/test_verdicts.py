@@ -5,6 +5,7 @@ Every expectation here is worked out from the case's numbers (``cases/case1.toml
 read off the functions under test.
 """
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -90,6 +91,29 @@ def test_a_flight_below_the_pad_before_the_end_does_not_land(truth, case1):
     assert shallow["below_pad_m"] == pytest.approx(0.8, abs=1e-9) and shallow["landed"]
 
 
+def test_the_pad_is_the_target_height_less_the_allowed_depth(case1):
+    # [path] max_below_target_m = 2 m: the pad is at -1202 m; 2.5 m under the target is 0.5 m under the pad (lands),
+    # 3.2 m under it is 1.2 m under the pad (does not)
+    deeper = dataclasses.replace(case1, path=dataclasses.replace(case1.path, max_below_target_m=2.0))
+    truth = Truth(deeper, zero_draw(deeper))
+    shallow = touchdown(truth, flight_ending({}, middle={"y": -2.5}), deeper)
+    assert shallow["below_pad_m"] == pytest.approx(0.5, abs=1e-9) and shallow["landed"]
+    deep = touchdown(truth, flight_ending({}, middle={"y": -3.2}), deeper)
+    assert deep["below_pad_m"] == pytest.approx(1.2, abs=1e-9) and not deep["landed"]
+
+
+def test_every_clause_is_inclusive_at_its_limit(truth, case1):
+    """An error equal to its limit lands: the envelope set to the errors of a crafted end state."""
+    end = {"theta": math.radians(1.5), "omega": math.radians(-1.25)}
+    errors = touchdown(truth, flight_ending(end, middle={"y": -1.0}), case1)  # exactly 1 m under the pad
+    assert errors["below_pad_m"] == 1.0 == case1.touchdown.position_m
+    edge = dataclasses.replace(
+        case1.touchdown, pitch_deg=errors["pitch_deg"], pitch_rate_degps=errors["pitch_rate_degps"]
+    )
+    at_limits = dataclasses.replace(case1, touchdown=edge)
+    assert touchdown(truth, flight_ending(end, middle={"y": -1.0}), at_limits)["landed"]
+
+
 def test_a_flight_that_burns_below_the_dry_mass_does_not_land(truth, case1):
     dry = case1.vehicle.mass_dry_kg
     assert not touchdown(truth, flight_ending({}, middle={"mass": dry - 1.0}), case1)["landed"]
@@ -132,6 +156,8 @@ def test_summary_counts_landings_landable_draws_and_errors_by_hand(case1):
     # percentiles over the four rows that have a touchdown: by hand, numpy's linear interpolation
     assert c["position_m"]["p50"] == pytest.approx((0.4 + 3.0) / 2) and c["position_m"]["max"] == 40.0
     assert c["position_m"]["p95"] == pytest.approx(3.0 + 0.85 * (40.0 - 3.0))
+    assert c["velocity_mps"]["p50"] == pytest.approx((0.2 + 0.9) / 2) and c["velocity_mps"]["max"] == 5.0
+    assert c["pitch_deg"]["p50"] == pytest.approx((0.5 + 1.0) / 2) and c["pitch_deg"]["max"] == 9.0
     assert c["fuel_kg"]["p50"] == pytest.approx(9150.0)
     assert s["open_loop"]["landed"] == 0 and s["open_loop"]["landing_rate"] == 0.0
 
@@ -156,7 +182,7 @@ def test_resolve_statistics_are_those_of_every_resolve_of_the_replanning_methods
         row("closed_loop", i, True, resolve_times_s=t, failed_replans=i, late_replans=2 * i)
         for i, t in enumerate(times)
     ]
-    rows += [row("lqr", 0, True)]
+    rows += [row("lqr", 0, True), errored("closed_loop", 2)]  # a crashed run has no re-solve counts
     s = summarize(rows, case1)
     walls = s["closed_loop"]["resolve_time_s"]
     assert walls["p50"] == pytest.approx(0.03) and walls["max"] == 0.05

@@ -7,7 +7,17 @@ import numpy as np
 import pytest
 
 from flipnlp import solve_ipopt
-from flipnlp.verify import flip_time, resimulate, verify
+from flipnlp.flip import engine_only_flip_time_s
+from flipnlp.verify import (
+    below_pad,
+    bound_violations,
+    flip_nodes,
+    flip_time,
+    resimulate,
+    resimulate_path,
+    terminal_errors,
+    verify,
+)
 
 from helpers import small_problem
 
@@ -110,3 +120,191 @@ def test_the_optimum_stays_above_the_pad_between_nodes(optimum):
     problem, raw = optimum
     v = verify(problem, raw.controls, raw.final_time)
     assert v.below_pad_m <= problem.case.tolerance.position_m and v.passed
+
+
+def test_an_enforced_flip_limit_fails_the_verdict_when_the_flip_outlasts_it(optimum):
+    problem, raw = optimum
+    free = verify(problem, raw.controls, raw.final_time)
+    assert free.passed and free.flip_time_s > 4.0  # the unconstrained optimum flips in 9.3 s (K = 30)
+    to_s = problem.scales.time_s
+    tight = verify(dataclasses.replace(problem, flip_limit=4.0 / to_s), raw.controls, raw.final_time)
+    assert not tight.passed and tight.failures == [f"flip time {free.flip_time_s:.3g} s > the enforced 4 s"]
+    exact = dataclasses.replace(problem, flip_limit=free.flip_time_s / to_s)  # a limit the flip just meets
+    assert verify(exact, raw.controls, raw.final_time).passed
+
+
+def test_the_flip_is_measured_from_the_first_node_out_of_the_start_band_to_the_first_in_the_end_band():
+    pitch = np.radians([170, 166, 164, 120, 84, 94, 80, 90])  # leaves 170±5 at node 2, first inside 90±5 at 5
+    assert flip_nodes(pitch, 170, 90, 5) == (2, 5)
+    assert flip_nodes(np.radians([170, 176, 170]), 170, 90, 5) is None  # leaves, never arrives
+    assert flip_nodes(np.radians([170, 174.9, 165.1]), 170, 90, 5) is None  # never leaves
+    assert flip_nodes(np.radians([170, 175, 95]), 170, 90, 5) is None  # both bands are open at their edges
+    assert flip_nodes(np.radians([170, 175, 150, 90]), 170, 90, 5) == (2, 3)  # 175° has not yet left
+
+
+def test_the_engine_only_flip_bound_by_hand(case1):
+    # 20 m arm (engine at 50 m, CG at 30 m from the nose) × 2.3 MN × sin 10° over J = 1.25e7 kg m²: 0.639 rad/s²;
+    # rest to rest through 80° (170° to 90°), accelerating half the way: 2 √(Δθ / α) = 2.956 s
+    alpha = 20.0 * 2.3e6 * math.sin(math.radians(10.0)) / 1.25e7
+    assert engine_only_flip_time_s(case1) == pytest.approx(2.0 * math.sqrt(math.radians(80.0) / alpha), rel=1e-12)
+    assert engine_only_flip_time_s(case1) == pytest.approx(2.956, abs=1e-3)
+
+
+def test_bound_violations_are_fractions_of_each_range(problem1):
+    K = 4
+    controls = np.vstack([np.full(K, 0.5), np.zeros(K)])
+    states = np.tile(problem1.x0[:, None], (1, K + 1))
+    assert bound_violations(problem1, states, controls) == {"throttle": 0.0, "gimbal_cmd": 0.0, "gimbal": 0.0,
+                                                            "mass": 0.0}  # fmt: skip
+    controls[0, 1], controls[1, 2] = 0.1, -problem1.gimbal_max * 1.5  # 0.15 below 25 %; half a limit past -10°
+    states[7, 3] = problem1.gimbal_max * 1.2  # the achieved gimbal 2° past +10°
+    m_lo, m_hi = problem1.mass_bounds
+    states[6, 4] = m_lo - 0.1 * (m_hi - m_lo)  # 10 % of the propellant below the dry mass
+    v = bound_violations(problem1, states, controls)
+    assert v["throttle"] == pytest.approx(0.15 / 0.75, rel=1e-12)
+    assert v["gimbal_cmd"] == pytest.approx(0.5 / 2.0, rel=1e-12)  # over the full range, 20°
+    assert v["gimbal"] == pytest.approx(0.2 / 2.0, rel=1e-12) and v["mass"] == pytest.approx(0.1, rel=1e-9)
+    controls[0, 0] = 1.3  # above 100 %: 0.3 of the range beats 0.15 below
+    assert bound_violations(problem1, states, controls)["throttle"] == pytest.approx(0.3 / 0.75, rel=1e-12)
+
+
+def test_below_pad_reports_the_deepest_point_and_its_time(problem1):
+    s = problem1.scales
+    t = np.array([0.0, 1.0, 2.0, 3.0]) / s.time_s
+    states = np.tile(problem1.x0[:, None], (1, 4))
+    states[1] = problem1.height_min + np.array([10.0, -0.5, -2.0, 0.0]) / s.length_m
+    depth, when = below_pad(problem1, t, states)
+    assert depth == pytest.approx(2.0, rel=1e-9) and when == pytest.approx(2.0, rel=1e-12)
+    states[1] = problem1.height_min + np.array([10.0, 0.0, 3.0, 1.0]) / s.length_m  # touching is not below
+    assert below_pad(problem1, t, states)[0] == 0.0 and math.isnan(below_pad(problem1, t, states)[1])
+
+
+def test_the_dense_path_samples_the_right_times(problem1):
+    # full throttle, no gimbal: the mass falls linearly, so every dense sample's mass dates it
+    K, samples = 5, 8
+    controls = np.vstack([np.ones(K), np.zeros(K)])
+    final_time = 10.0 / problem1.scales.time_s
+    t, states = resimulate_path(problem1, controls, final_time, samples)
+    assert t.shape == (K * samples + 1,) == states.shape[1:] and t[0] == 0.0 and t[-1] == final_time
+    np.testing.assert_allclose(np.diff(t), final_time / (K * samples), rtol=1e-12)
+    v, s = problem1.case.vehicle, problem1.scales
+    burn = v.thrust_max_n / (v.isp_s * problem1.case.environment.gravity_mps2)  # kg/s
+    np.testing.assert_allclose(states[6] * s.mass_kg, v.mass_wet_kg - burn * t * s.time_s, rtol=1e-11)
+    check = verify(problem1, controls, final_time)
+    assert check.final_mass_kg == pytest.approx(v.mass_wet_kg - burn * 10.0, rel=1e-11)
+    assert check.fuel_kg == pytest.approx(burn * 10.0, rel=1e-9)
+
+
+def test_the_resimulation_is_as_accurate_as_a_tighter_integration(optimum):
+    """Against DOP853 at rtol 1e-13 / atol 1e-15 on one long interval's end state: within 1e-9 of each state's
+    scale (the verdict's tolerances are 1e-3 of the case's units and above)."""
+    from scipy.integrate import solve_ivp
+
+    from flipnlp.verify import held_rhs
+
+    problem, raw = optimum
+    nodes = resimulate(problem, raw.controls, raw.final_time)
+    dt = raw.final_time / problem.nodes
+    x = problem.x0.copy()
+    for k in range(problem.nodes):
+        rhs = held_rhs(problem.params, raw.controls[:, k].tolist())
+        x = solve_ivp(rhs, (0.0, dt), x, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
+    np.testing.assert_allclose(nodes[:, -1], x, rtol=1e-9, atol=1e-9)
+
+
+def test_an_integrator_failure_leaves_the_rest_of_the_path_unknown_and_fails(monkeypatch, optimum):
+    import flipnlp.verify as verification
+
+    problem, raw = optimum
+    real, calls = verification.solve_ivp, []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        sol = real(*args, **kwargs)
+        sol.success = len(calls) < 4  # the fourth interval fails
+        return sol
+
+    monkeypatch.setattr(verification, "solve_ivp", failing)
+    check = verify(problem, raw.controls, raw.final_time)
+    assert len(calls) == 4 and not check.passed and check.max_bound_violation == math.inf
+    calls.clear()
+    _, path = resimulate_path(problem, raw.controls, raw.final_time)
+    assert np.all(np.isfinite(path[:, : 3 * 16 + 1])) and np.all(np.isnan(path[:, 3 * 16 + 1 :]))
+
+
+def test_the_verdict_is_inclusive_at_each_tolerance(optimum):
+    """Tolerances set to exactly the optimum's errors pass; a hair below, each fails on its own."""
+    problem, raw = optimum
+    v = verify(problem, raw.controls, raw.final_time)
+    exact = dataclasses.replace(
+        problem.tolerance,
+        position_m=max(v.position_error_m, v.below_pad_m),
+        velocity_mps=v.velocity_error_mps,
+        pitch_deg=v.pitch_error_deg,
+        pitch_rate_degps=v.pitch_rate_error_degps,
+        bound_relative=v.max_bound_violation,
+    )
+    assert verify(dataclasses.replace(problem, tolerance=exact), raw.controls, raw.final_time).passed
+    errors = {"velocity_mps": "velocity_error_mps", "pitch_deg": "pitch_error_deg"}
+    errors |= {"pitch_rate_degps": "pitch_rate_error_degps"}
+    for name, error in errors.items():
+        tight = dataclasses.replace(exact, **{name: getattr(exact, name) * (1 - 1e-9)})
+        failures = verify(dataclasses.replace(problem, tolerance=tight), raw.controls, raw.final_time).failures
+        assert len(failures) == 1 and failures[0].startswith(error), failures
+    over = raw.controls.copy()
+    over[0, 0] = 1.2  # 120 % throttle: only the bounds are judged here
+    loose = dataclasses.replace(exact, position_m=math.inf, velocity_mps=math.inf, pitch_deg=math.inf)
+    loose = dataclasses.replace(loose, pitch_rate_degps=math.inf, bound_relative=0.2 / 0.75)
+    assert verify(dataclasses.replace(problem, tolerance=loose), over, raw.final_time).passed
+    loose = dataclasses.replace(loose, bound_relative=0.2 / 0.75 * (1 - 1e-9))
+    failures = verify(dataclasses.replace(problem, tolerance=loose), over, raw.final_time).failures
+    assert len(failures) == 1 and failures[0].startswith("bound violation"), failures
+
+
+def test_the_depth_below_the_pad_tolerance_is_inclusive(problem1):
+    s = problem1.scales
+    t = np.array([0.0, 1.0]) / s.time_s
+    states = np.tile(problem1.x0[:, None], (1, 2))
+    states[1] = problem1.height_min - np.array([0.0, 0.5]) / s.length_m
+    assert below_pad(problem1, t, states) == (pytest.approx(0.5, rel=1e-9), pytest.approx(1.0, rel=1e-12))
+    states[1, 0] = np.nan  # any non-finite height is infinitely deep
+    assert below_pad(problem1, t, states)[0] == math.inf
+
+
+def test_terminal_errors_by_hand():
+    end = np.array([3.0, 4.0, math.radians(92.0), 0.3, -0.5, math.radians(1.0), 100.0, 0.0])
+    target = np.array([0.0, 0.0, math.radians(90.0), 0.0, -0.1, math.radians(-1.0)])
+    errors = terminal_errors(end, target)
+    assert errors["position_error_m"] == 5.0 and errors["velocity_error_mps"] == pytest.approx(0.5, rel=1e-12)
+    assert errors["pitch_error_deg"] == pytest.approx(2.0, rel=1e-12)
+    assert errors["pitch_rate_error_degps"] == pytest.approx(2.0, rel=1e-12)
+
+
+def test_the_reported_flip_is_the_pitch_path_measured_on_the_time_grid(optimum):
+    problem, raw = optimum
+    v = verify(problem, raw.controls, raw.final_time)
+    pitch = resimulate(problem, raw.controls, raw.final_time)[2]
+    start, end = flip_nodes(pitch, 170.0, 90.0, 5.0)  # case 1: from 170° to 90°, a 5° band
+    dt_s = problem.case.time.final_time_s / problem.nodes
+    assert v.flip_time_s == pytest.approx((end - start) * dt_s, rel=1e-12) and v.flip_time_s > 4.0
+    half_step = dataclasses.replace(problem, flip_limit=(v.flip_time_s - 0.5 * dt_s) / problem.scales.time_s)
+    assert not verify(half_step, raw.controls, raw.final_time).passed  # half an interval over the limit fails
+
+
+def test_solver_state_gaps_are_reported_in_si_per_state(optimum):
+    problem, raw = optimum
+    assert verify(problem, raw.controls, raw.final_time).max_state_gap == {}  # no solver states, no gaps
+    claimed = resimulate(problem, raw.controls, raw.final_time)
+    claimed[1, 7] += 2.0 / problem.scales.length_m  # the solver claims 2 m more height at one node
+    claimed[3, 4] -= 0.25 / problem.scales.velocity_mps
+    gaps = verify(problem, raw.controls, raw.final_time, claimed).max_state_gap
+    assert gaps["y"] == pytest.approx(2.0, rel=1e-9) and gaps["vx"] == pytest.approx(0.25, rel=1e-9)
+    assert gaps["x"] == 0.0 and set(gaps) == {"x", "y", "theta", "vx", "vy", "omega", "mass", "gimbal"}
+
+
+def test_a_verification_is_a_plain_dictionary(optimum):
+    problem, raw = optimum
+    v = verify(problem, raw.controls, raw.final_time)
+    data = v.to_dict()
+    assert data["passed"] is True and data["fuel_kg"] == v.fuel_kg and data["failures"] == []
+    assert set(data) == {f.name for f in dataclasses.fields(v)}
