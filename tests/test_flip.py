@@ -1,7 +1,7 @@
 """The fuel cost of a fast flip: the node window by hand, its search, the limit from the command line, the fronts.
 
 A flip-limited solve searches its start node over some 15 NLPs (10-20 s at K = 30 in the VM), so this file runs
-two: ``solve --max-flip-time`` end to end, and the Pareto front, whose limited point must be the same optimum.
+two: ``solve --max-flip-time 4`` end to end, and the Pareto front at another limit (6 s), which must cost less.
 """
 
 import json
@@ -115,19 +115,18 @@ def test_solve_max_flip_time_holds_the_limit_on_the_verified_flip_and_costs_fuel
 
 def test_pareto_fronts_are_verified_and_a_tighter_flip_costs_fuel(tmp_path, limited_solve):
     case = str(small_case_file(tmp_path))
-    result = run_cli("pareto", "--case", case, "--no-compile", "--flip-times", "4", "--final-times", "25",
+    result = run_cli("pareto", "--case", case, "--no-compile", "--flip-times", "6", "--final-times", "25",
                      "--out", str(tmp_path / "p"))  # fmt: skip
     assert result.returncode == 0, result.stderr
     front = json.loads((tmp_path / "p" / "pareto.json").read_text())
     fuel = [p["fuel_kg"] for p in front["flip"]]
-    assert [p["limit_s"] for p in front["flip"]] == [None, 4.0]
-    # the unconstrained optimum flips in 9.3 s; limited to 4 s it cost 49 kg more here (10 kg: far above Ipopt's
-    # tolerance, far below the measured cost)
-    assert all(p["verified"] for p in front["flip"]) and fuel[0] + 10.0 <= fuel[1]
+    assert [p["limit_s"] for p in front["flip"]] == [None, 6.0]
+    assert all(p["verified"] for p in front["flip"])
     assert all(p["flip_time_s"] <= (p["limit_s"] or math.inf) for p in front["flip"])
-    assert front["flip"][0]["flip_time_s"] > 4.0
-    # the front's limited point is the solve command's optimum (kg: Ipopt's tolerance; both search the same nodes)
-    assert fuel[1] == pytest.approx(limited_solve[0]["verification"]["fuel_kg"], abs=0.5)
+    assert front["flip"][0]["flip_time_s"] > 6.0 and front["flip"][1]["flip_time_s"] == pytest.approx(6.0, abs=1e-9)
+    # a tighter flip costs more: unlimited (9.3 s) < 6 s < 4 s (the solve command's), each by far more than
+    # Ipopt's tolerance (measured 12 kg and 49 kg above the unlimited optimum; 2 kg each)
+    assert fuel[0] + 2.0 <= fuel[1] <= limited_solve[0]["verification"]["fuel_kg"] - 2.0
     late, free = front["final_time"], front["free_time_optimum"]
     assert [p["final_time_s"] for p in late] == [25.0] and late[0]["verified"] and free["verified"]
     assert free["fuel_kg"] <= min(fuel[0], late[0]["fuel_kg"]) + 0.5  # the least fuel over every t_f (kg: tolerance)

@@ -57,7 +57,8 @@ def test_each_shift_is_the_edited_case_file(tmp_path, name, steps):
     N for kN) shows here to every digit. At C_D 1.5, so that a ratio to C_D is not hidden by C_D = 1."""
     assert set(CASE_FILE) == set(PARAMETERS)
     base = edited_problem(tmp_path, name, 0.0, drag_coefficient=1.5)
-    moved, edited = shifted(base, name, steps), edited_problem(tmp_path, name, steps, drag_coefficient=1.5)
+    moved = shifted(base, name) if steps == 1.0 else shifted(base, name, steps)  # the library's call: one unit
+    edited = edited_problem(tmp_path, name, steps, drag_coefficient=1.5)
     np.testing.assert_allclose(parameter_vector(moved), parameter_vector(edited), rtol=1e-13, atol=1e-15)
     for field in ("throttle_bounds", "gimbal_max", "height_min", "mass_bounds", "final_time"):
         np.testing.assert_allclose(getattr(moved, field), getattr(edited, field), rtol=1e-13, err_msg=field)

@@ -196,8 +196,8 @@ def test_the_dense_path_samples_the_right_times(problem1):
 
 
 def test_the_resimulation_is_as_accurate_as_a_tighter_integration(optimum):
-    """Against DOP853 at rtol 1e-13 / atol 1e-15 on one long interval's end state: within 1e-9 of each state's
-    scale (the verdict's tolerances are 1e-3 of the case's units and above)."""
+    """Against DOP853 at rtol 1e-13 / atol 1e-15, interval by interval: the end state within 2e-11 (measured 1.9e-12;
+    RK45 at the same tolerances is 1.2e-10 off; the verdict's tolerances are 1e-3 of the case's units and above)."""
     from scipy.integrate import solve_ivp
 
     from flipnlp.verify import held_rhs
@@ -209,7 +209,7 @@ def test_the_resimulation_is_as_accurate_as_a_tighter_integration(optimum):
     for k in range(problem.nodes):
         rhs = held_rhs(problem.params, raw.controls[:, k].tolist())
         x = solve_ivp(rhs, (0.0, dt), x, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
-    np.testing.assert_allclose(nodes[:, -1], x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(nodes[:, -1], x, rtol=2e-11, atol=2e-11)
 
 
 def test_an_integrator_failure_leaves_the_rest_of_the_path_unknown_and_fails(monkeypatch, optimum):
