@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
-# Mutation testing of the verdict code (docs/testing.md): every mutant of the functions that decide success
-# and count results, run against the fast tests that judge them ([tool.mutmut] in pyproject.toml).
-#   bash benchmarks/mutation.sh            # from the repository's root, in its venv; ~10-20 min on 2 cores
-# Prints mutmut's results: "killed" is a test that failed on the mutant; every "survived" must be killed by a
-# new test or explained as equivalent in docs/testing.md.
+# Mutation testing of the verdict code (docs/testing.md): every mutant of the functions that decide success and
+# count results, run against the fast in-process tests that judge them ([tool.mutmut] in pyproject.toml).
+#   bash benchmarks/mutation.sh        # from anywhere, in the project's venv; about 3 min on 2 cores
+# Prints the count of each outcome and every mutant that was not killed: each "survived" must be killed by a new
+# test or be explained as equivalent in docs/testing.md. Not part of CI (it runs the tests some 900 times).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -m pip install -q "mutmut==3.8.1"
-rm -rf mutants
+rm -rf mutants && mkdir mutants
 FUNCTIONS=(
     "flipnlp.verify.*"
     "flipnlp.flip.*"
@@ -16,7 +16,11 @@ FUNCTIONS=(
     "flipnlp.closedloop.x_summarize*"
     "flipnlp.closedloop.x__percentiles*"
 )
-mutmut run --max-children "$(nproc)" "${FUNCTIONS[@]}"
-mutmut results --all true | grep -E "$(printf '%s|' "${FUNCTIONS[@]}" | sed 's/\./\\./g; s/\*/.*/g; s/|$//')" \
-    | sort | uniq -c | sort -rn | head -5 || true
-mutmut results
+mutmut run --max-children "$(nproc)" "${FUNCTIONS[@]}" > mutants/run.log 2>&1 || { tail -30 mutants/run.log; exit 1; }
+mutmut results --all true > mutants/results.txt
+echo "outcome of each mutant:"
+grep -E "flipnlp\.(verify|flip|sensitivity\.x_shifted|closedloop\.x_(touchdown|summarize|_percentiles))" \
+    mutants/results.txt | awk -F': ' '{print $2}' | sort | uniq -c
+echo "not killed:"
+grep -E "flipnlp\.(verify|flip|sensitivity\.x_shifted|closedloop\.x_(touchdown|summarize|_percentiles))" \
+    mutants/results.txt | grep -v ": killed" || echo "    none"
