@@ -22,9 +22,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case, with_overrides
-from flipnlp.adam import AdamSettings, loss_and_grad, run_adam
-from flipnlp.loss import raw_from_controls
 from flipnlp.problem import simple_initial_guess
+from flipnlp.solvers.adam import AdamSettings, loss_and_grad, run_adam
+from flipnlp.solvers.loss import raw_from_controls
 
 
 def main() -> None:

@@ -25,8 +25,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.adam import AdamSettings, run_adam
-from flipnlp.ipopt import solution_from_nlp
+from flipnlp.solvers.adam import AdamSettings, run_adam
+from flipnlp.solvers.ipopt import solution_from_nlp
 
 
 def _median(values) -> float:

@@ -20,7 +20,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.ipopt import solution_from_nlp
+from flipnlp.solvers.ipopt import solution_from_nlp
 
 
 def main() -> None:

@@ -37,9 +37,9 @@ def _status_kib(field: str) -> int:
 def measure(route: str, nodes: int, repeats: int) -> dict:
     """Run inside a subprocess: time and peak memory of one loss+gradient."""
     from flipnlp import build_problem, load_case, with_overrides
-    from flipnlp.adam import AdamSettings, loss_and_grad
-    from flipnlp.loss import raw_from_controls
     from flipnlp.problem import simple_initial_guess
+    from flipnlp.solvers.adam import AdamSettings, loss_and_grad
+    from flipnlp.solvers.loss import raw_from_controls
 
     problem = build_problem(with_overrides(load_case(1), nodes=nodes))
     f = loss_and_grad(problem, AdamSettings.from_case(problem, grad=route))
@@ -57,7 +57,7 @@ def measure(route: str, nodes: int, repeats: int) -> dict:
 
 def adam_agreement(nodes: int, iterations: int) -> dict:
     from flipnlp import build_problem, load_case, with_overrides
-    from flipnlp.adam import AdamSettings, run_adam
+    from flipnlp.solvers.adam import AdamSettings, run_adam
 
     problem = build_problem(with_overrides(load_case(1), nodes=nodes))
     out = {}

@@ -21,9 +21,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from flipnlp.mlp import casadi_function, load_weights
-from flipnlp.surrogate import SURROGATE_DIR
-from flipnlp.training import TorchMlp
+from flipnlp.model.mlp import casadi_function, load_weights
+from flipnlp.model.surrogate import SURROGATE_DIR
+from flipnlp.training.fit import TorchMlp
 
 
 def timed(fn, calls: int) -> float:

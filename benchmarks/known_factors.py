@@ -9,7 +9,7 @@ judged them landable) is flown twice by the full guidance (``closed_loop``):
 with its Kalman filter, as ``flipnlp closed-loop`` flies it, and with an
 estimator that knows the truth's constant thrust and aerodynamic factors and
 steady wind from the first instant (what the oracle of
-``flipnlp.guidance.landable`` assumes; the drift, gusts and the rest stay
+``flipnlp.studies.closed_loop.guidance.landable`` assumes; the drift, gusts and the rest stay
 unknown). A run that lands only with the factors known was lost to the
 estimate, one that misses both to the planning or to what the oracle ignores.
 """
@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp import load_case
-from flipnlp.batch import read_rows
-from flipnlp.closedloop import draw_runs, nominal_plan, touchdown
-from flipnlp.guidance import fly_closed_loop
-from flipnlp.truth import Truth
+from flipnlp.studies.batch import read_rows
+from flipnlp.studies.closed_loop.guidance import fly_closed_loop
+from flipnlp.studies.closed_loop.study import draw_runs, nominal_plan, touchdown
+from flipnlp.studies.closed_loop.truth import Truth
 
 
 class KnownFactors:

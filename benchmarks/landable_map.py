@@ -9,7 +9,7 @@ For each (thrust bias, aerodynamic error) on a grid spanning the case's
 for a steady wind of -w, 0 and +w (``--wind-spread``, default the case's
 ``disturbance.wind_mps``; still air alone when it is 0), the planner's
 NLP is solved from the nominal initial state with those constant factors (the
-oracle of ``flipnlp.guidance.landable``, 500 Ipopt iterations): first with the
+oracle of ``flipnlp.studies.closed_loop.guidance.landable``, 500 Ipopt iterations): first with the
 fixed landing time, then with a free one from each of the oracle's starts. A
 point where none converges is, very likely (Ipopt is a local solver), beyond
 any guidance, whatever it knows. The share of such points bounds the landing
@@ -36,8 +36,8 @@ import numpy as np
 from scipy.stats import binomtest
 
 from flipnlp import load_case
-from flipnlp.closedloop import nominal_plan
-from flipnlp.guidance import oracle_verdict
+from flipnlp.studies.closed_loop.guidance import oracle_verdict
+from flipnlp.studies.closed_loop.study import nominal_plan
 
 VERDICTS = ("fixed landing time", "free landing time only", "no solution")
 

@@ -13,11 +13,11 @@ import argparse
 from pathlib import Path
 
 from flipnlp import build_problem, load_case, with_overrides
-from flipnlp.adam import AdamSettings
-from flipnlp.crosscheck import run_crosscheck
+from flipnlp.io.run_dir import prepare_run_dir, save_run, write_manifest
 from flipnlp.methods import Method
 from flipnlp.report import ROWS, summary_rows
-from flipnlp.run import prepare_run_dir, save_run, write_manifest
+from flipnlp.solvers.adam import AdamSettings
+from flipnlp.studies.crosscheck import run_crosscheck
 
 COLUMNS = (Method.ADAM, Method.IPOPT_WARM, Method.IPOPT_COLD)
 

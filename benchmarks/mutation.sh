@@ -9,18 +9,18 @@ cd "$(dirname "$0")/.."
 python -m pip install -q "mutmut==3.8.1"
 rm -rf mutants && mkdir mutants
 FUNCTIONS=(
-    "flipnlp.verify.*"
-    "flipnlp.flip.*"
-    "flipnlp.sensitivity.x_shifted*"
-    "flipnlp.closedloop.x_touchdown*"
-    "flipnlp.closedloop.x_summarize*"
-    "flipnlp.closedloop.x__percentiles*"
+    "flipnlp.verification.*"
+    "flipnlp.transcription.flip_window.*"
+    "flipnlp.solvers.sensitivity.x_shifted*"
+    "flipnlp.studies.closed_loop.study.x_touchdown*"
+    "flipnlp.studies.closed_loop.study.x_summarize*"
+    "flipnlp.studies.closed_loop.study.x__percentiles*"
 )
 mutmut run --max-children "$(nproc)" "${FUNCTIONS[@]}" > mutants/run.log 2>&1 || { tail -30 mutants/run.log; exit 1; }
 mutmut results --all true > mutants/results.txt
 echo "outcome of each mutant:"
-grep -E "flipnlp\.(verify|flip|sensitivity\.x_shifted|closedloop\.x_(touchdown|summarize|_percentiles))" \
+grep -E "flipnlp\.(verification|transcription\.flip_window|solvers\.sensitivity\.x_shifted|studies\.closed_loop\.study\.x_(touchdown|summarize|_percentiles))" \
     mutants/results.txt | awk -F': ' '{print $2}' | sort | uniq -c
 echo "not killed:"
-grep -E "flipnlp\.(verify|flip|sensitivity\.x_shifted|closedloop\.x_(touchdown|summarize|_percentiles))" \
+grep -E "flipnlp\.(verification|transcription\.flip_window|solvers\.sensitivity\.x_shifted|studies\.closed_loop\.study\.x_(touchdown|summarize|_percentiles))" \
     mutants/results.txt | grep -v ": killed" || echo "    none"

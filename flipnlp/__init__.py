@@ -20,27 +20,27 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
 _EXPORTS = {
-    "AdamSettings": "adam",
-    "run_adam": "adam",
+    "AdamSettings": "solvers.adam",
+    "run_adam": "solvers.adam",
     "Case": "case",
     "CaseError": "case",
     "load_case": "case",
     "with_overrides": "case",
-    "CrossCheck": "crosscheck",
-    "run_crosscheck": "crosscheck",
-    "solve_ipopt": "ipopt",
-    "FlipNlp": "nlp",
-    "Guess": "nlp",
-    "shared_nlp": "nlp",
-    "plot_run": "plots",
+    "CrossCheck": "studies.crosscheck",
+    "run_crosscheck": "studies.crosscheck",
+    "solve_ipopt": "solvers.ipopt",
+    "FlipNlp": "solvers.nlp",
+    "Guess": "solvers.nlp",
+    "shared_nlp": "solvers.nlp",
+    "plot_run": "plots.run_figures",
     "Problem": "problem",
     "build_problem": "problem",
     "Solution": "solution",
     "load_trajectory": "solution",
     "save_solution": "solution",
-    "Verification": "verify",
-    "resimulate": "verify",
-}  # the verdict function is flipnlp.verify.verify: the module's name shadows it here
+    "Verification": "verification",
+    "resimulate": "verification",
+}  # the verdict function is flipnlp.verification.verify: the module's name shadows it here
 
 __all__ = sorted(_EXPORTS)
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from flipnlp.cli import main
+from flipnlp.cli.main import main
 
 sys.exit(main())

@@ -13,13 +13,14 @@ Example
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import tomllib
 import typing
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-DATA_DIR = Path(__file__).resolve().parent / "data"  # cases/ and surrogate/ (links to the repository's folders)
+DATA_DIR = Path(str(importlib.resources.files("flipnlp") / "data"))  # cases/, surrogate/: package data (or links)
 CASES_DIR = DATA_DIR / "cases"
 
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flipnlp.backends import ops_for
 from flipnlp.case import Case, ConstantDragAero, Tolerance
-from flipnlp.model import (
+from flipnlp.model.backends import ops_for
+from flipnlp.model.dynamics import (
     MODEL_PARAMETERS,
     N_STATES,
     ConstantDrag,
@@ -68,7 +68,7 @@ def aero_from_case(case: Case, scales: Scales):
             cp_arm=(case.vehicle.cg_from_nose_m - a.cp_from_nose_m) / L,
             speed_floor=speed_floor,
         )
-    from flipnlp.surrogate import surrogate_aero
+    from flipnlp.model.surrogate import surrogate_aero
 
     return surrogate_aero(case, scales, rho_nd, speed_floor)
 

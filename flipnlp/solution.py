@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp.case import CaseError
-from flipnlp.model import STATE_NAMES
+from flipnlp.model.dynamics import STATE_NAMES
 from flipnlp.problem import Problem
-from flipnlp.verify import Verification, verify
+from flipnlp.verification import Verification, verify
 
 UNITS = {
     "t": "s",
@@ -35,7 +35,7 @@ UNITS = {
 class Solution:
     """One trajectory in SI units with its provenance and verification.
 
-    ``states`` is (8, K+1) in the order of :data:`flipnlp.model.STATE_NAMES`
+    ``states`` is (8, K+1) in the order of :data:`flipnlp.model.dynamics.STATE_NAMES`
     [m, m, rad, m/s, m/s, rad/s, kg, rad]; ``controls`` is (2, K): thrust [N]
     and gimbal command [rad], held constant over each interval of ``t``.
     """

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flipnlp.aero_data import stand_in_table, write_table
+from flipnlp.training.aero_data import stand_in_table, write_table
 
 HERE = Path(__file__).resolve().parent
 

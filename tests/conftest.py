@@ -48,7 +48,7 @@ def fresh_code_cache(tmp_path_factory):
     """Compiled libraries go to a directory made for this run of the suite (inherited by CLI subprocesses): no
     test relies on a cache left by an earlier run, and the run compiles each structure once. Under pytest-xdist
     the workers share it (the parent of their base temporary directories is the run's; concurrent builders of one
-    library are safe, ``flipnlp.codegen``); pytest's own retention removes it with the run's other files."""
+    library are safe, ``flipnlp.solvers.codegen``); pytest's own retention removes it with the run's other files."""
     root = tmp_path_factory.getbasetemp()
     cache = (root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root) / "flipnlp-cache"
     cache.mkdir(exist_ok=True)

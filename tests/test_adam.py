@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case
-from flipnlp.adam import (
+from flipnlp.model.backends import numpy_ops
+from flipnlp.problem import simple_initial_guess
+from flipnlp.solvers.adam import (
     AdamSettings,
     EagerAdam,
     FusedAdam,
@@ -16,10 +18,8 @@ from flipnlp.adam import (
     loss_and_grad,
     run_adam,
 )
-from flipnlp.backends import numpy_ops
-from flipnlp.crosscheck import adam_solution
-from flipnlp.loss import controls_from_raw, raw_from_controls, raw_scale
-from flipnlp.problem import simple_initial_guess
+from flipnlp.solvers.loss import controls_from_raw, raw_from_controls, raw_scale
+from flipnlp.studies.crosscheck import adam_solution
 
 from helpers import small_problem
 
@@ -107,7 +107,7 @@ def _sabotage_loss(monkeypatch, problem, settings, after: int, sabotage):
         return sabotage(real(z)) if calls["n"] > after else real(z)
 
     wrapped.build = real.build
-    monkeypatch.setattr("flipnlp.adam.adam_stepper", lambda _p, s, z0, *_: EagerAdam(wrapped, z0, s.betas))
+    monkeypatch.setattr("flipnlp.solvers.adam.adam_stepper", lambda _p, s, z0, *_: EagerAdam(wrapped, z0, s.betas))
 
 
 def test_non_finite_loss_stops_and_keeps_best_iterate(monkeypatch):

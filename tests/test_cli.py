@@ -6,7 +6,7 @@ import math
 import pytest
 
 from flipnlp import load_trajectory
-from flipnlp.nlp import CONVERGED_STATUSES
+from flipnlp.solvers.nlp import CONVERGED_STATUSES
 
 from helpers import case1_table, run_cli, write_case
 

@@ -11,14 +11,23 @@ import math
 import numpy as np
 import pytest
 
-from flipnlp.backends import numpy_ops
-from flipnlp.batch import read_rows
 from flipnlp.case import CaseError, with_settings
-from flipnlp.closedloop import METHODS, REPLANNING, RunSpec, draw_runs, fly_methods, fly_run, run_batch, summarize
-from flipnlp.guidance import FactorEstimator, fly_closed_loop
-from flipnlp.model import dynamics
-from flipnlp.nlp import FlipNlp
-from flipnlp.truth import Truth, draw_disturbances, refly, zero_draw
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics
+from flipnlp.solvers.nlp import FlipNlp
+from flipnlp.studies.batch import read_rows
+from flipnlp.studies.closed_loop.guidance import FactorEstimator, fly_closed_loop
+from flipnlp.studies.closed_loop.study import (
+    METHODS,
+    REPLANNING,
+    RunSpec,
+    draw_runs,
+    fly_methods,
+    fly_run,
+    run_batch,
+    summarize,
+)
+from flipnlp.studies.closed_loop.truth import Truth, draw_disturbances, refly, zero_draw
 
 from helpers import run_cli, small_case_file
 
@@ -43,7 +52,7 @@ def test_without_disturbances_the_closed_loop_lands_the_nominal_optimum(calm, sm
     _spec, flights = calm
     tol = small_case.tolerance
     rows = {m: flights[m] for m in METHODS}
-    from flipnlp.closedloop import touchdown
+    from flipnlp.studies.closed_loop.study import touchdown
 
     for method in METHODS:
         td = touchdown(flights["truth"], rows[method], small_case)
@@ -52,7 +61,7 @@ def test_without_disturbances_the_closed_loop_lands_the_nominal_optimum(calm, sm
         assert td["pitch_deg"] <= tol.pitch_deg and td["landed"], (method, td)
     # without a reserve the first plan is the open-loop optimum: re-solved from itself, Ipopt stops within its
     # KKT tolerance (1e-8), where the smoothness term lets the throttle move by ~1e-5 at a flat objective
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     nominal, _ = nominal_plan(small_case, False, None)
     first = flights["closed_loop_naive"].plans[0]
@@ -112,8 +121,8 @@ def test_thrust_bias_scales_the_thrust_acceleration_by_its_fraction(small_case):
 def test_model_mismatch_flies_two_aerodynamic_models(small_case):
     mismatch = with_settings(small_case, ["disturbance.truth_aero=2"])
     truth = Truth(mismatch, zero_draw(mismatch))
-    from flipnlp.model import ConstantDrag
-    from flipnlp.surrogate import SurrogateAero
+    from flipnlp.model.dynamics import ConstantDrag
+    from flipnlp.model.surrogate import SurrogateAero
 
     assert isinstance(truth.problem.params.aero, SurrogateAero)
     planner = Truth(small_case, zero_draw(small_case)).problem.params.aero
@@ -124,7 +133,7 @@ def test_model_mismatch_flies_two_aerodynamic_models(small_case):
 
 def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misses(small_case):
     """3 % less thrust and a 4 m/s wind: the estimator finds both and the re-planned flight lands."""
-    from flipnlp.closedloop import touchdown
+    from flipnlp.studies.closed_loop.study import touchdown
 
     draw = dataclasses.replace(zero_draw(small_case), thrust_bias=-0.03, wind_mps=4.0)
     spec = RunSpec(0, small_case, draw, methods=("open_loop", "closed_loop"))
@@ -143,7 +152,7 @@ def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misse
 
 
 def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
 
@@ -173,7 +182,7 @@ def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatc
 
 
 def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direction(small_case):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     _, planner = nominal_plan(small_case, False, None)
     estimator = FactorEstimator(planner.problem, small_case.guidance, 0.05)
@@ -208,7 +217,7 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
 
 
 def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small_case, monkeypatch):
-    from flipnlp.closedloop import method_row, nominal_plan, touchdown
+    from flipnlp.studies.closed_loop.study import method_row, nominal_plan, touchdown
 
     plan, planner = nominal_plan(small_case, False, None)
 
@@ -252,7 +261,7 @@ def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small
 
 
 def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, calm, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     _, _flights = calm
     plan, planner = nominal_plan(small_case, False, None)
@@ -273,7 +282,7 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
     flight = fly_closed_loop(truth, planner, plan, estimate=False, reserve=0.0)
     failed = [r for r in flight.resolves if not r["accepted"]]
     assert len(failed) == 6 and all(r["status"] == "Maximum_Iterations_Exceeded" for r in failed)
-    from flipnlp.closedloop import touchdown
+    from flipnlp.studies.closed_loop.study import touchdown
 
     td = touchdown(truth, flight, small_case)
     assert td["landing_time_s"] == pytest.approx(20.0)
@@ -281,7 +290,7 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
 
 
 def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_case, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
     real, calls, left = FlipNlp.solve, [], []
@@ -312,7 +321,7 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
 
 
 def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
     real, calls = FlipNlp.solve, []
@@ -331,7 +340,7 @@ def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, mo
 
 
 def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
     real, calls = FlipNlp.solve, []
@@ -351,7 +360,7 @@ def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_
 
 
 def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_case, monkeypatch):
-    from flipnlp.closedloop import method_row, nominal_plan, touchdown
+    from flipnlp.studies.closed_loop.study import method_row, nominal_plan, touchdown
 
     plan, planner = nominal_plan(small_case, False, None)
     real, calls = FlipNlp.solve, []
@@ -385,9 +394,9 @@ def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_c
 
 
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
-    from flipnlp.closedloop import nominal_plan
-    from flipnlp.nlp import Guess, shared_nlp
     from flipnlp.problem import build_problem
+    from flipnlp.solvers.nlp import Guess, shared_nlp
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, _ = nominal_plan(small_case, False, None)
     problem = build_problem(small_case)
@@ -404,8 +413,8 @@ def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
 
 
 def test_landable_says_whether_any_guidance_could_land(small_case):
-    from flipnlp.closedloop import nominal_plan
-    from flipnlp.guidance import landable
+    from flipnlp.studies.closed_loop.guidance import landable
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
     assert landable(Truth(small_case, zero_draw(small_case)), planner, plan) is True
@@ -416,8 +425,8 @@ def test_landable_says_whether_any_guidance_could_land(small_case):
 
 
 def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small_case, monkeypatch):
-    from flipnlp.closedloop import nominal_plan
-    from flipnlp.guidance import ORACLE_ITERATIONS, Planner, landable
+    from flipnlp.studies.closed_loop.guidance import ORACLE_ITERATIONS, Planner, landable
+    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case, False, None)
     starts = []
@@ -534,7 +543,7 @@ def test_closed_loop_figures_draw_every_row(small_case, calm):
     import matplotlib
 
     matplotlib.use("Agg")
-    from flipnlp.plots_guidance import figure_closed_loop, figure_closed_loop_run
+    from flipnlp.plots.closed_loop import figure_closed_loop, figure_closed_loop_run
 
     spec, flights = calm
     once = fly_run(spec)

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.adam import AdamSettings, casadi_loss_function, loss_and_grad, run_adam
-from flipnlp.codegen import cached_library, compile_source, compiled_function, generate
-from flipnlp.ipopt import solution_from_nlp
-from flipnlp.nlp import NLP_FUNCTIONS, shared_nlp
 from flipnlp.problem import N_PARAMETERS, parameter_vector, simple_initial_guess
+from flipnlp.solvers.adam import AdamSettings, casadi_loss_function, loss_and_grad, run_adam
+from flipnlp.solvers.codegen import cached_library, compile_source, compiled_function, generate
+from flipnlp.solvers.ipopt import solution_from_nlp
+from flipnlp.solvers.nlp import NLP_FUNCTIONS, shared_nlp
 
 from helpers import run_cli, run_python, small_problem
 
@@ -95,7 +95,8 @@ def test_compiled_adam_loss_equals_the_vm():
 
 @pytest.mark.parametrize("case_number", [1, 2])
 def test_adam_loss_with_the_taped_backward_fold_equals_casadis_own_gradient(case_number):
-    """The backward fold's taped tanh, sin and cos (flipnlp.adjoint), in the VM and compiled, against ca.gradient."""
+    """The backward fold's taped tanh, sin and cos (flipnlp.solvers.adjoint), in the VM and compiled, against
+    ca.gradient."""
     case = with_overrides(load_case(case_number), nodes=12)
     problem = build_problem(dataclasses.replace(case, time=dataclasses.replace(case.time, rk4_substeps=8)))
     settings = AdamSettings.from_case(problem)
@@ -114,7 +115,7 @@ def test_adam_loss_with_the_taped_backward_fold_equals_casadis_own_gradient(case
 
 
 def test_generated_tanh_is_libms_to_within_a_few_ulp():
-    """The prelude's one-exp tanh (flipnlp.codegen.PRELUDE) against numpy's, over every magnitude."""
+    """The prelude's one-exp tanh (flipnlp.solvers.codegen.PRELUDE) against numpy's, over every magnitude."""
     x = ca.SX.sym("x")
     compiled, info = compiled_function(ca.Function("flipnlp_test_tanh", [x], [ca.tanh(x)]))
     assert info.compiled
@@ -182,7 +183,7 @@ def _edited(case, section, **values):
 
 SNIPPET = """
 import casadi as ca, json, sys
-from flipnlp.codegen import compiled_function
+from flipnlp.solvers.codegen import compiled_function
 x = ca.SX.sym("x", 3)
 f = ca.Function("flipnlp_test_fn", [x], [ca.sin(x) * ca.sumsqr(x)])
 g, info = compiled_function(f, sys.argv[1] if len(sys.argv) > 1 else None)
@@ -246,12 +247,31 @@ def test_provenance_finds_the_library_without_generating_and_never_a_stale_one(t
     again, hit, seconds = cached_library(source(2.0), "flipnlp_test_link", "structure A", tmp_path)
     assert (again, hit, seconds) == (library, True, 0.0) and generated == [2.0]  # found, nothing generated
     assert value(cached_library(source(5.0), "flipnlp_test_link", "structure B", tmp_path)[0]) == 15.0
-    monkeypatch.setattr("flipnlp.codegen.source_digest", lambda: "flipnlp's code edited")
+    monkeypatch.setattr("flipnlp.solvers.codegen.source_digest", lambda: "flipnlp's code edited")
     assert value(cached_library(source(7.0), "flipnlp_test_link", "structure A", tmp_path)[0]) == 21.0
     monkeypatch.undo()
     library.write_bytes(library.read_bytes()[:100])  # the linked library damaged: regenerated, rebuilt
     again, hit, _ = cached_library(source(2.0), "flipnlp_test_link", "structure A", tmp_path)
     assert not hit and value(again) == 6.0 and generated == [2.0, 5.0, 7.0, 2.0]
+
+
+def test_the_source_digest_covers_every_module_wherever_it_lives(tmp_path):
+    """Generated code depends on modules in every subpackage (the model in model/, the blocks in transcription/):
+    editing or moving any of them must change the cache key."""
+    import shutil
+
+    from flipnlp.solvers.codegen import PACKAGE_DIR, source_digest
+
+    digest = source_digest.__wrapped__  # uncached: the copy changes under the same path
+    copy = tmp_path / "flipnlp"
+    shutil.copytree(PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__", "data"))
+    assert digest(copy) == source_digest()  # the same sources, the same key
+    nested = copy / "model" / "dynamics.py"
+    nested.write_text(nested.read_text() + "\n# edited\n")
+    edited = digest(copy)
+    assert edited != source_digest()
+    (copy / "model" / "dynamics.py").rename(copy / "dynamics.py")  # the same bytes, moved up a folder
+    assert digest(copy) not in (edited, source_digest())
 
 
 def test_no_compiler_falls_back_to_the_vm_with_a_notice(tmp_path):

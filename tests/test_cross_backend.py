@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from flipnlp import build_problem, load_case
-from flipnlp.backends import numpy_ops, scalar_ops, torch_ops
-from flipnlp.model import dynamics, model_parameter_values, rk4_step
-from flipnlp.transcription import continuous_rhs, discrete_map
+from flipnlp.model.backends import numpy_ops, scalar_ops, torch_ops
+from flipnlp.model.dynamics import dynamics, model_parameter_values, rk4_step
+from flipnlp.transcription.schemes import continuous_rhs, discrete_map
 
 from helpers import small_problem
 

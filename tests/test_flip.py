@@ -12,7 +12,7 @@ import pytest
 
 from flipnlp import build_problem, load_case
 from flipnlp.case import with_overrides
-from flipnlp.flip import MARGIN_DEG, pitch_bounds, search, start_nodes, window_nodes
+from flipnlp.transcription.flip_window import MARGIN_DEG, pitch_bounds, search, start_nodes, window_nodes
 
 from helpers import case1_table, run_cli, small_problem, write_case
 

@@ -1,12 +1,12 @@
-"""The block-assembled Lagrangian Hessian (flipnlp.hessian) against CasADi's generic one."""
+"""The block-assembled Lagrangian Hessian (flipnlp.transcription.hessian) against CasADi's generic one."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case
-from flipnlp.hessian import interval_hessian
 from flipnlp.problem import parameter_vector
+from flipnlp.transcription.hessian import interval_hessian
 
 from helpers import block_and_generic, small_problem
 

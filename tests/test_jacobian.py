@@ -1,4 +1,4 @@
-"""The block-assembled constraint Jacobian (flipnlp.jacobian) against CasADi's generic one."""
+"""The block-assembled constraint Jacobian (flipnlp.transcription.jacobian) against CasADi's generic one."""
 
 import casadi as ca
 import numpy as np

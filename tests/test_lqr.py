@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from flipnlp.backends import numpy_ops
-from flipnlp.batch import read_rows
 from flipnlp.case import CaseError
-from flipnlp.closedloop import METHODS, RunSpec, draw_runs, fly_methods, nominal_plan, touchdown
-from flipnlp.lqr import bryson_weights, linearise, riccati_gains
-from flipnlp.model import dynamics, rk4_step
-from flipnlp.truth import zero_draw
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics, rk4_step
+from flipnlp.studies.batch import read_rows
+from flipnlp.studies.closed_loop.lqr import bryson_weights, linearise, riccati_gains
+from flipnlp.studies.closed_loop.study import METHODS, RunSpec, draw_runs, fly_methods, nominal_plan, touchdown
+from flipnlp.studies.closed_loop.truth import zero_draw
 
 from helpers import run_cli, small_case_file
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from flipnlp.backends import numpy_ops
-from flipnlp.model import dynamics, engine_torque
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics, engine_torque
 
 
 def state(problem, theta_deg, vx=0.0, vy=0.0, gimbal_deg=0.0):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, Guess, load_case, solve_ipopt, with_overrides
-from flipnlp.ipopt import solution_from_nlp
 from flipnlp.problem import build_problem
+from flipnlp.solvers.ipopt import solution_from_nlp
 
 from helpers import small_problem
 

@@ -22,7 +22,11 @@ def test_wheel_carries_the_cases_and_the_surrogate(tmp_path):
     _pip("install", "-q", "--no-deps", "--target", str(site), str(wheel))
     env = dict(os.environ, PYTHONPATH=str(site))
     where = subprocess.run(
-        [sys.executable, "-c", "import flipnlp.case as c, flipnlp.surrogate as s; print(c.CASES_DIR, s.SURROGATE_DIR)"],
+        [
+            sys.executable,
+            "-c",
+            "import flipnlp.case as c, flipnlp.model.surrogate as s; print(c.CASES_DIR, s.SURROGATE_DIR)",
+        ],
         capture_output=True,
         text=True,
         env=env,

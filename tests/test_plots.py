@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flipnlp.methods import Method
-from flipnlp.plots import (
+from flipnlp.plots.run_figures import (
     FIGURES,
     MEANINGFUL_SPEED_MPS,
     active_intervals,
@@ -39,7 +39,7 @@ def _line(fig, gid):
 
 def test_importing_flipnlp_leaves_matplotlib_and_torch_alone():
     code = (
-        "import sys, matplotlib; matplotlib.use('svg'); import flipnlp, flipnlp.plots; flipnlp.plot_run; "
+        "import sys, matplotlib; matplotlib.use('svg'); import flipnlp, flipnlp.plots.run_figures; flipnlp.plot_run; "
         "print(matplotlib.get_backend(), 'torch' in sys.modules)"
     )
     result = run_python(code)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from flipnlp.backends import numpy_ops
-from flipnlp.model import dynamics, rk4_step
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics, rk4_step
 
 
 @pytest.mark.parametrize(

@@ -7,9 +7,9 @@ import time
 import pytest
 
 from flipnlp import CaseError, FlipNlp
-from flipnlp.adam import AdamSettings, run_adam
-from flipnlp.batch import read_rows
-from flipnlp.verify import verify
+from flipnlp.solvers.adam import AdamSettings, run_adam
+from flipnlp.studies.batch import read_rows
+from flipnlp.verification import verify
 
 from helpers import run_cli, run_python
 
@@ -104,7 +104,7 @@ def test_version_help_defaults_and_one_message_prefix():
 
 
 def test_the_cli_starts_without_heavy_imports():
-    code = "import sys, flipnlp.cli; flipnlp.cli.build_parser(); "
+    code = "import sys, flipnlp.cli.main; flipnlp.cli.main.build_parser(); "
     code += "print([m for m in ('torch', 'scipy', 'matplotlib') if m in sys.modules])"
     assert run_python(code).stdout.strip() == "[]"  # so --help answers at once (0.26 s measured)
 

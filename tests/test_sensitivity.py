@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from flipnlp import build_problem, load_case
-from flipnlp.ipopt import solution_from_nlp
-from flipnlp.nlp import FlipNlp, shared_nlp
 from flipnlp.problem import parameter_vector
-from flipnlp.sensitivity import PARAMETERS, reported, sensitivities, shifted
+from flipnlp.solvers.ipopt import solution_from_nlp
+from flipnlp.solvers.nlp import FlipNlp, shared_nlp
+from flipnlp.solvers.sensitivity import PARAMETERS, reported, sensitivities, shifted
 
 from helpers import case1_table, run_cli, write_case
 

@@ -8,15 +8,15 @@ import pytest
 import torch
 
 from flipnlp import CaseError, FlipNlp, Guess, build_problem, load_case, solve_ipopt
-from flipnlp.adam import AdamSettings, run_adam
-from flipnlp.aero_data import engineering_coefficients, read_table, stand_in_table, write_table
-from flipnlp.backends import numpy_ops, torch_ops
-from flipnlp.ipopt import solution_from_nlp
-from flipnlp.mlp import ACTIVATIONS, casadi_function, load_weights, random_weights, save_weights
-from flipnlp.model import dynamics, model_parameter_values
-from flipnlp.surrogate import SURROGATE_DIR, predict
-from flipnlp.training import TorchMlp, train_and_save
-from flipnlp.transcription import continuous_rhs
+from flipnlp.model.backends import numpy_ops, torch_ops
+from flipnlp.model.dynamics import dynamics, model_parameter_values
+from flipnlp.model.mlp import ACTIVATIONS, casadi_function, load_weights, random_weights, save_weights
+from flipnlp.model.surrogate import SURROGATE_DIR, predict
+from flipnlp.solvers.adam import AdamSettings, run_adam
+from flipnlp.solvers.ipopt import solution_from_nlp
+from flipnlp.training.aero_data import engineering_coefficients, read_table, stand_in_table, write_table
+from flipnlp.training.fit import TorchMlp, train_and_save
+from flipnlp.transcription.schemes import continuous_rhs
 
 from helpers import run_cli
 

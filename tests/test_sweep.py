@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from flipnlp import build_problem, load_case, solve_ipopt
-from flipnlp.batch import read_rows
 from flipnlp.solution import write_json
-from flipnlp.sweep import DISPERSIONS, Sample, dispersed_case, draw_samples, run_sweep, summarize
+from flipnlp.studies.batch import read_rows
+from flipnlp.studies.sweep import DISPERSIONS, Sample, dispersed_case, draw_samples, run_sweep, summarize
 
 from helpers import run_cli
 
@@ -115,7 +115,7 @@ def test_workers_end_when_their_batch_is_killed(tmp_path):
     script = tmp_path / "batch.py"
     script.write_text(
         f"import sys\nsys.path.insert(0, {str(tmp_path)!r})\n"
-        "from flipnlp.batch import execute\nfrom slowjob import job\n"
+        "from flipnlp.studies.batch import execute\nfrom slowjob import job\n"
         f"if __name__ == '__main__':\n    list(execute(job, [{str(marker)!r}], 1, None))\n"
     )
     parent = subprocess.Popen([sys.executable, str(script)])

@@ -8,8 +8,8 @@ import pytest
 from scipy.io import loadmat
 
 from flipnlp import build_problem, load_case, load_trajectory
-from flipnlp.backends import numpy_ops
-from flipnlp.model import dynamics
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics
 
 from helpers import run_cli
 

@@ -12,8 +12,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from flipnlp.closedloop import METHODS, summarize, touchdown
-from flipnlp.truth import Truth, zero_draw
+from flipnlp.studies.closed_loop.study import METHODS, summarize, touchdown
+from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 
 TARGET = np.array([-360.0, -1200.0, math.pi / 2, 0.0, -0.1, 0.0])  # SI, rad
 

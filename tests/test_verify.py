@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from flipnlp import solve_ipopt
-from flipnlp.flip import engine_only_flip_time_s
-from flipnlp.verify import (
+from flipnlp.transcription.flip_window import engine_only_flip_time_s
+from flipnlp.verification import (
     below_pad,
     bound_violations,
     flip_nodes,
@@ -200,7 +200,7 @@ def test_the_resimulation_is_as_accurate_as_a_tighter_integration(optimum):
     RK45 at the same tolerances is 1.2e-10 off; the verdict's tolerances are 1e-3 of the case's units and above)."""
     from scipy.integrate import solve_ivp
 
-    from flipnlp.verify import held_rhs
+    from flipnlp.verification import held_rhs
 
     problem, raw = optimum
     nodes = resimulate(problem, raw.controls, raw.final_time)
@@ -213,7 +213,7 @@ def test_the_resimulation_is_as_accurate_as_a_tighter_integration(optimum):
 
 
 def test_an_integrator_failure_leaves_the_rest_of_the_path_unknown_and_fails(monkeypatch, optimum):
-    import flipnlp.verify as verification
+    import flipnlp.verification as verification
 
     problem, raw = optimum
     real, calls = verification.solve_ivp, []

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flipnlp import CaseError, FlipNlp
-from flipnlp.warmstart import load_warm_start, save_warm_start
+from flipnlp.io.warmstart import load_warm_start, save_warm_start
 
 from helpers import run_cli, small_problem
 

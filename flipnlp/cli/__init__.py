@@ -1,0 +1,1 @@
+"""The command line: ``flipnlp COMMAND``."""

@@ -1,0 +1,157 @@
+"""``flipnlp closed-loop``: disturbed runs flown by open loop, LQR and re-planning, landing rates."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from flipnlp.case import Case, CaseError, load_case, with_overrides
+from flipnlp.cli.common import (
+    add_case_arguments,
+    add_compile_arguments,
+    compile_options,
+    headless,
+    integer,
+    warn,
+)
+from flipnlp.studies.closed_loop.study import METHODS
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """The ``closed-loop`` command."""
+    closed = sub.add_parser(
+        "closed-loop",
+        help="closed-loop guidance under disturbances: open loop, LQR and re-planning, landing rates",
+        description="Draw RUNS disturbed versions of the vehicle and the air from the case's [disturbance] "
+        "table (thrust bias and drift, gimbal misalignment, actuator lag, aerodynamic error or another "
+        "case's aerodynamics, wind and gusts, I_sp, mass, initial state, navigation noise) and fly each "
+        "four ways in the truth model: the nominal optimum played back (open_loop), tracked by time-varying "
+        "LQR ([lqr] weights, lqr), re-planning from the measured state every guidance.replan_every_s without "
+        "aids (closed_loop_naive), and re-planning with online estimation of thrust, drag and wind and a "
+        "throttle reserve (closed_loop; once the reserve is released, re-plans first try the favourable "
+        "alternative the data cannot yet rule out). One row per "
+        "run and method goes to OUT/rows.jsonl as it finishes; summary.json, closed_loop.png (touchdown "
+        "errors, landing rate per disturbance) and closed_loop_run.png (one run, its successive plans over "
+        "the flown path) follow. Exit 0 when every run flew (whatever it landed), 1 when a run raised, 2 "
+        "for bad input.",
+        epilog="examples:\n"
+        "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 7 --out runs/cl\n"
+        "  flipnlp closed-loop --case 1 --truth-aero 2 --runs 200 --out runs/cl-mismatch\n"
+        "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n"
+        "  flipnlp closed-loop --case 1 --runs 200 --seed 7 --methods open_loop,lqr --out runs/cl-lqr\n",
+    )
+    add_case_arguments(closed)
+    closed.add_argument("--runs", type=integer, default=50, help="disturbed runs")
+    closed.add_argument("--seed", type=int, default=0, help="random seed of the draws")
+    closed.add_argument(
+        "--methods",
+        type=lambda text: tuple(m.strip() for m in text.split(",") if m.strip()),
+        default=METHODS,
+        metavar="M1,M2",
+        help=f"the methods to fly, comma-separated (default: all: {','.join(METHODS)}); the draws do not depend on it",
+    )
+    group = closed.add_argument_group(
+        "disturbances and guidance (case file [disturbance], [guidance], [touchdown], [lqr])"
+    )
+    group.add_argument(
+        "--set",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="override one key, e.g. disturbance.wind_mps=8 or guidance.thrust_reserve=0 (repeatable)",
+    )
+    group.add_argument("--truth-aero", metavar="CASE", help="the truth flies this case's [aero] (e.g. 2: mismatch)")
+    group.add_argument("--replan-every", type=float, metavar="S", help="re-plan interval [s]")
+    group.add_argument("--no-estimation", action="store_true", help="closed_loop without the online estimate")
+    group.add_argument("--reserve", type=float, metavar="FRACTION", help="throttle reserve of closed_loop [-]")
+    group.add_argument("--save-runs", action="store_true", help="write every run, re-flyable, to OUT/runs/")
+    group.add_argument("--show-run", type=integer, default=0, metavar="N", help="the run drawn in closed_loop_run.png")
+    closed.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
+    closed.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
+    closed.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished runs")
+    add_compile_arguments(closed)
+    closed.add_argument("--out", type=Path, required=True, help="output directory")
+    closed.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    closed.set_defaults(func=cmd_closed_loop)
+
+
+def _closed_loop_case(args: argparse.Namespace) -> Case:
+    from flipnlp.case import with_settings
+
+    settings = list(args.set or [])
+    for flag, key in (("truth_aero", "disturbance.truth_aero"), ("replan_every", "guidance.replan_every_s")):
+        if getattr(args, flag) is not None:
+            settings.append(f"{key}={getattr(args, flag)}")
+    if args.reserve is not None:
+        settings.append(f"guidance.thrust_reserve={args.reserve}")
+    if args.no_estimation:
+        settings.append("guidance.estimate=false")
+    case = with_settings(with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes), settings)
+    if case.disturbance.truth_aero:
+        load_case(case.disturbance.truth_aero)  # a bad --truth-aero fails here, before any work
+    return case
+
+
+def _short(value: float) -> str:
+    """Two significant digits, whole numbers from 100 up (a table cell)."""
+    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2g}"
+
+
+def cmd_closed_loop(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+    from flipnlp.solution import write_json
+    from flipnlp.studies.closed_loop.study import draw_runs, fly_methods, nominal_plan, run_batch, summarize
+
+    case = _closed_loop_case(args)
+    if not 0 <= args.show_run < args.runs:
+        raise CaseError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
+    save = args.out / "runs" if args.save_runs else None
+    specs = draw_runs(case, args.runs, args.seed, save_dir=save, methods=args.methods, **compile_options(args))
+    try:  # the planner's nominal optimum must verify before anything is flown
+        nominal_plan(case, specs[0].compile, specs[0].cache_dir)
+    except RuntimeError as exc:
+        warn(f"flipnlp: error: {exc}")
+        return 1
+    rows = run_batch(
+        specs, args.out, workers=args.workers, dask_address=args.dask, resume=args.resume, progress=not args.no_progress
+    )
+    summary = summarize(rows, case)
+    write_json(args.out / "summary.json", {"seed": args.seed, "runs": args.runs, "summary": summary})
+    headless()
+    from flipnlp.plots.closed_loop import plot_closed_loop, plot_closed_loop_run
+
+    figures = [*plot_closed_loop(rows, case, args.out / "closed_loop")]
+    shown = fly_methods(specs[args.show_run], record_plans=True)
+    figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
+    g = case.guidance
+    title = (
+        f"closed loop: {args.runs} runs, seed {args.seed}, re-plan every {g.replan_every_s:g} s, "
+        f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
+    )
+    table = Table(title=title, title_justify="left")
+    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]",
+               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
+    for col in columns:
+        table.add_column(escape(col), justify="right", no_wrap=col == "method")
+    for method in METHODS:
+        s = summary.get(method)
+        if s is None:
+            continue
+        pos, vel, fuel = s["position_m"], s["velocity_mps"], s["fuel_kg"]["p50"]
+        times = s.get("resolve_time_s")
+        table.add_row(
+            method,
+            f"{s['landed']}/{s['runs']}",
+            f"{100 * s['landing_rate']:.1f}",
+            "—" if s["landable"] is None else f"{s['landed_landable']}/{s['landable']}",
+            "—" if pos["p50"] is None else f"{_short(pos['p50'])}/{_short(pos['p95'])}",
+            "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
+            "—" if fuel is None else f"{fuel:.0f}",
+            "—" if not times or times["p50"] is None else "{p50:.3f}/{p95:.3f}".format(**times),
+            "—" if times is None else f"{s['failed_resolves']}/{s['late_resolves']}",
+        )
+    print_table(table)
+    print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))
+    return 1 if any("error" in r for r in rows) else 0

@@ -1,0 +1,113 @@
+"""What every command shares: the parser's one-line errors, the case and evaluation options, small helpers."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from flipnlp.case import CaseError, load_case, with_overrides
+from flipnlp.problem import build_problem
+
+EXAMPLES = """\
+examples:
+  flipnlp solve --case 1 --cd 1.0                 the main job: Adam vs Ipopt, paper case 1, C_D = 1.0
+  flipnlp solve --case 1 --cd 1.5 --transcription collocation --nodes 180
+  flipnlp solve --case 1 --no-adam --free-time    Ipopt alone, optimal final time
+  flipnlp solve --case 2                          the learned aerodynamic surrogate
+  flipnlp warmstart --case 1 --out ws.json && flipnlp solve --case 1 --warm-start ws.json --nodes 180
+"""
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the examples' layout and shows every option's default (when it has one)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if "default" in text or default in (None, False, argparse.SUPPRESS) or action.option_strings == []:
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, list) else default
+        return f"{text} (default: {shown})"
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports a usage mistake in one line, exit code 2, with flipnlp's one prefix."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f" ({command})" if command else ""
+        self.exit(2, f"flipnlp: error{where}: {message} (see --help)\n")
+
+
+def integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def number_list(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def add_case_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("case")
+    group.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
+    group.add_argument("--cd", type=float, help="override the constant drag coefficient C_D [-] (case 1)")
+    group.add_argument("--nodes", type=integer, help="number of control intervals K (default: case file, 90)")
+
+
+def add_compile_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("evaluation (docs/benchmarks.md)")
+    group.add_argument(
+        "--no-compile",
+        action="store_true",
+        help="evaluate in CasADi's virtual machine instead of generated C (the default compiles each new "
+        "structure once with the system C compiler, then loads it from the cache)",
+    )
+    group.add_argument(
+        "--cache-dir",
+        type=Path,
+        metavar="DIR",
+        help="compiled-code cache (default: $FLIPNLP_CACHE_DIR, else ~/.cache/flipnlp)",
+    )
+
+
+def compile_options(args: argparse.Namespace) -> dict:
+    return {"compile": not args.no_compile, "cache_dir": args.cache_dir}
+
+
+def notify_fallback(solutions) -> None:
+    """One line on stderr when code generation was asked for but could not run."""
+    notices = {s.build.get("notice") for s in solutions} - {None}
+    for notice in sorted(notices):
+        warn(f"flipnlp: notice: {notice}")
+
+
+def problem_from_args(args: argparse.Namespace):
+    flip = getattr(args, "max_flip_time", None)
+    case = with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip)
+    if case.flip.enforce and getattr(args, "free_time", False):
+        raise CaseError("--max-flip-time: needs a fixed t_f (the flip window is counted in nodes); drop --free-time")
+    if case.flip.enforce and getattr(args, "sensitivities", False):
+        raise CaseError("--sensitivities: not with an enforced flip limit (its window is outside the linearisation)")
+    return case, build_problem(case)
+
+
+def warn(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def headless() -> None:
+    """Draw without a display (the CLI writes files; a notebook keeps its own backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")

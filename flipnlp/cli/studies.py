@@ -1,0 +1,161 @@
+"""Many solves: ``flipnlp sweep`` (dispersions) and ``flipnlp pareto`` (fuel against flip time and t_f)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from flipnlp.case import CaseError, load_case, resolve_case_path
+from flipnlp.cli.common import (
+    add_case_arguments,
+    add_compile_arguments,
+    compile_options,
+    headless,
+    integer,
+    number_list,
+    problem_from_args,
+)
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """The ``sweep`` and ``pareto`` commands."""
+    sweep = sub.add_parser(
+        "sweep",
+        help="dispersion sweep: many initial states, Ipopt cold, Adam and Ipopt warm each, verified",
+        description="Solve N dispersed initial states (uniform within the case's [sweep] half-widths) for each "
+        "C_D by Ipopt cold, Adam and Ipopt warm-started from Adam; verify each; append one row per sample to "
+        "OUT/rows.jsonl as it finishes; write summary.json and sweep.png. Runs on a local process pool, or on "
+        "a Dask cluster with --dask. An interrupted sweep continues with --resume.",
+    )
+    sweep.add_argument("--case", default="1", help="1, 2, or a path to a TOML case file (default: 1)")
+    sweep.add_argument("--cd", type=number_list, help="comma-separated drag coefficients, e.g. 0.5,1.0,1.5 (case 1)")
+    sweep.add_argument("--dispersions", type=integer, default=20, metavar="N", help="samples per C_D (default 20)")
+    sweep.add_argument("--seed", type=int, default=0, help="random seed of the dispersions")
+    sweep.add_argument("--adam-iterations", type=integer, metavar="N", help="Adam iterations (default: case file)")
+    sweep.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
+    sweep.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
+    sweep.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished samples")
+    add_compile_arguments(sweep)
+    sweep.add_argument("--out", type=Path, required=True, help="sweep directory")
+    sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sweep.set_defaults(func=cmd_sweep)
+
+    pareto = sub.add_parser(
+        "pareto",
+        help="fuel against the flip-time limit and against t_f, every point verified",
+        description="Solve the case with Ipopt (cold start, fixed t_f) for each flip-time limit, from the "
+        "unconstrained optimum down to infeasibility, and for each fixed final time, plus the free-time "
+        "optimum; verify every point; write pareto.json and pareto.png (Table 1's 2.4 s and the engine-only "
+        "rest-to-rest bound of docs/model.md marked) and print both fronts.",
+    )
+    add_case_arguments(pareto)
+    pareto.add_argument("--flip-times", type=number_list, default=[12, 9, 6, 4, 3, 2.4, 2, 1.5, 1], metavar="S,S,...",
+                        help="flip-time limits [s]")  # fmt: skip
+    pareto.add_argument("--final-times", type=number_list, default=[14, 15, 16, 18, 20, 22, 25, 30], metavar="S,S,...",
+                        help="fixed final times [s]")  # fmt: skip
+    add_compile_arguments(pareto)
+    pareto.add_argument("--out", type=Path, required=True, help="output directory")
+    pareto.set_defaults(func=cmd_pareto)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+    from flipnlp.solution import write_json
+    from flipnlp.studies.sweep import draw_samples, run_sweep, summarize
+
+    case = load_case(args.case)
+    case_ref = str(resolve_case_path(args.case).resolve())
+    samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
+        case, case_ref, args.cd or [None], args.dispersions, args.seed, args.adam_iterations, **compile_options(args)
+    )
+    rows = run_sweep(
+        samples,
+        args.out,
+        workers=args.workers,
+        dask_address=args.dask,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
+    summary = summarize(rows)
+    write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})
+    headless()
+    from flipnlp.plots.studies import plot_sweep
+
+    plot_sweep(rows, args.out / "sweep")
+    table = Table(title=f"sweep: {len(rows)} samples, seed {args.seed}", title_justify="left")
+    for col in (
+        "C_D",
+        "method",
+        "verified",
+        "rate [%]",
+        "fuel p50 (p5–p95) [kg]",
+        "median iterations",
+        "median time [s]",
+    ):
+        table.add_column(escape(col), justify="right")
+    for cd, per in summary.items():
+        for method, s in per.items():
+            p = s["fuel_kg_p5_p50_p95"]
+            fuel = f"{p[1]:.0f} ({p[0]:.0f}–{p[2]:.0f})" if p else "—"
+            table.add_row(
+                cd,
+                method,
+                f"{s['verified']}/{s['samples']}",
+                f"{s['success_rate_pct']:.1f}",
+                fuel,
+                f"{s['median_iterations']:.0f}",
+                f"{s['median_time_s']:.2f}",
+            )
+    print_table(table)
+    print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, {args.out / 'sweep.png'}")
+    return 0
+
+
+def cmd_pareto(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from flipnlp.report import print_table
+    from flipnlp.solution import write_json
+    from flipnlp.studies.pareto import flip_front, time_front
+
+    case, problem = problem_from_args(args)
+    for flag, values in (("--flip-times", args.flip_times), ("--final-times", args.final_times)):
+        if not values or min(values) <= 0:
+            raise CaseError(f"{flag}: expected positive numbers, got {values}")
+    lo, hi = case.time.final_time_min_s, case.time.final_time_max_s
+    if not all(lo <= tf <= hi for tf in args.final_times):
+        raise CaseError(f"--final-times: must lie within the case's [{lo:g}, {hi:g}] s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    options = compile_options(args)
+    flips = flip_front(problem, sorted(args.flip_times, reverse=True), **options)
+    times, optimum = time_front(problem, sorted(args.final_times), **options)
+    write_json(args.out / "pareto.json", {"case": case.to_dict(), "flip": flips, "final_time": times,
+                                          "free_time_optimum": optimum})  # fmt: skip
+    headless()
+    from flipnlp.plots.studies import plot_pareto
+
+    figures = plot_pareto(flips, times, optimum, case, args.out / "pareto")
+    table = Table(title=f"fuel against the flip limit ({case.name}, t_f {case.time.final_time_s:g} s)",
+                  title_justify="left")  # fmt: skip
+    for col in ("flip limit [s]", "status", "verified", "flip time [s]", "fuel [kg]", "solve [s]"):
+        table.add_column(escape(col), justify="right")
+    for p in flips:
+        limit = "none" if p["limit_s"] is None else f"{p['limit_s']:g}"
+        flip = f"{p['flip_time_s']:.2f}" if p["verified"] else "—"
+        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", flip,
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}")  # fmt: skip
+    print_table(table)
+    table = Table(title="fuel against the final time (flip free)", title_justify="left")
+    for col in ("t_f [s]", "status", "verified", "fuel [kg]"):
+        table.add_column(escape(col), justify="right")
+    for p in [*times, optimum]:
+        label = f"{p['final_time_s']:.2f}" + (" (free-time optimum)" if p is optimum else "")
+        table.add_row(label, p["status"], "yes" if p["verified"] else "no",
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—")  # fmt: skip
+    print_table(table)
+    print(f"wrote {args.out / 'pareto.json'}, " + ", ".join(str(f) for f in figures))
+    return 0 if flips[0]["verified"] and optimum["verified"] else 1

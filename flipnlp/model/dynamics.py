@@ -1,0 +1,150 @@
+"""The 3-DoF flip-landing dynamics, written once for every backend.
+
+Everything here is non-dimensional (see :class:`flipnlp.problem.Scales`).
+
+State ``x`` (8): ``[x, y, theta, vx, vy, omega, m, delta_d]`` — position, pitch
+from +x counter-clockwise [rad], velocity, pitch rate, mass and the actual
+gimbal deflection [rad]. Control ``u`` (2): ``[throttle, delta_cmd]`` —
+thrust as a fraction of ``thrust_max`` and the commanded gimbal [rad]. A
+positive gimbal deflection gives a counter-clockwise (positive) torque.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar, Protocol
+
+from flipnlp.model.backends import ops_for
+
+STATE_NAMES = ("x", "y", "theta", "vx", "vy", "omega", "mass", "gimbal")
+CONTROL_NAMES = ("throttle", "gimbal_cmd")
+N_STATES = len(STATE_NAMES)
+N_CONTROLS = len(CONTROL_NAMES)
+
+
+class AeroModel(Protocol):
+    factor_field: ClassVar[str]  # the field that scales every aerodynamic force (an NLP parameter)
+
+    def __call__(self, x, ops) -> tuple:
+        """Return aerodynamic force ``(fx, fy)`` and moment about the CG ``m``."""
+
+
+@dataclass(frozen=True)
+class ConstantDrag:
+    """Paper section 4.1: drag only, ``F = -k |v| v``, fixed centre of pressure.
+
+    Parameters
+    ----------
+    drag_factor : ½ ρ C_D S_ref, non-dimensional.
+    cp_arm : distance from the CG to the centre of pressure towards the nose.
+    speed_floor : regularisation of ``|v|`` so its gradient is finite at rest.
+    """
+
+    drag_factor: float
+    cp_arm: float
+    speed_floor: float
+    factor_field: ClassVar[str] = "drag_factor"
+
+    def __call__(self, x, ops):
+        vx, vy = x[3], x[4]
+        speed = ops.sqrt(vx * vx + vy * vy + self.speed_floor**2)
+        fx = -self.drag_factor * speed * vx
+        fy = -self.drag_factor * speed * vy
+        return fx, fy, moment_about_cg(x[2], self.cp_arm, fx, fy, ops)
+
+
+def moment_about_cg(theta, arm, fx, fy, ops):
+    """z-moment of a force applied ``arm`` ahead of the CG along the body axis."""
+    return arm * (ops.cos(theta) * fy - ops.sin(theta) * fx)
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Non-dimensional vehicle parameters consumed by :func:`dynamics`."""
+
+    thrust_max: float
+    exhaust_velocity: float
+    gravity: float
+    inertia: float
+    engine_arm: float
+    gimbal_time_constant: float
+    aero: AeroModel
+    wind_x: float = 0.0  # air velocity over the ground; the aerodynamics see x' - wind
+    wind_y: float = 0.0
+
+
+MODEL_PARAMETERS = ("thrust_max", "exhaust_velocity", "inertia", "aero_factor", "wind_x", "wind_y")
+"""The vehicle and air numbers that enter a built solver as parameters, not constants (in this order)."""
+
+
+def model_parameter_values(p: ModelParams) -> list[float]:
+    """The values of :data:`MODEL_PARAMETERS` in ``p`` (non-dimensional)."""
+    return [p.thrust_max, p.exhaust_velocity, p.inertia, getattr(p.aero, p.aero.factor_field), p.wind_x, p.wind_y]
+
+
+def with_model_parameters(p: ModelParams, theta) -> ModelParams:
+    """``p`` with the :data:`MODEL_PARAMETERS` taken from ``theta`` (numbers or symbols)."""
+    thrust_max, exhaust_velocity, inertia, aero_factor, wind_x, wind_y = (
+        theta[i] for i in range(len(MODEL_PARAMETERS))
+    )
+    aero = dataclasses.replace(p.aero, **{p.aero.factor_field: aero_factor})
+    return dataclasses.replace(
+        p,
+        thrust_max=thrust_max,
+        exhaust_velocity=exhaust_velocity,
+        inertia=inertia,
+        aero=aero,
+        wind_x=wind_x,
+        wind_y=wind_y,
+    )
+
+
+def dynamics(x, u, p: ModelParams, ops=None):
+    """Time derivative of the state, ``dx/dt = f(x, u)`` (non-dimensional)."""
+    ops = ops or ops_for(x)
+    theta, vx, vy, omega, mass, delta = x[2], x[3], x[4], x[5], x[6], x[7]
+    thrust = u[0] * p.thrust_max
+    thrust_angle = theta - delta
+    fax, fay, moment_aero = p.aero(air_relative(x, p, ops), ops)
+    ax = (thrust * ops.cos(thrust_angle) + fax) / mass
+    ay = (thrust * ops.sin(thrust_angle) + fay) / mass - p.gravity
+    moment_engine = engine_torque(x, u, p, ops)
+    return ops.stack(
+        [
+            vx,
+            vy,
+            omega,
+            ax,
+            ay,
+            (moment_engine + moment_aero) / p.inertia,
+            -thrust / p.exhaust_velocity,
+            (u[1] - delta) / p.gimbal_time_constant,
+        ]
+    )
+
+
+def air_relative(x, p: ModelParams, ops):
+    """``x`` with the velocity over the ground replaced by the velocity through the air."""
+    if isinstance(p.wind_x, float) and isinstance(p.wind_y, float) and p.wind_x == 0.0 and p.wind_y == 0.0:
+        return x  # still air: the same graph as a model without wind
+    return ops.stack([x[0], x[1], x[2], x[3] - p.wind_x, x[4] - p.wind_y, x[5], x[6], x[7]])
+
+
+def rk4_step(f: Callable, x, u, dt, substeps: int = 1):
+    """Advance ``x`` by ``dt`` with ``substeps`` classic RK4 steps, ``u`` held."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = f(x, u)
+        k2 = f(x + 0.5 * h * k1, u)
+        k3 = f(x + 0.5 * h * k2, u)
+        k4 = f(x + h * k3, u)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+def engine_torque(x, u, p: ModelParams, ops=None):
+    """Engine pitch torque (non-dimensional), for reports and plots."""
+    ops = ops or ops_for(x)
+    return p.engine_arm * u[0] * p.thrust_max * ops.sin(x[7])

@@ -1,0 +1,1 @@
+"""Figures (never imported by the library's core)."""

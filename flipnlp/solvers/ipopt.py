@@ -1,0 +1,50 @@
+"""High-level Ipopt entry point: case in, verified SI solution out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from flipnlp.problem import Problem
+from flipnlp.solution import Solution, make_solution
+from flipnlp.solvers.nlp import Guess, NlpResult, shared_nlp
+
+
+def solution_from_nlp(problem: Problem, result: NlpResult, label: str = "ipopt") -> Solution:
+    """Verify an :class:`NlpResult` and wrap it as an SI :class:`Solution` (with its active set)."""
+    solution = make_solution(
+        problem,
+        method=f"{label} ({result.transcription})",
+        states=result.states,
+        controls=result.controls,
+        final_time=result.final_time,
+        status=result.status,
+        converged=result.converged,
+        objective=result.objective,
+        iterations=result.iterations,
+        solve_time_s=result.solve_time_s,
+        history=result.history,
+        build=result.build.to_dict(),
+    )
+    solution.active_bounds = result.active_bounds
+    return solution
+
+
+def solve_ipopt(
+    problem: Problem,
+    transcription: str = "multiple-shooting",
+    *,
+    free_time: bool = False,
+    guess: Guess | None = None,
+    verbose: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+) -> tuple[Solution, NlpResult]:
+    """Solve the NLP with Ipopt and verify the optimum by re-simulation.
+
+    The solver is built once per structure and process (:func:`~flipnlp.solvers.nlp.shared_nlp`);
+    ``compile=True`` evaluates it from cached, compiled C. Returns the SI solution
+    and the raw non-dimensional result (for warm starts).
+    """
+    nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    result = nlp.solve(guess, verbose=verbose, problem=problem)
+    return solution_from_nlp(problem, result), result

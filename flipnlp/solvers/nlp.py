@@ -1,0 +1,369 @@
+"""The CasADi NLP with hard constraints, solved by Ipopt.
+
+Hard constraints: throttle and gimbal bounds, ``m >= m_dry`` and "never below
+the pad" as variable bounds (so Ipopt keeps every iterate inside the actuator
+limits), the initial state and the terminal position, velocity, pitch and
+pitch rate as equality constraints on the NLP's parameters.
+
+The NLP is parametric (:data:`~flipnlp.problem.PARAMETER_BLOCKS`): the initial
+state, the target, a fixed t_f and the vehicle's model parameters are inputs,
+so one built solver serves every C_D of a sweep, every dispersed sample and
+every re-plan. :func:`shared_nlp` keeps one solver per structure in a process;
+``compile=True`` evaluates it from generated C (:mod:`flipnlp.solvers.codegen`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from flipnlp.model.dynamics import N_CONTROLS, N_STATES
+from flipnlp.problem import (
+    N_PARAMETERS,
+    TERMINAL_STATES,
+    Problem,
+    objective,
+    parameter_vector,
+    simple_initial_guess,
+    split_parameters,
+    structure_key,
+)
+from flipnlp.solvers.codegen import COMPILED, VM, BuildInfo, CompileError, cached_library, generate
+from flipnlp.transcription.hessian import lagrangian_hessian
+from flipnlp.transcription.jacobian import constraint_jacobian
+from flipnlp.transcription.schemes import TRANSCRIPTIONS
+
+CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+DERIVATIVES = ("blocks", "generic")
+NLP_FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
+
+
+@dataclass
+class Guess:
+    """A primal (and optionally dual) starting point, non-dimensional."""
+
+    states: np.ndarray
+    controls: np.ndarray
+    final_time: float
+    multipliers: dict | None = None
+
+
+@dataclass
+class NlpResult:
+    """Raw Ipopt output on the NLP grid (non-dimensional)."""
+
+    states: np.ndarray
+    controls: np.ndarray
+    final_time: float
+    objective: float
+    status: str
+    iterations: int
+    solve_time_s: float
+    build: BuildInfo
+    transcription: str
+    multipliers: dict = field(repr=False, default_factory=dict)
+    history: dict = field(repr=False, default_factory=dict)
+    decision: np.ndarray | None = field(repr=False, default=None)  # the NLP's whole primal vector
+    active_bounds: dict = field(repr=False, default_factory=dict)  # see active_set
+
+    @property
+    def converged(self) -> bool:
+        return self.status in CONVERGED_STATUSES
+
+
+class FlipNlp:
+    """Build once, solve many times (other guesses, other parameter values).
+
+    Parameters
+    ----------
+    problem : the scaled problem; its structure (K, substeps, aero model,
+        bounds...) is fixed, its parameters are only defaults for :meth:`solve`.
+    transcription : ``"multiple-shooting"`` or ``"collocation"``.
+    free_time : optimise ``t_f`` within the case's bounds instead of fixing it.
+    expand : expand the whole NLP to one SX graph (VM only; slow to build at large K).
+    ipopt_options : extra Ipopt options (e.g. ``{"mu_strategy": "adaptive"}``),
+        applied over flipnlp's defaults.
+    compile : evaluate the NLP's functions from generated C, compiled once and
+        cached on disk; falls back to the VM, with :attr:`build` ``.notice``, when
+        there is no C compiler.
+    cache_dir : where compiled libraries live (default :func:`flipnlp.solvers.codegen.default_cache_dir`).
+    derivatives : ``"blocks"`` (multiple shooting: the Lagrangian Hessian and the
+        constraint Jacobian assembled from one block per interval, :mod:`flipnlp.transcription.hessian`
+        and :mod:`flipnlp.transcription.jacobian`) or ``"generic"`` (CasADi's derivatives of the whole
+        graph; collocation always uses them). The same numbers.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        transcription: str = "multiple-shooting",
+        free_time: bool = False,
+        expand: bool = False,
+        ipopt_options: dict | None = None,
+        compile: bool = False,
+        cache_dir: Path | None = None,
+        derivatives: str = "blocks",
+    ):
+        if transcription not in TRANSCRIPTIONS:
+            raise ValueError(f"transcription: expected one of {sorted(TRANSCRIPTIONS)}, got {transcription!r}")
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"derivatives: expected one of {list(DERIVATIVES)}, got {derivatives!r}")
+        t0 = time.perf_counter()
+        self.problem, self.free_time, self.expand = problem, free_time, expand
+        self.structure = structure_key(problem)
+        self.ipopt_options = dict(ipopt_options or {})
+        self.method = TRANSCRIPTIONS[transcription](problem)
+        K = problem.nodes
+        shapes = {"X": (N_STATES, K + 1), "U": (N_CONTROLS, K), **self.method.extra_shapes()}
+        if free_time:
+            shapes["tf"] = (1, 1)
+        self._shapes = shapes
+        sym = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
+        p = ca.MX.sym("p", N_PARAMETERS)
+        P = split_parameters(p)
+        tf = sym["tf"] if free_time else P["final_time"]
+        dt = tf / K
+        X, U = sym["X"], sym["U"]
+        boundary = [X[:, 0] - P["x0"], X[TERMINAL_STATES, K] - P["target"]]
+        g = ca.veccat(*self.method.defects(X, U, dt, P["model"], sym), *boundary)
+        J = objective(X[6, 0], X[6, K], U, dt, problem)
+        self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
+        self._derivatives = {}  # Ipopt's Hessian and Jacobian from per-interval blocks
+        if transcription == "multiple-shooting" and derivatives == "blocks":
+            self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
+            self._derivatives["jac_g"] = constraint_jacobian(problem, self._nlp, free_time)
+        self._solvers: dict = {}
+        self._library = None
+        self.build = BuildInfo(VM)
+        if compile:
+            self._compile(cache_dir)
+        self.build.build_time_s = time.perf_counter() - t0
+
+    def _compile(self, cache_dir: Path | None) -> None:
+        def source() -> str:
+            options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}, **self._derivatives}
+            base = ca.nlpsol("nlp", "ipopt", self._nlp, options)
+            return generate([base.oracle()] + [base.get_function(n) for n in NLP_FUNCTIONS if base.has_function(n)])
+
+        try:
+            library, hit, seconds = cached_library(source, "flipnlp_nlp", self.provenance, cache_dir)
+        except CompileError as exc:
+            self.build.notice = f"{exc}; Ipopt evaluates the NLP in CasADi's VM"
+            return
+        self._library = str(library)
+        self.build = BuildInfo(COMPILED, "hit" if hit else "miss", 0.0, seconds, self._library)
+
+    @property
+    def provenance(self) -> str:
+        """What this NLP's generated code depends on besides flipnlp's sources (the compiled cache's key):
+        the structure (:func:`~flipnlp.problem.structure_key`), the transcription, free t_f, the derivatives."""
+        method = (type(self.method).__name__, getattr(self.method, "degree", None))
+        return repr((self.structure, method, self.free_time, sorted(self._derivatives)))
+
+    def _solver(self, verbose: bool, warm: bool, max_iter: int):
+        key = (verbose, warm, max_iter)
+        if key not in self._solvers:
+            ipopt = {"print_level": 5 if verbose else 0, "max_iter": max_iter, "sb": "yes", "mumps_pivot_order": 0}
+            if warm:
+                ipopt.update(
+                    warm_start_init_point="yes",
+                    warm_start_bound_push=1e-9,
+                    warm_start_mult_bound_push=1e-9,
+                    mu_init=1e-9,
+                )
+            ipopt.update(self.ipopt_options)
+            opts = {"print_time": False, "ipopt": ipopt}
+            if self._library is not None:
+                self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._library, opts)
+            else:
+                opts.update(self._derivatives, expand=self.expand)
+                self._solvers[key] = ca.nlpsol("flipnlp", "ipopt", self._nlp, opts)
+        return self._solvers[key]
+
+    def fitted_multipliers(self, multipliers: dict | None) -> dict | None:
+        """Multipliers of this structure's fixed- or free-t_f NLP, fitted to this one.
+
+        The decision vectors differ only by t_f, the last entry of the free-time
+        one: its bound multiplier is dropped, or added as zero.
+        """
+        if multipliers is None:
+            return None
+        size = sum(rows * cols for rows, cols in self._shapes.values())
+        lam_x = np.asarray(multipliers["lam_x"])
+        return {**multipliers, "lam_x": np.concatenate([lam_x, np.zeros(max(size - lam_x.size, 0))])[:size]}
+
+    def bounds(
+        self, p: Problem, throttle_cap: float | None = None, pitch_bounds: tuple | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the decision vector for ``p``'s mass, height, control and t_f limits.
+
+        ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) and ``pitch_bounds``
+        (two (K+1,) arrays [rad]) bound the pitch at the nodes (:mod:`flipnlp.transcription.flip_window`),
+        without a rebuild.
+        """
+        lo = {n: np.full(s, -np.inf) for n, s in self._shapes.items()}
+        hi = {n: np.full(s, np.inf) for n, s in self._shapes.items()}
+        for row, lower, upper in ((6, *p.mass_bounds), (1, p.height_min, np.inf)):
+            for name in ("X", "Xc"):
+                if name in lo:
+                    lo[name][row, :], hi[name][row, :] = lower, upper
+        lo["U"][:] = p.control_lower[:, None]
+        hi["U"][:] = p.control_upper[:, None]
+        if throttle_cap is not None:
+            hi["U"][0, :] = min(throttle_cap, p.throttle_bounds[1])
+        if pitch_bounds is not None:
+            lo["X"][2, :], hi["X"][2, :] = pitch_bounds
+        if self.free_time:
+            lo["tf"][:], hi["tf"][:] = p.final_time_bounds
+        return self._flatten(lo), self._flatten(hi)
+
+    def _flatten(self, parts: dict) -> np.ndarray:
+        return np.concatenate([np.asarray(parts[n], float).reshape(-1, order="F") for n in self._shapes])
+
+    def _unflatten(self, w: np.ndarray) -> dict:
+        out, i = {}, 0
+        for name, shape in self._shapes.items():
+            n = shape[0] * shape[1]
+            out[name] = w[i : i + n].reshape(shape, order="F")
+            i += n
+        return out
+
+    def solve(
+        self,
+        guess: Guess | None = None,
+        verbose: bool = False,
+        max_iter: int = 3000,
+        problem: Problem | None = None,
+        throttle_cap: float | None = None,
+    ) -> NlpResult:
+        """Run Ipopt from ``guess`` (the simple cold start of ``problem`` when ``None``).
+
+        ``problem`` supplies the parameter values (initial state, target, t_f,
+        vehicle numbers) and the mass, height and t_f bounds; it defaults to the
+        problem the NLP was built for and must share its structure
+        (:func:`~flipnlp.problem.structure_key`). ``throttle_cap`` as in :meth:`bounds`.
+        With ``problem.flip_limit`` set, the flip's start node is searched
+        (:func:`flipnlp.transcription.flip_window.search`): the result is the best converged solve,
+        its iterations and time summed over all of them.
+        """
+        problem = problem or self.problem
+        if problem is not self.problem and structure_key(problem) != self.structure:
+            raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
+        if problem.flip_limit is None:
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap)
+        if self.free_time:
+            raise ValueError("flip limit: needs a fixed t_f (the window is counted in nodes)")
+        from flipnlp.transcription.flip_window import pitch_bounds, search, start_nodes
+
+        if not start_nodes(problem):  # the window outlasts the horizon: every flip is within the limit
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap)
+        best, tried = search(
+            lambda start: self._solve(guess, verbose, max_iter, problem, throttle_cap, pitch_bounds(problem, start)),
+            problem,
+        )
+        if best is None:  # no start node admits a solution: report the last attempt (not converged)
+            best = tried[max(tried)]
+        best.iterations = sum(r.iterations for r in tried.values())
+        best.solve_time_s = sum(r.solve_time_s for r in tried.values())
+        return best
+
+    def _solve(
+        self,
+        guess: Guess | None,
+        verbose: bool,
+        max_iter: int,
+        problem: Problem,
+        throttle_cap: float | None,
+        pitch_bounds: tuple | None = None,
+    ) -> NlpResult:
+        if guess is None:
+            states, controls = simple_initial_guess(problem)
+            guess = Guess(states, controls, problem.final_time)
+        dt = guess.final_time / problem.nodes
+        parts = {"X": guess.states, "U": guess.controls}
+        parts.update(self.method.extra_guess(guess.states, guess.controls, dt))
+        if self.free_time:
+            parts["tf"] = np.array([[guess.final_time]])
+        lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
+        x0 = np.clip(self._flatten(parts), lbx, ubx)
+        args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        warm = guess.multipliers is not None
+        if warm:
+            args.update(lam_x0=guess.multipliers["lam_x"], lam_g0=guess.multipliers["lam_g"])
+        solver = self._solver(verbose, warm, max_iter)
+        t0 = time.perf_counter()
+        sol = solver(**args)
+        elapsed = time.perf_counter() - t0
+        stats = solver.stats()
+        decision = np.asarray(sol["x"]).ravel()
+        w = self._unflatten(decision)
+        lam_x = np.asarray(sol["lam_x"]).ravel()
+        on, upper = active_mask(decision, lam_x, lbx, ubx)
+        active = active_set(self._unflatten(on), self._unflatten(upper))
+        history = {k: list(stats.get("iterations", {}).get(k, [])) for k in ("obj", "inf_pr", "inf_du")}
+        return NlpResult(
+            states=w["X"],
+            controls=w["U"],
+            final_time=float(w["tf"][0, 0]) if self.free_time else problem.final_time,
+            objective=float(sol["f"]),
+            status=stats["return_status"],
+            iterations=int(stats["iter_count"]),
+            solve_time_s=elapsed,
+            build=self.build,
+            transcription=self.method.name,
+            multipliers={k: np.asarray(sol[k]).ravel() for k in ("lam_x", "lam_g", "lam_p")},
+            history=history,
+            decision=decision,
+            active_bounds=active,
+        )
+
+
+def active_mask(decision: np.ndarray, lam_x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> tuple:
+    """Which variables sit on a bound at an Ipopt optimum, and whether on the upper one.
+
+    Active where the bound's multiplier outweighs the distance to it: at Ipopt's optimum active bounds
+    have multipliers ≥ 1e-3 within 1e-4 of the bound, inactive ones barrier-sized multipliers
+    (μ/distance ≤ 1e-5), so the test needs no tolerance of its own.
+    """
+    distance = np.minimum(decision - lbx, ubx - decision)
+    return np.abs(lam_x) > distance, (ubx - decision) < (decision - lbx)
+
+
+def active_set(parts_active: dict, parts_upper: dict) -> dict:
+    """The active set by name, from per-block masks: control bounds per interval, pad and dry mass per node."""
+    U, up = parts_active["U"], parts_upper["U"]
+    X, xup = parts_active["X"], parts_upper["X"]
+    return {
+        "throttle_min": (U[0] & ~up[0]).tolist(),
+        "throttle_max": (U[0] & up[0]).tolist(),
+        "gimbal_min": (U[1] & ~up[1]).tolist(),
+        "gimbal_max": (U[1] & up[1]).tolist(),
+        "pad": (X[1] & ~xup[1]).tolist(),
+        "dry_mass": (X[6] & ~xup[6]).tolist(),
+    }
+
+
+_SHARED: dict = {}
+
+
+def shared_nlp(
+    problem: Problem,
+    transcription: str = "multiple-shooting",
+    *,
+    free_time: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+) -> FlipNlp:
+    """The process's one :class:`FlipNlp` for this structure (built on first use).
+
+    Problems that differ only in their parameters (C_D, initial state, target,
+    t_f, thrust, I_sp, J_z) get the same object: nothing is rebuilt.
+    """
+    key = (structure_key(problem), transcription, free_time, compile, str(cache_dir))
+    if key not in _SHARED:
+        _SHARED[key] = FlipNlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    return _SHARED[key]

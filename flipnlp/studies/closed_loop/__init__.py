@@ -1,0 +1,1 @@
+"""The closed loop: the disturbed truth, re-planning guidance, LQR tracking and the study that flies them."""

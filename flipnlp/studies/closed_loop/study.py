@@ -1,0 +1,340 @@
+"""``flipnlp closed-loop``: disturbed runs flown four ways, every touchdown measured in the truth.
+
+Each run draws its disturbances (:mod:`flipnlp.studies.closed_loop.truth`) and flies them with each
+of its methods (all four, or the subset ``RunSpec.methods`` names; the draws do
+not depend on it):
+
+- ``open_loop``: the nominal optimum's controls played back;
+- ``lqr``: the nominal optimum tracked by time-varying LQR (:mod:`flipnlp.studies.closed_loop.lqr`), no re-planning;
+- ``closed_loop_naive``: re-planning from the measured state, no estimation, no reserve;
+- ``closed_loop``: re-planning with the case's ``[guidance]`` aids (estimation, reserve).
+
+One row per run and method goes to ``rows.jsonl`` (resumable, as ``sweep``);
+:func:`summarize` gives ``summary.json``. With ``save_runs`` every run is
+written as ``runs/NNNN.json``: the truth case, the draw (gusts included) and,
+per method, the segments the engine flew and the truth states, enough to
+re-fly it (:func:`flipnlp.studies.closed_loop.truth.refly`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flipnlp.case import Case, CaseError
+
+METHODS = ("open_loop", "lqr", "closed_loop_naive", "closed_loop")
+REPLANNING = ("closed_loop_naive", "closed_loop")  # the methods that re-solve the NLP in flight
+MANIFEST = "closed_loop.json"
+RUN_FORMAT = "flipnlp-closed-loop-run"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run: the (effective) case, its draw and how to evaluate the solver."""
+
+    index: int
+    case: Case
+    draw: object  # flipnlp.studies.closed_loop.truth.Draw
+    compile: bool = False
+    cache_dir: str | None = None
+    save_dir: str | None = None
+    methods: tuple[str, ...] = METHODS
+
+    @property
+    def id(self) -> str:
+        return f"{self.index:04d}"
+
+
+def draw_runs(
+    case: Case,
+    runs: int,
+    seed: int,
+    *,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+    save_dir: Path | None = None,
+    methods: tuple[str, ...] = METHODS,
+) -> list[RunSpec]:
+    """``runs`` seeded draws from ``case.disturbance``, to be flown by ``methods`` (the draws do not depend on them).
+
+    Raises
+    ------
+    CaseError
+        ``runs < 1``, or no or an unknown method (named as the CLI's flags).
+    """
+    from flipnlp.studies.closed_loop.truth import draw_disturbances
+
+    if runs < 1:
+        raise CaseError(f"--runs: must be >= 1, got {runs}")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise CaseError(f"--methods: expected some of {', '.join(METHODS)}, got {','.join(methods) or 'none'}")
+    methods = tuple(m for m in METHODS if m in methods)
+    rng = np.random.default_rng(seed)
+    cache = None if cache_dir is None else str(cache_dir)
+    save = None if save_dir is None else str(save_dir)
+    return [RunSpec(i, case, draw_disturbances(case, rng), compile, cache, save, methods) for i in range(runs)]
+
+
+def batch_identity(specs: list[RunSpec]) -> str:
+    """A hash of what the runs are (effective case, draws, methods), not of how they are evaluated."""
+    from flipnlp.io.export import case_toml
+
+    texts = {case_toml(s.case) for s in specs}
+    described = [sorted(texts), [[s.id, dataclasses.asdict(s.draw), list(s.methods)] for s in specs]]
+    return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
+
+
+_NOMINAL: dict = {}
+_GAINS: dict = {}
+
+
+def _nominal_key(case: Case, compile: bool, cache_dir: str | None) -> tuple:
+    from flipnlp.io.export import case_toml
+
+    return case_toml(case), compile, cache_dir
+
+
+def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
+    """The planner's nominal optimum (verified) and its planner, built once per process and case."""
+    key = _nominal_key(case, compile, cache_dir)
+    if key not in _NOMINAL:
+        from flipnlp.problem import build_problem
+        from flipnlp.solvers.nlp import shared_nlp
+        from flipnlp.studies.closed_loop.guidance import Plan, Planner
+        from flipnlp.verification import verify
+
+        problem = build_problem(case)
+        options = {"compile": compile, "cache_dir": None if cache_dir is None else Path(cache_dir)}
+        nlp = shared_nlp(problem, **options)
+        result = nlp.solve()
+        check = verify(problem, result.controls, result.final_time, result.states)
+        if not (result.converged and check.passed):
+            raise RuntimeError(f"the nominal optimum did not verify ({result.status}; {', '.join(check.failures)})")
+        tf = result.final_time * problem.scales.time_s
+        plan = Plan(0.0, tf, result.states, result.controls, result.multipliers)
+        planner = Planner(nlp, problem, case.guidance, shared_nlp(problem, free_time=True, **options))
+        _NOMINAL[key] = plan, planner
+    return _NOMINAL[key]
+
+
+def nominal_gains(case: Case, compile: bool, cache_dir: str | None) -> np.ndarray:
+    """The LQR gains tracking :func:`nominal_plan` (:func:`flipnlp.studies.closed_loop.lqr.tracking_gains`), once
+    per process and case."""
+    key = _nominal_key(case, compile, cache_dir)
+    if key not in _GAINS:
+        from flipnlp.studies.closed_loop.lqr import tracking_gains
+
+        plan, planner = nominal_plan(case, compile, cache_dir)
+        _GAINS[key] = tracking_gains(planner.problem, plan, case.lqr)
+    return _GAINS[key]
+
+
+def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
+    """The flights of one run by ``spec.methods``, and its truth (key ``truth``)."""
+    from flipnlp.studies.closed_loop.guidance import fly_closed_loop, fly_open_loop
+    from flipnlp.studies.closed_loop.lqr import fly_lqr
+    from flipnlp.studies.closed_loop.truth import Truth
+
+    plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)
+    truth = Truth(spec.case, spec.draw)
+    g = spec.case.guidance
+    flights = {
+        "open_loop": lambda: fly_open_loop(truth, plan, plan.duration_s),
+        "lqr": lambda: fly_lqr(truth, planner.problem, plan, nominal_gains(spec.case, spec.compile, spec.cache_dir)),
+        "closed_loop_naive": lambda: fly_closed_loop(
+            truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
+        ),
+        "closed_loop": lambda: fly_closed_loop(
+            truth, planner, plan, estimate=g.estimate, reserve=g.thrust_reserve, record_plans=record_plans
+        ),
+    }
+    return {"truth": truth, **{method: flights[method]() for method in spec.methods}}
+
+
+def touchdown(truth, flight, case: Case) -> dict:
+    """Touchdown errors at the flight's end [SI, deg], fuel, depth below the pad, and the verdict."""
+    from flipnlp.verification import terminal_errors
+
+    states = np.array(flight.states).T
+    end, target = states[:, -1], truth.problem.target * truth.problem.scales.state_si[:6]
+    errors = {k.replace("_error", ""): v for k, v in terminal_errors(end, target).items()}
+    env = case.touchdown
+    pad = case.target.position_m[1] - case.path.max_below_target_m
+    below = float(max(0.0, np.max(pad - states[1]))) if np.all(np.isfinite(states)) else math.inf
+    dry = case.vehicle.mass_dry_kg
+    landed = (
+        errors["position_m"] <= env.position_m
+        and errors["velocity_mps"] <= env.velocity_mps
+        and errors["pitch_deg"] <= env.pitch_deg
+        and errors["pitch_rate_degps"] <= env.pitch_rate_degps
+        and below <= env.position_m
+        and float(np.min(states[6])) >= dry
+    )
+    return {
+        **errors,
+        "landed": bool(landed),
+        "fuel_kg": float(states[6, 0] - end[6]),
+        "final_mass_kg": float(end[6]),
+        "below_pad_m": below,
+        "landing_time_s": float(flight.segments["t_end_s"][-1]),
+    }
+
+
+def method_row(spec: RunSpec, flight, landing: dict) -> dict:
+    """One row: the draw, the touchdown (:func:`touchdown`) and, for re-planning, the re-solves."""
+    resolves = flight.resolves
+    walls = [r["wall_s"] for r in resolves]
+    row = {"id": f"{spec.id}/{flight.method}", "run": spec.index, "method": flight.method}
+    row.update(spec.draw.scalars())
+    row.update(landing)
+    row.update(
+        replans=len(resolves),
+        failed_replans=sum(not r["accepted"] for r in resolves),
+        late_replans=sum(r["latency_s"] > 0 for r in resolves),
+        reserve_released=any(r["released"] for r in resolves),
+        retimed_at_s=next((r["t_s"] for r in resolves if r["retimed"]), None),
+        alternative_plans=sum(r["alternative"] for r in resolves),
+        resolve_p50_s=float(np.median(walls)) if walls else None,
+        resolve_max_s=max(walls) if walls else None,
+        resolve_times_s=walls,
+    )
+    if flight.estimates:
+        names = ("estimate_thrust_factor", "estimate_aero_factor", "estimate_wind_x_mps")
+        row.update(dict(zip(names, flight.estimates[-1][1:], strict=True)))
+    return row
+
+
+def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
+    """A saved run (SI): the truth case and draw, and per method the flown segments and truth states."""
+    from flipnlp.io.export import case_toml
+    from flipnlp.model.dynamics import STATE_NAMES
+
+    truth = flights["truth"]
+    methods = {}
+    for method in spec.methods:
+        flight = flights[method]
+        states = np.array(flight.states).T.tolist()
+        methods[method] = {
+            "segments": flight.segments,
+            "states": {"t_s": [0.0, *flight.segments["t_end_s"]], **dict(zip(STATE_NAMES, states, strict=True))},
+            "resolves": flight.resolves,
+            "touchdown": landings[method],
+        }
+    return {
+        "format": RUN_FORMAT,
+        "version": 1,
+        "run": spec.index,
+        "units": "SI; angles: pitch, gimbal in rad in states, degrees in segments; thrust_factor over thrust_max_n",
+        "model": "docs/model.md, 'Closed-loop guidance': segments are flown one after another, each with its command, "
+        "thrust factor and wind held; achieved gimbal = command + draw.gimbal_misalignment_deg",
+        "truth_case_toml": case_toml(truth.case),
+        "draw": dataclasses.asdict(spec.draw),
+        "methods": methods,
+    }
+
+
+def fly_run(spec: RunSpec) -> list[dict]:
+    """The rows of one run (one per method, each with the run's ``landable``); never raises (an error
+    becomes failed rows)."""
+    from flipnlp.studies.closed_loop.guidance import landable
+
+    try:
+        flights = fly_methods(spec)
+        plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)  # cached: the flights' own
+        judged = landable(flights["truth"], planner, plan)
+        landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in spec.methods}
+        rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in spec.methods]
+        if spec.save_dir is not None:
+            from flipnlp.solution import write_json
+
+            write_json(Path(spec.save_dir) / f"{spec.id}.json", run_document(spec, flights, landings))
+        return rows
+    except Exception as exc:  # a crashed run is a failed row per method, not a failed batch
+        error = f"error: {type(exc).__name__}: {exc}"
+        return [{"id": f"{spec.id}/{m}", "run": spec.index, "method": m, "landed": False, "error": error}
+                for m in spec.methods]  # fmt: skip
+
+
+def run_batch(
+    specs: list[RunSpec],
+    out: Path,
+    *,
+    workers: int | None = None,
+    dask_address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> list[dict]:
+    """Fly ``specs`` (skipping runs already complete in ``out/rows.jsonl`` with ``resume``)."""
+    from flipnlp.studies.batch import collect, open_batch, write_rows
+
+    out = Path(out)
+    rows_path = out / "rows.jsonl"
+    what = "its case, disturbances, guidance, methods, seed or number of runs"
+    done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), resume, "closed-loop batch", what)
+    methods = specs[0].methods
+    complete = {r["run"] for r in done if sum(d["run"] == r["run"] for d in done) == len(methods)}
+    if len(done) != len(methods) * len(complete):  # a run cut short between its rows: fly it again
+        done = [r for r in done if r["run"] in complete]
+        write_rows(rows_path, done)
+    todo = [s for s in specs if s.index not in complete]
+    collect(
+        fly_run,
+        todo,
+        rows_path,
+        done,
+        len(specs),
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        label="closed loop",
+        metric=f"landed ({methods[-1]})",
+        tally=lambda rows: float(sum(bool(r.get("landed")) for r in rows if r["method"] == methods[-1])),
+    )
+    order = {(s.index, m): i * len(methods) + j for i, s in enumerate(specs) for j, m in enumerate(methods)}
+    return sorted((r for r in done if (r["run"], r["method"]) in order), key=lambda r: order[r["run"], r["method"]])
+
+
+def _percentiles(values: list[float]) -> dict:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    if not finite:
+        return {"p50": None, "p95": None, "max": None}
+    return {"p50": float(np.percentile(finite, 50)), "p95": float(np.percentile(finite, 95)), "max": max(finite)}
+
+
+def summarize(rows: list[dict], case: Case) -> dict:
+    """``summary.json``: per method, runs, landings, touchdown error and fuel percentiles, re-solve times."""
+    out = {}
+    for method in METHODS:
+        group = [r for r in rows if r["method"] == method]
+        if not group:
+            continue
+        landed = sum(bool(r.get("landed")) for r in group)
+        judged = [r for r in group if r.get("landable") is not None]
+        entry = {
+            "runs": len(group),
+            "landed": landed,
+            "landing_rate": landed / len(group),
+            "landable": sum(r["landable"] for r in judged) if judged else None,
+            "landed_landable": sum(bool(r.get("landed")) and r["landable"] for r in judged) if judged else None,
+            **{k: _percentiles([r.get(k) for r in group]) for k in ("position_m", "velocity_mps", "pitch_deg")},
+            "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
+            "errors": sum("error" in r for r in group),
+        }
+        if method in REPLANNING:
+            walls = [w for r in group for w in r.get("resolve_times_s", [])]
+            entry.update(
+                resolve_time_s=_percentiles(walls),
+                failed_resolves=sum(r.get("failed_replans", 0) for r in group),
+                late_resolves=sum(r.get("late_replans", 0) for r in group),
+                replan_interval_s=case.guidance.replan_every_s,
+            )
+        out[method] = entry
+    return out

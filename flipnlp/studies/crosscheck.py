@@ -1,0 +1,99 @@
+"""The cross-check: Adam (the paper's method) beside the Ipopt optimum, both verified.
+
+``run_crosscheck`` runs Adam, warm-starts Ipopt from Adam's controls and
+rolled-out states, solves the NLP cold as well (so the warm start's value is
+measured), and compares the controls with the Ipopt optimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flipnlp.methods import Method
+from flipnlp.problem import Problem
+from flipnlp.solution import Solution, controls_from_si, make_solution
+from flipnlp.solvers.adam import AdamResult, AdamSettings, run_adam
+from flipnlp.solvers.ipopt import solution_from_nlp
+from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult, shared_nlp
+
+
+def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) -> Solution:
+    """Verify Adam's best iterate and wrap it as an SI :class:`Solution`."""
+    history = dict(result.history, best_iteration=result.best_iteration, best_loss=result.loss)
+    return make_solution(
+        problem,
+        method=f"adam ({settings.grad} gradient)",
+        states=result.states,
+        controls=result.controls,
+        final_time=result.final_time,
+        status=result.status,
+        converged=result.completed,
+        objective=result.objective,
+        iterations=result.iterations,
+        solve_time_s=result.solve_time_s,
+        history=history,
+        build=result.build.to_dict(),
+    )
+
+
+def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
+    """Mean absolute control difference to ``reference`` in % of each control's range."""
+    diff = np.abs(controls_from_si(problem, solution.controls) - controls_from_si(problem, reference.controls))
+    mae = 100.0 * diff.mean(axis=1) / problem.control_range
+    return {"throttle_mae_pct": float(mae[0]), "gimbal_mae_pct": float(mae[1])}
+
+
+@dataclass
+class CrossCheck:
+    """Verified solutions by label and their control differences to the Ipopt optimum."""
+
+    solutions: dict[Method, Solution]
+    comparison: dict[str, dict] = field(default_factory=dict)
+    results: dict[Method, NlpResult] = field(default_factory=dict, repr=False)  # Ipopt's raw results
+    nlp: FlipNlp | None = field(default=None, repr=False)  # the built solver they came from
+
+    @property
+    def reference_label(self) -> Method:
+        """Which Ipopt optimum the others are compared with: the warm one if it verified, else the cold one."""
+        warm = self.solutions.get(Method.IPOPT_WARM)
+        return Method.IPOPT_WARM if warm is not None and warm.success else Method.IPOPT_COLD
+
+    @property
+    def reference(self) -> Solution:
+        return self.solutions[self.reference_label]
+
+
+def run_crosscheck(
+    problem: Problem,
+    transcription: str = "multiple-shooting",
+    *,
+    free_time: bool = False,
+    adam: AdamSettings | None = None,
+    warm_start: Guess | None = None,
+    verbose: bool = False,
+    progress: bool = False,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+) -> CrossCheck:
+    """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified.
+
+    ``compile=True`` evaluates Adam's gradient and the NLP from cached, compiled C.
+    """
+    nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    solutions: dict[Method, Solution] = {}
+    if adam is not None and warm_start is None:
+        result = run_adam(problem, adam, progress=progress, compile=compile, cache_dir=cache_dir)
+        solutions[Method.ADAM] = adam_solution(problem, result, adam)
+        warm_start = Guess(result.states, result.controls, result.final_time)
+    results = {}
+    if warm_start is not None:
+        results[Method.IPOPT_WARM] = nlp.solve(warm_start, verbose=verbose, problem=problem)
+    results[Method.IPOPT_COLD] = nlp.solve(verbose=verbose, problem=problem)
+    solutions.update({method: solution_from_nlp(problem, result) for method, result in results.items()})
+    check = CrossCheck(solutions=solutions, results=results, nlp=nlp)
+    reference = check.reference
+    check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
+    return check

@@ -1,0 +1,187 @@
+"""Dispersion sweeps: many initial states, three methods each, every answer verified.
+
+Each sample is solved by Ipopt from the cold guess, by Adam, and by Ipopt
+warm-started from Adam. Samples run on a local process pool, or on an existing
+Dask cluster (``--dask tcp://host:port``). Rows are appended to
+``rows.jsonl`` as they finish, so an interrupted sweep resumes where it
+stopped without re-solving or duplicating a sample.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flipnlp.case import Case, CaseError, load_case, with_overrides
+from flipnlp.methods import SWEEP_ORDER, Method
+from flipnlp.studies.batch import collect, open_batch
+from flipnlp.studies.closed_loop.truth import DISPERSIONS, initial_half_widths, offset_initial
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One dispersed case: the C_D and the offsets of the initial state [SI, deg]."""
+
+    id: str
+    case: str
+    cd: float | None
+    offsets: dict
+    adam_iterations: int | None = None
+    transcription: str = "multiple-shooting"
+    compile: bool = False
+    cache_dir: str | None = None
+
+
+def draw_samples(
+    case: Case,
+    case_ref: str,
+    cds: list[float | None],
+    n: int,
+    seed: int,
+    adam_iterations: int | None = None,
+    compile: bool = False,
+    cache_dir: Path | None = None,
+) -> list[Sample]:
+    """``n`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
+
+    ``compile`` and ``cache_dir`` say how the workers evaluate (see :mod:`flipnlp.solvers.codegen`).
+
+    Raises
+    ------
+    CaseError
+        A C_D the case cannot take, ``n < 1`` or ``adam_iterations < 1`` (named as the CLI's flags).
+    """
+    for cd in cds:
+        with_overrides(case, drag_coefficient=cd)
+    if n < 1:
+        raise CaseError(f"--dispersions: must be >= 1, got {n}")
+    if adam_iterations is not None and adam_iterations < 1:
+        raise CaseError(f"--adam-iterations: must be >= 1, got {adam_iterations}")
+    rng = np.random.default_rng(seed)
+    half = initial_half_widths(case)
+    samples = []
+    for cd in cds:
+        for i in range(n):
+            offsets = dict(zip(DISPERSIONS, (rng.uniform(-1.0, 1.0, 6) * half).tolist(), strict=True))
+            label = f"cd{cd:g}-{i:04d}" if cd is not None else f"{i:04d}"
+            cache = None if cache_dir is None else str(cache_dir)
+            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations, compile=compile, cache_dir=cache))
+    return samples
+
+
+def dispersed_case(sample: Sample) -> Case:
+    """The sample's case: the base case with C_D and the initial-state offsets applied."""
+    case = with_overrides(load_case(sample.case), drag_coefficient=sample.cd)
+    return dataclasses.replace(case, initial=offset_initial(case.initial, sample.offsets))
+
+
+def _metrics(prefix: str, solution) -> dict:
+    v = solution.verification
+    return {
+        f"{prefix}_status": solution.status,
+        f"{prefix}_success": solution.success,
+        f"{prefix}_fuel_kg": v.fuel_kg,
+        f"{prefix}_position_error_m": v.position_error_m,
+        f"{prefix}_velocity_error_mps": v.velocity_error_mps,
+        f"{prefix}_iterations": solution.iterations,
+        f"{prefix}_time_s": solution.solve_time_s,
+    }
+
+
+def solve_sample(sample: Sample) -> dict:
+    """Solve one sample by the three methods; never raises (errors become a row)."""
+    from flipnlp.problem import build_problem
+    from flipnlp.solvers.adam import AdamSettings
+    from flipnlp.studies.crosscheck import run_crosscheck
+
+    row = {"id": sample.id, "cd": sample.cd, **sample.offsets}
+    try:
+        problem = build_problem(dispersed_case(sample))
+        adam = AdamSettings.from_case(problem, iterations=sample.adam_iterations)
+        check = run_crosscheck(
+            problem, sample.transcription, adam=adam, compile=sample.compile, cache_dir=sample.cache_dir
+        )
+        for method in SWEEP_ORDER:
+            row.update(_metrics(method.slug, check.solutions[method]))
+    except Exception as exc:  # a crashed sample is a failed row, not a failed sweep
+        for method in SWEEP_ORDER:
+            row.setdefault(f"{method.slug}_status", f"error: {type(exc).__name__}: {exc}")
+            row.setdefault(f"{method.slug}_success", False)
+    return row
+
+
+def _solve_sample_rows(sample: Sample) -> list[dict]:
+    """:func:`solve_sample` as a batch job (a list of rows)."""
+    return [solve_sample(sample)]
+
+
+SWEEP_MANIFEST = "sweep.json"
+
+
+def sweep_identity(samples: list[Sample]) -> str:
+    """A hash of what the samples are (case file contents, C_D, offsets, settings), not how they run."""
+    digests = {}
+    for case in {s.case for s in samples}:
+        text = Path(case).read_text() if Path(case).is_file() else case
+        digests[case] = hashlib.sha256(text.encode()).hexdigest()
+    described = [[s.id, digests[s.case], s.cd, s.offsets, s.adam_iterations, s.transcription] for s in samples]
+    return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
+
+
+def run_sweep(
+    samples: list[Sample],
+    out: Path,
+    *,
+    workers: int | None = None,
+    dask_address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> list[dict]:
+    """Solve ``samples`` (skipping those already in ``out/rows.jsonl`` with ``resume``)."""
+    out = Path(out)
+    rows_path = out / "rows.jsonl"
+    what = "its case, C_D, seed, dispersions or Adam iterations"
+    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), resume, "sweep", what)
+    finished = {r["id"] for r in done}
+    todo = [s for s in samples if s.id not in finished]
+    collect(
+        _solve_sample_rows,
+        todo,
+        rows_path,
+        done,
+        len(samples),
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        label="sweep",
+        metric="verified (ipopt warm)",
+        tally=lambda rows: float(sum(bool(r.get(f"{Method.IPOPT_WARM.slug}_success")) for r in rows)),
+    )
+    order = {s.id: i for i, s in enumerate(samples)}
+    return sorted((r for r in done if r["id"] in order), key=lambda r: order[r["id"]])
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Success rate, fuel percentiles, iterations and time per C_D and method."""
+    out = {}
+    for cd in sorted({r["cd"] for r in rows}, key=lambda c: -1 if c is None else c):
+        group = [r for r in rows if r["cd"] == cd]
+        per = {}
+        for m in (method.slug for method in SWEEP_ORDER):
+            ok = [r for r in group if r.get(f"{m}_success")]
+            fuel = [r[f"{m}_fuel_kg"] for r in ok]
+            per[m] = {
+                "samples": len(group),
+                "verified": len(ok),
+                "success_rate_pct": 100.0 * len(ok) / len(group),
+                "fuel_kg_p5_p50_p95": np.percentile(fuel, [5, 50, 95]).tolist() if fuel else None,
+                "median_iterations": float(np.median([r.get(f"{m}_iterations", np.nan) for r in group])),
+                "median_time_s": float(np.median([r.get(f"{m}_time_s", np.nan) for r in group])),
+            }
+        out["all" if cd is None else f"{cd:g}"] = per
+    return out

@@ -1,0 +1,1 @@
+"""The surrogate's data and its training."""

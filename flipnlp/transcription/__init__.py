@@ -1,0 +1,1 @@
+"""From the continuous problem to an NLP: shooting and collocation, their derivative blocks, the flip window."""

@@ -1,0 +1,148 @@
+"""Direct transcriptions of the flip-landing problem into CasADi expressions.
+
+Each transcription is a small strategy object with two duties (after rockit):
+declare its extra decision variables and return the defect constraints that
+tie states to controls. Both use the model of :mod:`flipnlp.model.dynamics`, with the
+vehicle's :data:`~flipnlp.model.dynamics.MODEL_PARAMETERS` as a symbolic input ``theta``
+so that one built NLP serves every value of them.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from flipnlp.model.backends import casadi_ops
+from flipnlp.model.dynamics import MODEL_PARAMETERS, N_CONTROLS, N_STATES, dynamics, rk4_step, with_model_parameters
+from flipnlp.problem import Problem, split_parameters
+
+
+def continuous_rhs(problem: Problem) -> ca.Function:
+    """``f(x, u, theta) -> dx/dt`` as an SX function; ``theta`` are the :data:`MODEL_PARAMETERS`."""
+    x, u, theta = _symbols()
+    xdot = dynamics(x, u, with_model_parameters(problem.params, theta), casadi_ops)
+    return ca.Function("f", [x, u, theta], [xdot], ["x", "u", "theta"], ["xdot"])
+
+
+def discrete_map(problem: Problem) -> ca.Function:
+    """``F(x, u, dt, theta) -> x_next``: the RK4 map the simulator uses, as SX."""
+    x, u, dt, theta = interval_symbols()
+    x_next = interval_expression(problem, x, u, dt, theta)
+    return ca.Function("F", [x, u, dt, theta], [x_next], ["x", "u", "dt", "theta"], ["x_next"])
+
+
+def interval_symbols() -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """SX symbols ``x``, ``u``, ``dt``, ``theta`` of one control interval."""
+    x, u, theta = _symbols()
+    return x, u, ca.SX.sym("dt"), theta
+
+
+def interval_expression(problem: Problem, x, u, dt, theta, ops=casadi_ops):
+    """The RK4 map's ``x_next`` as an SX expression (``ops``: a CasADi backend namespace)."""
+    params = with_model_parameters(problem.params, theta)
+    return rk4_step(lambda xi, ui: dynamics(xi, ui, params, ops), x, u, dt, problem.substeps)
+
+
+def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:
+    return ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("theta", len(MODEL_PARAMETERS))
+
+
+def interval_step(time_input, nodes: int, free_time: bool):
+    """One interval's Δt from its time input: Δt itself, or t_f / K when t_f is free (a decision variable)."""
+    return time_input / nodes if free_time else time_input
+
+
+def interval_variables(x, u, time_input, free_time: bool):
+    """An interval's own decision variables: ``(x, u)``, and t_f when it is free (``time_input``)."""
+    return ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
+
+
+def decision_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
+    """Position in the multiple-shooting decision vector ``[vec X, vec U, t_f]`` (of ``size``) of
+    interval ``k``'s local variable ``local`` (:func:`interval_variables` order)."""
+    controls_start = N_STATES * (nodes + 1)
+    return np.where(
+        local < N_STATES,
+        local + N_STATES * k,
+        np.where(local < N_STATES + N_CONTROLS, controls_start + (local - N_STATES) + N_CONTROLS * k, size - 1),
+    )
+
+
+def interval_arguments(w, p, nodes: int, free_time: bool) -> tuple:
+    """The K intervals' ``(x_k, u_k, Δt or t_f, θ)`` from the decision vector ``w`` and parameters ``p``, for a
+    mapped interval function."""
+    X = ca.reshape(w[: N_STATES * (nodes + 1)], N_STATES, nodes + 1)
+    U = ca.reshape(w[N_STATES * (nodes + 1) : N_STATES * (nodes + 1) + N_CONTROLS * nodes], N_CONTROLS, nodes)
+    P = split_parameters(p)
+    time_input = w[w.numel() - 1] if free_time else P["final_time"] / nodes
+    return X[:, :-1], U, time_input, P["model"]
+
+
+class MultipleShooting:
+    """States at the K+1 nodes; each interval closed by the RK4 map."""
+
+    name = "multiple-shooting"
+
+    def __init__(self, problem: Problem):
+        self.nodes = problem.nodes
+        self._F = discrete_map(problem).map(problem.nodes)
+
+    def extra_shapes(self) -> dict[str, tuple[int, int]]:
+        return {}
+
+    def defects(self, X, U, dt, theta, extra) -> list:
+        return [X[:, 1:] - self._F(X[:, :-1], U, dt, theta)]  # close the gaps
+
+    def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
+        return {}
+
+
+class Collocation:
+    """Legendre–Gauss direct collocation of degree ``d`` on each interval."""
+
+    name = "collocation"
+
+    def __init__(self, problem: Problem, degree: int | None = None):
+        self.nodes = problem.nodes
+        self.degree = degree or problem.collocation_degree
+        self.tau = np.asarray(ca.collocation_points(self.degree, "legendre"))
+        self._C, self._D = _lagrange_coefficients(np.concatenate([[0.0], self.tau]))
+        self._f = continuous_rhs(problem).map(problem.nodes)
+
+    def extra_shapes(self) -> dict[str, tuple[int, int]]:
+        return {"Xc": (N_STATES, self.nodes * self.degree)}
+
+    def _points(self, X, extra) -> list:
+        d = self.degree
+        return [X[:, :-1]] + [extra["Xc"][:, r::d] for r in range(d)]
+
+    def defects(self, X, U, dt, theta, extra) -> list:
+        pts = self._points(X, extra)
+        out = []
+        for j in range(1, self.degree + 1):
+            slope = sum(self._C[r, j] * pts[r] for r in range(self.degree + 1))
+            out.append(slope - dt * self._f(pts[j], U, theta))
+        out.append(X[:, 1:] - sum(self._D[r] * pts[r] for r in range(self.degree + 1)))
+        return out
+
+    def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
+        """Collocation states by linear interpolation between the node states."""
+        cols = [states[:, :-1] + t * (states[:, 1:] - states[:, :-1]) for t in self.tau]
+        return {"Xc": np.stack(cols, axis=2).reshape(N_STATES, -1)}
+
+
+def _lagrange_coefficients(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Derivative matrix ``C[r, j] = l_r'(tau_j)`` and end weights ``D[r] = l_r(1)``."""
+    n = len(points)
+    C, D = np.zeros((n, n)), np.zeros(n)
+    for r in range(n):
+        basis = np.poly1d([1.0])
+        for s in range(n):
+            if s != r:
+                basis *= np.poly1d([1.0, -points[s]]) / (points[r] - points[s])
+        D[r] = basis(1.0)
+        C[r] = np.polyder(basis)(points)
+    return C, D
+
+
+TRANSCRIPTIONS = {cls.name: cls for cls in (MultipleShooting, Collocation)}

@@ -1,0 +1,223 @@
+"""Independent verification: re-simulate the controls with an adaptive integrator.
+
+The solver's own states are ignored. The controls (zero-order hold) are
+integrated from the initial state with ``scipy.integrate.solve_ivp`` (DOP853,
+``rtol = 1e-10``), interval by interval so the integrator never steps across
+a control switch, and the result is compared with the case's target and
+bounds in SI units. Bounds on states (the mass floor, the gimbal, "never
+below the pad") are checked along the whole path, between the nodes too,
+from the integrator's dense output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from flipnlp.model.backends import scalar_ops
+from flipnlp.model.dynamics import STATE_NAMES, ModelParams, dynamics
+from flipnlp.problem import Problem
+
+RTOL, ATOL = 1e-10, 1e-12
+PATH_SAMPLES = 16  # dense-output samples per control interval for the path checks
+
+
+def held_rhs(params: ModelParams, u: list[float]):
+    """``f(t, x)`` for ``solve_ivp``: the model under held controls ``u``, on Python floats (``scalar_ops``)."""
+    return lambda _t, x: dynamics(x.tolist(), u, params, scalar_ops)
+
+
+def resimulate_path(
+    problem: Problem, controls: np.ndarray, final_time: float, samples: int = PATH_SAMPLES
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate non-dimensional ``controls`` (2, K) over ``[0, final_time]``, densely.
+
+    Returns times (K·samples+1,) and states (8, K·samples+1), non-dimensional:
+    ``samples`` points per interval from the integrator's dense output, the
+    nodes (every ``samples``-th column) from its step endpoints. After a
+    non-finite control or an integrator failure the rest is NaN.
+    """
+    K = controls.shape[1]
+    dt = final_time / K
+    p = problem.params
+    t = np.linspace(0.0, final_time, K * samples + 1)
+    states = np.full((problem.x0.size, K * samples + 1), np.nan)
+    states[:, 0] = problem.x0
+    local = np.linspace(0.0, dt, samples + 1)[1:-1]
+    for k in range(K):
+        u = controls[:, k].tolist()
+        if not all(map(math.isfinite, u)):
+            break
+        start = states[:, k * samples]
+        sol = solve_ivp(
+            held_rhs(p, u),
+            (0.0, dt),
+            start,
+            method="DOP853",
+            rtol=RTOL,
+            atol=ATOL,
+            dense_output=True,
+        )
+        if not sol.success:
+            break
+        states[:, k * samples + 1 : (k + 1) * samples] = sol.sol(local)
+        states[:, (k + 1) * samples] = sol.y[:, -1]
+    return t, states
+
+
+def resimulate(problem: Problem, controls: np.ndarray, final_time: float) -> np.ndarray:
+    """Integrate non-dimensional ``controls`` (2, K) over ``[0, final_time]``.
+
+    Returns the non-dimensional states (8, K+1) at the control switch times.
+    """
+    return resimulate_path(problem, controls, final_time)[1][:, ::PATH_SAMPLES]
+
+
+@dataclass
+class Verification:
+    """Re-simulated terminal errors [SI], bound violations and the verdict."""
+
+    position_error_m: float
+    velocity_error_mps: float
+    pitch_error_deg: float
+    pitch_rate_error_degps: float
+    max_bound_violation: float
+    bound_violations: dict
+    below_pad_m: float
+    below_pad_time_s: float
+    fuel_kg: float
+    final_mass_kg: float
+    flip_time_s: float
+    max_state_gap: dict
+    passed: bool
+    failures: list
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray) -> dict:
+    """Largest violation of each bound as a fraction of that bound's range (0 = none, ``inf`` = not finite).
+
+    ``states`` may be the nodes or the dense path (every sample is checked).
+    """
+    lo, hi = problem.control_lower, problem.control_upper
+    span = problem.control_range
+    m_lo, m_hi = problem.mass_bounds
+
+    def excess(values, lower, upper, width):
+        if not np.all(np.isfinite(values)):
+            return math.inf  # a NaN or infinite control or state violates every bound it has
+        return float(max(0.0, np.max(lower - values), np.max(values - upper)) / width)
+
+    return {
+        "throttle": excess(controls[0], lo[0], hi[0], span[0]),
+        "gimbal_cmd": excess(controls[1], lo[1], hi[1], span[1]),
+        "gimbal": excess(states[7], lo[1], hi[1], span[1]),
+        "mass": excess(states[6], m_lo, np.inf, m_hi - m_lo),
+    }
+
+
+def below_pad(problem: Problem, t: np.ndarray, states: np.ndarray) -> tuple[float, float]:
+    """Deepest point of the path below the lowest allowed height [m], and when [s].
+
+    ``(0, nan)`` when the path never goes below; ``(inf, nan)`` when it is not finite.
+    """
+    if not np.all(np.isfinite(states[1])):
+        return math.inf, math.nan
+    depth = (problem.height_min - states[1]) * problem.scales.length_m
+    deepest = int(np.argmax(depth))
+    if depth[deepest] <= 0.0:
+        return 0.0, math.nan
+    return float(depth[deepest]), float(t[deepest] * problem.scales.time_s)
+
+
+def flip_nodes(pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> tuple[int, int] | None:
+    """Indices where the pitch first leaves ``start ± band`` and then first enters ``end ± band``.
+
+    ``None`` when it never leaves the start band or never reaches the end band.
+    """
+    pitch = np.degrees(pitch_rad)
+    left = np.nonzero(np.abs(pitch - start_deg) > band_deg)[0]
+    if left.size == 0:
+        return None
+    arrived = np.nonzero(np.abs(pitch[left[0] :] - end_deg) < band_deg)[0]
+    return (int(left[0]), int(left[0] + arrived[0])) if arrived.size else None
+
+
+def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> float:
+    """Time from leaving ``start ± band`` to first entering ``end ± band`` [s] (``nan`` if it never does)."""
+    nodes = flip_nodes(pitch_rad, start_deg, end_deg, band_deg)
+    return float("nan") if nodes is None else float(t_s[nodes[1]] - t_s[nodes[0]])
+
+
+def terminal_errors(end_si: np.ndarray, target_si: np.ndarray) -> dict:
+    """Distance of a final state (8,) from the target (6,), SI: position, velocity, pitch, pitch rate."""
+    return {
+        "position_error_m": float(np.hypot(*(end_si[0:2] - target_si[0:2]))),
+        "velocity_error_mps": float(np.hypot(*(end_si[3:5] - target_si[3:5]))),
+        "pitch_error_deg": float(np.degrees(abs(end_si[2] - target_si[2]))),
+        "pitch_rate_error_degps": float(np.degrees(abs(end_si[5] - target_si[5]))),
+    }
+
+
+def verify(
+    problem: Problem, controls: np.ndarray, final_time: float, solver_states: np.ndarray | None = None
+) -> Verification:
+    """Re-simulate and judge a non-dimensional control sequence.
+
+    Parameters
+    ----------
+    problem : the scaled problem (target, bounds, tolerances).
+    controls : (2, K) throttle [-] and gimbal command [rad].
+    final_time : non-dimensional t_f.
+    solver_states : optional (8, K+1) states the solver claims; their largest
+        gap to the re-simulation is reported per state in SI.
+    """
+    t_path, path = resimulate_path(problem, controls, final_time)
+    sim = path[:, ::PATH_SAMPLES]
+    scale = problem.scales.state_si
+    sim_si = sim * scale[:, None]
+    tol = problem.tolerance
+    end = sim_si[:, -1]
+    tgt = problem.target * scale[:6]
+    errors = terminal_errors(end, tgt)
+    limits = {
+        "position_error_m": tol.position_m,
+        "velocity_error_mps": tol.velocity_mps,
+        "pitch_error_deg": tol.pitch_deg,
+        "pitch_rate_error_degps": tol.pitch_rate_degps,
+    }
+    violations = bound_violations(problem, path, controls)
+    worst = max(violations.values())
+    depth_m, depth_time_s = below_pad(problem, t_path, path)
+    failures = [f"{k} {v:.3g} > {limits[k]:g}" for k, v in errors.items() if not v <= limits[k]]
+    if not worst <= tol.bound_relative:
+        failures.append(f"bound violation {worst:.3g} > {tol.bound_relative:g}")
+    if not depth_m <= tol.position_m:  # the path may graze the pad limit by the touchdown tolerance, no more
+        failures.append(f"path {depth_m:.3g} m below the pad limit at t = {depth_time_s:.3g} s")
+    t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
+    start_deg, end_deg = np.degrees(problem.x0[2]), np.degrees(problem.target[2])
+    flip_s = flip_time(t_s, sim[2], start_deg, end_deg, problem.flip_band_deg)
+    if problem.flip_limit is not None and not flip_s <= problem.flip_limit * problem.scales.time_s + 1e-9:
+        failures.append(f"flip time {flip_s:.3g} s > the enforced {problem.flip_limit * problem.scales.time_s:g} s")
+    gaps = {}
+    if solver_states is not None:
+        diff = np.abs(solver_states - sim) * scale[:, None]
+        gaps = {name: float(np.max(diff[i])) for i, name in enumerate(STATE_NAMES)}
+    return Verification(
+        **errors,
+        max_bound_violation=worst,
+        bound_violations=violations,
+        below_pad_m=depth_m,
+        below_pad_time_s=depth_time_s,
+        fuel_kg=float(sim_si[6, 0] - end[6]),
+        final_mass_kg=float(end[6]),
+        flip_time_s=flip_s,
+        max_state_gap=gaps,
+        passed=not failures,
+        failures=failures,
+    )
