@@ -23,7 +23,8 @@ from rich.table import Table
 
 from flipnlp import FlipNlp, Guess, build_problem, load_case, with_overrides
 from flipnlp.problem import simple_initial_guess
-from flipnlp.solvers.adam import AdamSettings, loss_and_grad, run_adam
+from flipnlp.solvers.adam import loss_and_grad, run_adam
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.loss import raw_from_controls
 
 

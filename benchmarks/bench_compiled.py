@@ -25,7 +25,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.solvers.adam import AdamSettings, run_adam
+from flipnlp.solvers.adam import run_adam
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.ipopt import solution_from_nlp
 
 

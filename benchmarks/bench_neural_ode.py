@@ -38,7 +38,8 @@ def measure(route: str, nodes: int, repeats: int) -> dict:
     """Run inside a subprocess: time and peak memory of one loss+gradient."""
     from flipnlp import build_problem, load_case, with_overrides
     from flipnlp.problem import simple_initial_guess
-    from flipnlp.solvers.adam import AdamSettings, loss_and_grad
+    from flipnlp.solvers.adam import loss_and_grad
+    from flipnlp.solvers.adam_settings import AdamSettings
     from flipnlp.solvers.loss import raw_from_controls
 
     problem = build_problem(with_overrides(load_case(1), nodes=nodes))
@@ -57,7 +58,8 @@ def measure(route: str, nodes: int, repeats: int) -> dict:
 
 def adam_agreement(nodes: int, iterations: int) -> dict:
     from flipnlp import build_problem, load_case, with_overrides
-    from flipnlp.solvers.adam import AdamSettings, run_adam
+    from flipnlp.solvers.adam import run_adam
+    from flipnlp.solvers.adam_settings import AdamSettings
 
     problem = build_problem(with_overrides(load_case(1), nodes=nodes))
     out = {}

@@ -16,7 +16,7 @@ from flipnlp import build_problem, load_case, with_overrides
 from flipnlp.io.run_dir import prepare_run_dir, save_run, write_manifest
 from flipnlp.methods import Method
 from flipnlp.report import ROWS, summary_rows
-from flipnlp.solvers.adam import AdamSettings
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.studies.crosscheck import run_crosscheck
 
 COLUMNS = (Method.ADAM, Method.IPOPT_WARM, Method.IPOPT_COLD)

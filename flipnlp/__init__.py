@@ -20,7 +20,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
 _EXPORTS = {
-    "AdamSettings": "solvers.adam",
+    "AdamSettings": "solvers.adam_settings",
     "run_adam": "solvers.adam",
     "Case": "case",
     "CaseError": "case",

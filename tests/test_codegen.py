@@ -12,7 +12,8 @@ import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
 from flipnlp.problem import N_PARAMETERS, parameter_vector, simple_initial_guess
-from flipnlp.solvers.adam import AdamSettings, casadi_loss_function, loss_and_grad, run_adam
+from flipnlp.solvers.adam import casadi_loss_function, loss_and_grad, run_adam
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.codegen import cached_library, compile_source, compiled_function, generate
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.solvers.nlp import NLP_FUNCTIONS, shared_nlp

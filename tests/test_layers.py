@@ -55,11 +55,12 @@ def resolve(name: str) -> str | None:
     return ".".join(parts) or None
 
 
-def imports(module: str) -> tuple[set[str], set[str]]:
-    """flipnlp modules and outside packages imported anywhere in ``module`` (inside functions too), except under
-    ``if TYPE_CHECKING:``; a subpackage's ``__init__`` counts as the modules it imports."""
+def imports(module: str, type_checking: bool = False) -> tuple[set[str], set[str]]:
+    """flipnlp modules and outside packages imported anywhere in ``module`` (inside functions too), and under
+    ``if TYPE_CHECKING:`` only with ``type_checking``; a subpackage's ``__init__`` counts as what it imports."""
     tree = ast.parse(MODULES[module].read_text())
-    skipped = {id(n) for block in ast.walk(tree) if _is_type_checking(block) for n in ast.walk(block)}
+    blocks = [] if type_checking else [b for b in ast.walk(tree) if _is_type_checking(b)]
+    skipped = {id(n) for block in blocks for n in ast.walk(block)}
     own, outside = set(), set()
     for node in ast.walk(tree):
         if id(node) in skipped:
@@ -84,6 +85,7 @@ def imports(module: str) -> tuple[set[str], set[str]]:
 
 
 GRAPH = {m: imports(m) for m in MODULES}
+TYPED_GRAPH = {m: imports(m, type_checking=True)[0] for m in MODULES}  # annotations' imports too
 
 
 def test_every_module_of_every_subpackage_is_seen():
@@ -92,9 +94,9 @@ def test_every_module_of_every_subpackage_is_seen():
     assert "studies.closed_loop.study" in nested  # two levels down too
 
 
-def test_no_import_cycles_not_even_through_imports_inside_functions():
+def test_no_import_cycles_not_even_through_imports_inside_functions_or_for_annotations():
     def visit(module, path):
-        for dep in GRAPH[module][0]:
+        for dep in TYPED_GRAPH[module]:
             assert dep not in path, " -> ".join([*path, dep])
             visit(dep, [*path, dep])
 

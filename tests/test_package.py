@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from helpers import ROOT
+from helpers import ROOT, run_python
 
 
 def _pip(*args: str) -> None:
@@ -41,3 +41,16 @@ def test_wheel_carries_the_cases_and_the_surrogate(tmp_path):
         assert result.returncode == 0, result.stderr
         data = json.loads((out / "solution_ipopt.json").read_text())
         assert data["success"] is True and data["case"]["name"] == f"case{case}"
+
+
+def test_the_readmes_python_example_runs():
+    """The README's Python block, as a user would paste it (a fresh interpreter; the session's code cache)."""
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme, re.S)
+    assert len(blocks) == 1
+    code = blocks[0] + "\nassert solution.success and result.converged and check.reference.success\n"
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("True "), result.stdout  # its print: success, fuel, position error

@@ -7,7 +7,8 @@ import time
 import pytest
 
 from flipnlp import CaseError, FlipNlp
-from flipnlp.solvers.adam import AdamSettings, run_adam
+from flipnlp.solvers.adam import run_adam
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.studies.batch import read_rows
 from flipnlp.verification import verify
 

@@ -12,7 +12,8 @@ from flipnlp.model.backends import numpy_ops, torch_ops
 from flipnlp.model.dynamics import dynamics, model_parameter_values
 from flipnlp.model.mlp import ACTIVATIONS, casadi_function, load_weights, random_weights, save_weights
 from flipnlp.model.surrogate import SURROGATE_DIR, predict
-from flipnlp.solvers.adam import AdamSettings, run_adam
+from flipnlp.solvers.adam import run_adam
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.training.aero_data import engineering_coefficients, read_table, stand_in_table, write_table
 from flipnlp.training.fit import TorchMlp, train_and_save

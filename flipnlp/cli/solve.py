@@ -18,7 +18,7 @@ from flipnlp.cli.common import (
     problem_from_args,
     warn,
 )
-from flipnlp.solvers.adam import GRAD_ROUTES, AdamSettings
+from flipnlp.solvers.adam_settings import GRAD_ROUTES, AdamSettings
 from flipnlp.transcription.schemes import TRANSCRIPTIONS
 
 

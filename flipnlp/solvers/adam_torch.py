@@ -20,7 +20,7 @@ from flipnlp.solvers.codegen import BuildInfo
 from flipnlp.solvers.loss import controls_from_raw, penalty_loss, rollout
 
 if TYPE_CHECKING:
-    from flipnlp.solvers.adam import AdamSettings
+    from flipnlp.solvers.adam_settings import AdamSettings
 
 
 class _IntervalField(torch.nn.Module):

@@ -20,7 +20,7 @@ from flipnlp.model.dynamics import dynamics, rk4_step
 from flipnlp.problem import Problem, objective
 
 if TYPE_CHECKING:
-    from flipnlp.solvers.adam import AdamSettings
+    from flipnlp.solvers.adam_settings import AdamSettings
 
 
 def raw_scale(problem: Problem, thrust_max=None) -> list:

@@ -15,7 +15,8 @@ import numpy as np
 from flipnlp.methods import Method
 from flipnlp.problem import Problem
 from flipnlp.solution import Solution, controls_from_si, make_solution
-from flipnlp.solvers.adam import AdamResult, AdamSettings, run_adam
+from flipnlp.solvers.adam import AdamResult, run_adam
+from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult, shared_nlp
 

@@ -96,7 +96,7 @@ def _metrics(prefix: str, solution) -> dict:
 def solve_sample(sample: Sample) -> dict:
     """Solve one sample by the three methods; never raises (errors become a row)."""
     from flipnlp.problem import build_problem
-    from flipnlp.solvers.adam import AdamSettings
+    from flipnlp.solvers.adam_settings import AdamSettings
     from flipnlp.studies.crosscheck import run_crosscheck
 
     row = {"id": sample.id, "cd": sample.cd, **sample.offsets}
