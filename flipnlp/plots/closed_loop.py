@@ -8,15 +8,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flipnlp.case import Case
+from flipnlp.methods import GuidanceMethod
 from flipnlp.plots.style import save
 from flipnlp.studies.closed_loop.study import METHODS
 
-STYLE = {
-    "open_loop": {"color": "#c0392b", "ls": "--", "label": "open loop (nominal optimum played back)"},
-    "lqr": {"color": "#7f8c8d", "ls": ":", "label": "LQR tracking of the nominal optimum"},
-    "closed_loop_naive": {"color": "#e67e22", "ls": "-.", "label": "re-planning, no estimation or reserve"},
-    "closed_loop": {"color": "#1f4e79", "ls": "-", "label": "re-planning + estimation + reserve"},
-}
+STYLE = {m: {"color": m.color, "ls": m.linestyle, "label": m.legend} for m in GuidanceMethod}
 DRIVERS = (
     ("thrust_bias", "thrust bias [%]", 100.0),
     ("aero_factor", "aerodynamic error [%]", 100.0),

@@ -28,9 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp.case import Case, CaseError
+from flipnlp.methods import GuidanceMethod
 
-METHODS = ("open_loop", "lqr", "closed_loop_naive", "closed_loop")
-REPLANNING = ("closed_loop_naive", "closed_loop")  # the methods that re-solve the NLP in flight
+METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
+REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that re-solve the NLP in flight
 MANIFEST = "closed_loop.json"
 RUN_FORMAT = "flipnlp-closed-loop-run"
 
