@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from flipnlp import build_problem, load_case, solve_ipopt
-from flipnlp.solution import write_json
+from flipnlp.files import write_json
 from flipnlp.studies.batch import read_rows
-from flipnlp.studies.sweep import DISPERSIONS, Sample, dispersed_case, draw_samples, run_sweep, summarize
+from flipnlp.studies.dispersions import DISPERSIONS
+from flipnlp.studies.sweep import Sample, dispersed_case, draw_samples, run_sweep, summarize
 
 from helpers import run_cli
 

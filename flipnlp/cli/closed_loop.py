@@ -100,8 +100,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
+    from flipnlp.files import write_json
     from flipnlp.report import print_table
-    from flipnlp.solution import write_json
     from flipnlp.studies.closed_loop.study import draw_runs, fly_methods, nominal_plan, run_batch, summarize
 
     case = _closed_loop_case(args)

@@ -62,8 +62,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
+    from flipnlp.files import write_json
     from flipnlp.report import print_table
-    from flipnlp.solution import write_json
     from flipnlp.studies.sweep import draw_samples, run_sweep, summarize
 
     case = load_case(args.case)
@@ -118,8 +118,8 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
+    from flipnlp.files import write_json
     from flipnlp.report import print_table
-    from flipnlp.solution import write_json
     from flipnlp.studies.pareto import flip_front, time_front
 
     case, problem = problem_from_args(args)

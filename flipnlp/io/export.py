@@ -16,9 +16,10 @@ import numpy as np
 import tomli_w
 
 from flipnlp.case import Case, CaseError
+from flipnlp.files import write_text_atomic
 from flipnlp.io.run_dir import add_files, read_run_trajectory, run_files
 from flipnlp.model.dynamics import STATE_NAMES
-from flipnlp.solution import UNITS, write_text_atomic
+from flipnlp.solution import UNITS
 
 FORMATS = ("csv", "mat")
 COLUMNS = ("t", *STATE_NAMES, "thrust", "gimbal_cmd")

@@ -23,9 +23,10 @@ from pathlib import Path
 
 from flipnlp import __version__
 from flipnlp.case import Case, CaseError
+from flipnlp.files import write_json
 from flipnlp.methods import Method
 from flipnlp.report import summary_rows
-from flipnlp.solution import read_trajectory, save_solution, write_json
+from flipnlp.solution import read_trajectory, save_solution
 
 MANIFEST = "run.json"
 SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json")

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from flipnlp.files import write_json
 from flipnlp.problem import Problem
-from flipnlp.solution import controls_from_si, controls_to_si, read_trajectory, trajectory_dict, write_json
+from flipnlp.solution import controls_from_si, controls_to_si, read_trajectory, trajectory_dict
 from flipnlp.solvers.nlp import Guess
 
 

@@ -19,7 +19,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from flipnlp.case import CaseError
-from flipnlp.solution import json_safe, write_text_atomic
+from flipnlp.files import json_safe, write_text_atomic
 
 
 def read_rows(path: Path) -> list[dict]:

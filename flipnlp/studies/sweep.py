@@ -20,7 +20,7 @@ import numpy as np
 from flipnlp.case import Case, CaseError, load_case, with_overrides
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.studies.batch import collect, open_batch
-from flipnlp.studies.closed_loop.truth import DISPERSIONS, initial_half_widths, offset_initial
+from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 
 
 @dataclass(frozen=True)

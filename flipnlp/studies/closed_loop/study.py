@@ -254,7 +254,7 @@ def fly_run(spec: RunSpec) -> list[dict]:
         landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in spec.methods}
         rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in spec.methods]
         if spec.save_dir is not None:
-            from flipnlp.solution import write_json
+            from flipnlp.files import write_json
 
             write_json(Path(spec.save_dir) / f"{spec.id}.json", run_document(spec, flights, landings))
         return rows

@@ -20,33 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flipnlp.case import Case, ConstantDragAero, Initial, load_case
+from flipnlp.case import Case, ConstantDragAero, load_case
 from flipnlp.model.dynamics import ModelParams
 from flipnlp.problem import Problem, build_problem
+from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 from flipnlp.verification import ATOL, RTOL, held_rhs
 
-DISPERSIONS = ("d_speed_mps", "d_flight_path_deg", "d_pitch_deg", "d_pitch_rate_degps", "d_x_m", "d_y_m")
 SEGMENT_FIELDS = ("t_start_s", "t_end_s", "throttle", "gimbal_cmd_deg", "thrust_factor", "wind_x_mps", "wind_y_mps")
-
-
-def offset_initial(initial: Initial, offsets: dict) -> Initial:
-    """``initial`` moved by :data:`DISPERSIONS` offsets: speed and flight-path angle, pitch, rate, position."""
-    vx, vy = initial.velocity_mps
-    speed = math.hypot(vx, vy) + offsets["d_speed_mps"]
-    gamma = math.atan2(vy, vx) + math.radians(offsets["d_flight_path_deg"])
-    return dataclasses.replace(
-        initial,
-        position_m=(initial.position_m[0] + offsets["d_x_m"], initial.position_m[1] + offsets["d_y_m"]),
-        velocity_mps=(speed * math.cos(gamma), speed * math.sin(gamma)),
-        pitch_deg=initial.pitch_deg + offsets["d_pitch_deg"],
-        pitch_rate_degps=initial.pitch_rate_degps + offsets["d_pitch_rate_degps"],
-    )
-
-
-def initial_half_widths(case: Case) -> np.ndarray:
-    """The ``[sweep]`` half-widths in the order of :data:`DISPERSIONS`."""
-    w = case.sweep
-    return np.array([w.speed_mps, w.flight_path_deg, w.pitch_deg, w.pitch_rate_degps, w.position_m, w.position_m])
 
 
 @dataclass(frozen=True)
