@@ -88,3 +88,127 @@ def print_table(table: Table) -> None:
     if not console.is_terminal:
         console = Console(width=max(120, Console(width=10_000).measure(table).maximum))
     console.print(table)
+
+
+def _short(value: float) -> str:
+    """Two significant digits, whole numbers from 100 up (a table cell)."""
+    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2g}"
+
+
+def sweep_table(summary: dict, samples: int, seed: int) -> Table:
+    """The sweep's verified counts, fuel percentiles, iterations and times per C_D and method."""
+    table = Table(title=f"sweep: {samples} samples, seed {seed}", title_justify="left")
+    for col in (
+        "C_D",
+        "method",
+        "verified",
+        "rate [%]",
+        "fuel p50 (p5–p95) [kg]",
+        "median iterations",
+        "median time [s]",
+    ):
+        table.add_column(escape(col), justify="right")
+    for cd, per in summary.items():
+        for method, s in per.items():
+            p = s["fuel_kg_p5_p50_p95"]
+            fuel = f"{p[1]:.0f} ({p[0]:.0f}–{p[2]:.0f})" if p else "—"
+            table.add_row(
+                cd,
+                method,
+                f"{s['verified']}/{s['samples']}",
+                f"{s['success_rate_pct']:.1f}",
+                fuel,
+                f"{s['median_iterations']:.0f}",
+                f"{s['median_time_s']:.2f}",
+            )
+    return table
+
+
+def pareto_tables(flips: list[dict], times: list[dict], optimum: dict, case) -> list[Table]:
+    """Fuel against the flip limit, and against t_f with the free-time optimum (every point verified or not)."""
+    tables = []
+    table = Table(title=f"fuel against the flip limit ({case.name}, t_f {case.time.final_time_s:g} s)",
+                  title_justify="left")  # fmt: skip
+    for col in ("flip limit [s]", "status", "verified", "flip time [s]", "fuel [kg]", "solve [s]"):
+        table.add_column(escape(col), justify="right")
+    for p in flips:
+        limit = "none" if p["limit_s"] is None else f"{p['limit_s']:g}"
+        flip = f"{p['flip_time_s']:.2f}" if p["verified"] else "—"
+        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", flip,
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}")  # fmt: skip
+    tables.append(table)
+    table = Table(title="fuel against the final time (flip free)", title_justify="left")
+    for col in ("t_f [s]", "status", "verified", "fuel [kg]"):
+        table.add_column(escape(col), justify="right")
+    for p in [*times, optimum]:
+        label = f"{p['final_time_s']:.2f}" + (" (free-time optimum)" if p is optimum else "")
+        table.add_row(label, p["status"], "yes" if p["verified"] else "no",
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—")  # fmt: skip
+    tables.append(table)
+    return tables
+
+
+def closed_loop_table(summary: dict, case, runs: int, seed: int) -> Table:
+    """Per method flown: landings (of the landable draws), touchdown miss and speed, fuel, re-solve times."""
+    g = case.guidance
+    title = (
+        f"closed loop: {runs} runs, seed {seed}, re-plan every {g.replan_every_s:g} s, "
+        f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
+    )
+    table = Table(title=title, title_justify="left")
+    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]",
+               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
+    for col in columns:
+        table.add_column(escape(col), justify="right", no_wrap=col == "method")
+    for method, s in summary.items():
+        pos, vel, fuel = s["position_m"], s["velocity_mps"], s["fuel_kg"]["p50"]
+        times = s.get("resolve_time_s")
+        table.add_row(
+            method,
+            f"{s['landed']}/{s['runs']}",
+            f"{100 * s['landing_rate']:.1f}",
+            "—" if s["landable"] is None else f"{s['landed_landable']}/{s['landable']}",
+            "—" if pos["p50"] is None else f"{_short(pos['p50'])}/{_short(pos['p95'])}",
+            "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
+            "—" if fuel is None else f"{fuel:.0f}",
+            "—" if not times or times["p50"] is None else "{p50:.3f}/{p95:.3f}".format(**times),
+            "—" if times is None else f"{s['failed_resolves']}/{s['late_resolves']}",
+        )
+    return table
+
+
+def compare_table(runs: dict[str, dict]) -> Table:
+    """Several runs' Ipopt optima side by side (their solution files), the fuel against the first."""
+    first = next(iter(runs.values()))["verification"]["fuel_kg"]
+    rows = {
+        "case": lambda d: d["case"]["name"],
+        "C_D": lambda d: d["case"]["aero"].get("drag_coefficient", "surrogate"),
+        "method": lambda d: d["method"],
+        "intervals K": lambda d: len(d["thrust"]),
+        "verified": lambda d: "yes" if d["success"] else "NO",
+        "fuel [kg]": lambda d: f"{d['verification']['fuel_kg']:.1f}",
+        "fuel vs first [%]": lambda d: f"{100 * (d['verification']['fuel_kg'] / first - 1):+.3f}",
+        "final time [s]": lambda d: f"{d['final_time_s']:.3f}",
+        "flip time [s]": lambda d: f"{d['verification']['flip_time_s'] or float('nan'):.3f}",
+        "iterations": lambda d: d["iterations"],
+        "solve time [s]": lambda d: f"{d['solve_time_s']:.3f}",
+    }
+    table = Table(title=f"{len(runs)} runs, Ipopt optima", title_justify="left")
+    table.add_column("")
+    for name in runs:
+        table.add_column(escape(name), justify="right")
+    for label, get in rows.items():
+        table.add_row(escape(label), *(escape(str(get(d))) for d in runs.values()))
+    return table
+
+
+def training_table(report, widths: list[int], activation: str, seed: int, heldout: bool) -> Table:
+    """A trained surrogate's train (and held-out) errors per coefficient."""
+    table = Table(title=f"surrogate {widths} {activation}, seed {seed}", title_justify="left")
+    for col in ("", "CL", "CD", "CM"):
+        table.add_column(col, justify="right")
+    table.add_row("train max |error|", *(f"{v:.3g}" for v in report.train_max_abs))
+    if heldout:
+        table.add_row("held-out max |error|", *(f"{v:.3g}" for v in report.heldout_max_abs))
+        table.add_row("held-out max |error| [% range]", *(f"{v:.2f}" for v in report.heldout_max_abs_pct_range))
+    return table

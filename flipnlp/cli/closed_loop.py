@@ -91,17 +91,9 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     return case
 
 
-def _short(value: float) -> str:
-    """Two significant digits, whole numbers from 100 up (a table cell)."""
-    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2g}"
-
-
 def cmd_closed_loop(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-    from rich.table import Table
-
     from flipnlp.files import write_json
-    from flipnlp.report import print_table
+    from flipnlp.report import closed_loop_table, print_table
     from flipnlp.studies.closed_loop.study import draw_runs, fly_methods, nominal_plan, run_batch, summarize
 
     case = _closed_loop_case(args)
@@ -125,33 +117,6 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     figures = [*plot_closed_loop(rows, case, args.out / "closed_loop")]
     shown = fly_methods(specs[args.show_run], record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
-    g = case.guidance
-    title = (
-        f"closed loop: {args.runs} runs, seed {args.seed}, re-plan every {g.replan_every_s:g} s, "
-        f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
-    )
-    table = Table(title=title, title_justify="left")
-    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]",
-               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
-    for col in columns:
-        table.add_column(escape(col), justify="right", no_wrap=col == "method")
-    for method in METHODS:
-        s = summary.get(method)
-        if s is None:
-            continue
-        pos, vel, fuel = s["position_m"], s["velocity_mps"], s["fuel_kg"]["p50"]
-        times = s.get("resolve_time_s")
-        table.add_row(
-            method,
-            f"{s['landed']}/{s['runs']}",
-            f"{100 * s['landing_rate']:.1f}",
-            "—" if s["landable"] is None else f"{s['landed_landable']}/{s['landable']}",
-            "—" if pos["p50"] is None else f"{_short(pos['p50'])}/{_short(pos['p95'])}",
-            "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
-            "—" if fuel is None else f"{fuel:.0f}",
-            "—" if not times or times["p50"] is None else "{p50:.3f}/{p95:.3f}".format(**times),
-            "—" if times is None else f"{s['failed_resolves']}/{s['late_resolves']}",
-        )
-    print_table(table)
+    print_table(closed_loop_table(summary, case, args.runs, args.seed))
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))
     return 1 if any("error" in r for r in rows) else 0

@@ -59,11 +59,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-    from rich.table import Table
-
     from flipnlp.files import write_json
-    from flipnlp.report import print_table
+    from flipnlp.report import print_table, sweep_table
     from flipnlp.studies.sweep import draw_samples, run_sweep, summarize
 
     case = load_case(args.case)
@@ -85,41 +82,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from flipnlp.plots.studies import plot_sweep
 
     plot_sweep(rows, args.out / "sweep")
-    table = Table(title=f"sweep: {len(rows)} samples, seed {args.seed}", title_justify="left")
-    for col in (
-        "C_D",
-        "method",
-        "verified",
-        "rate [%]",
-        "fuel p50 (p5–p95) [kg]",
-        "median iterations",
-        "median time [s]",
-    ):
-        table.add_column(escape(col), justify="right")
-    for cd, per in summary.items():
-        for method, s in per.items():
-            p = s["fuel_kg_p5_p50_p95"]
-            fuel = f"{p[1]:.0f} ({p[0]:.0f}–{p[2]:.0f})" if p else "—"
-            table.add_row(
-                cd,
-                method,
-                f"{s['verified']}/{s['samples']}",
-                f"{s['success_rate_pct']:.1f}",
-                fuel,
-                f"{s['median_iterations']:.0f}",
-                f"{s['median_time_s']:.2f}",
-            )
-    print_table(table)
+    print_table(sweep_table(summary, len(rows), args.seed))
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, {args.out / 'sweep.png'}")
     return 0
 
 
 def cmd_pareto(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-    from rich.table import Table
-
     from flipnlp.files import write_json
-    from flipnlp.report import print_table
+    from flipnlp.report import pareto_tables, print_table
     from flipnlp.studies.pareto import flip_front, time_front
 
     case, problem = problem_from_args(args)
@@ -139,23 +109,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     from flipnlp.plots.studies import plot_pareto
 
     figures = plot_pareto(flips, times, optimum, case, args.out / "pareto")
-    table = Table(title=f"fuel against the flip limit ({case.name}, t_f {case.time.final_time_s:g} s)",
-                  title_justify="left")  # fmt: skip
-    for col in ("flip limit [s]", "status", "verified", "flip time [s]", "fuel [kg]", "solve [s]"):
-        table.add_column(escape(col), justify="right")
-    for p in flips:
-        limit = "none" if p["limit_s"] is None else f"{p['limit_s']:g}"
-        flip = f"{p['flip_time_s']:.2f}" if p["verified"] else "—"
-        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", flip,
-                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}")  # fmt: skip
-    print_table(table)
-    table = Table(title="fuel against the final time (flip free)", title_justify="left")
-    for col in ("t_f [s]", "status", "verified", "fuel [kg]"):
-        table.add_column(escape(col), justify="right")
-    for p in [*times, optimum]:
-        label = f"{p['final_time_s']:.2f}" + (" (free-time optimum)" if p is optimum else "")
-        table.add_row(label, p["status"], "yes" if p["verified"] else "no",
-                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—")  # fmt: skip
-    print_table(table)
+    for table in pareto_tables(flips, times, optimum, case):
+        print_table(table)
     print(f"wrote {args.out / 'pareto.json'}, " + ", ".join(str(f) for f in figures))
     return 0 if flips[0]["verified"] and optimum["verified"] else 1

@@ -92,9 +92,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train_surrogate(args: argparse.Namespace) -> int:
-    from rich.table import Table
-
-    from flipnlp.report import print_table
+    from flipnlp.report import print_table, training_table
 
     if args.epochs < 1 or any(w < 1 for w in args.widths):
         raise CaseError("--epochs and --widths: must be >= 1")
@@ -114,14 +112,7 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         validation=validation,
     )
-    table = Table(title=f"surrogate {args.widths} {args.activation}, seed {args.seed}", title_justify="left")
-    for col in ("", "CL", "CD", "CM"):
-        table.add_column(col, justify="right")
-    table.add_row("train max |error|", *(f"{v:.3g}" for v in report.train_max_abs))
-    if validation is not None:
-        table.add_row("held-out max |error|", *(f"{v:.3g}" for v in report.heldout_max_abs))
-        table.add_row("held-out max |error| [% range]", *(f"{v:.2f}" for v in report.heldout_max_abs_pct_range))
-    print_table(table)
+    print_table(training_table(report, args.widths, args.activation, args.seed, validation is not None))
     for path in paths:
         print(f"wrote {path}")
     return 0
@@ -145,11 +136,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-    from rich.table import Table
-
     from flipnlp.io.run_dir import read_solution
-    from flipnlp.report import print_table
+    from flipnlp.report import compare_table, print_table
 
     runs = {}
     for run_dir in args.run_dirs:
@@ -157,27 +145,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         if name in runs:
             raise CaseError(f"compare: {run_dir} is given twice")
         runs[name] = read_solution(run_dir / "solution_ipopt.json")
-    first = next(iter(runs.values()))["verification"]["fuel_kg"]
-    rows = {
-        "case": lambda d: d["case"]["name"],
-        "C_D": lambda d: d["case"]["aero"].get("drag_coefficient", "surrogate"),
-        "method": lambda d: d["method"],
-        "intervals K": lambda d: len(d["thrust"]),
-        "verified": lambda d: "yes" if d["success"] else "NO",
-        "fuel [kg]": lambda d: f"{d['verification']['fuel_kg']:.1f}",
-        "fuel vs first [%]": lambda d: f"{100 * (d['verification']['fuel_kg'] / first - 1):+.3f}",
-        "final time [s]": lambda d: f"{d['final_time_s']:.3f}",
-        "flip time [s]": lambda d: f"{d['verification']['flip_time_s'] or float('nan'):.3f}",
-        "iterations": lambda d: d["iterations"],
-        "solve time [s]": lambda d: f"{d['solve_time_s']:.3f}",
-    }
-    table = Table(title=f"{len(runs)} runs, Ipopt optima", title_justify="left")
-    table.add_column("")
-    for name in runs:
-        table.add_column(escape(name), justify="right")
-    for label, get in rows.items():
-        table.add_row(escape(label), *(escape(str(get(d))) for d in runs.values()))
-    print_table(table)
+    print_table(compare_table(runs))
     headless()
     from flipnlp.plots.run_figures import plot_compare
 
