@@ -10,6 +10,7 @@ K = 90), writes each run directory under ``--out`` and prints Markdown tables.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from flipnlp import build_problem, load_case, with_overrides
@@ -49,7 +50,7 @@ def main() -> None:
         rows = summary_rows(check.solutions, check.comparison)
         out = prepare_run_dir(args.out / (f"{case.name}-cd{cd:g}" if cd is not None else case.name), case, True)
         written = save_run(out, problem, check, transcription="multiple-shooting", free_time=False)
-        write_manifest(out, case, written)  # the same run directory as `flipnlp solve` writes
+        write_manifest(out, case, written, sys.argv)  # the same run directory as `flipnlp solve` writes
         print(f"\n### {title}\n")
         print("| | " + " | ".join(COLUMNS) + " |")
         print("|---|" + "---:|" * len(COLUMNS))

@@ -127,3 +127,17 @@ def test_solvers_and_verdict_need_no_case(problem1):
         iterations=5, lr_max=1e-3, lr_min=1e-5, betas=(0.9, 0.999), terminal_weight=1e-2, path_weight=1e-2
     )
     assert run_adam(blind, settings).iterations == 5
+
+
+def test_runs_sweeps_and_closed_loop_studies_share_one_manifest_writer(tmp_path, case1):
+    from flipnlp.io.run_dir import write_manifest
+    from flipnlp.studies.batch import open_batch
+
+    provenance = {"flipnlp", "git_commit", "command", "created_utc", "platform", "versions"}
+    open_batch(tmp_path / "b", "sweep.json", "abc", 3, False, "sweep", "its seed", command=["flipnlp", "sweep"])
+    batch = json.loads((tmp_path / "b" / "sweep.json").read_text())
+    assert provenance <= set(batch) and batch["command"] == ["flipnlp", "sweep"]
+    assert (batch["sha256"], batch["jobs"]) == ("abc", 3)  # what a resume checks
+    run = json.loads(write_manifest(tmp_path / "r", case1, [tmp_path / "r" / "x.json"], None).read_text())
+    assert provenance <= set(run) and run["command"] is None and run["files"] == ["x.json"]  # no command given
+    assert batch["versions"] == run["versions"] and set(run["versions"]) >= {"python", "casadi", "numpy", "torch"}

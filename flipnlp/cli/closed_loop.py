@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from flipnlp.case import Case, CaseError, load_case, with_overrides
@@ -106,9 +107,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     except RuntimeError as exc:
         warn(f"flipnlp: error: {exc}")
         return 1
-    rows = run_batch(
-        specs, args.out, workers=args.workers, dask_address=args.dask, resume=args.resume, progress=not args.no_progress
-    )
+    options = {"workers": args.workers, "dask_address": args.dask, "resume": args.resume, "command": sys.argv}
+    rows = run_batch(specs, args.out, progress=not args.no_progress, **options)
     summary = summarize(rows, case)
     write_json(args.out / "summary.json", {"seed": args.seed, "runs": args.runs, "summary": summary})
     headless()

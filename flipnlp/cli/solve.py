@@ -160,7 +160,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     out = args.out or default_out_dir(case, args)
     warm = load_warm_start(args.warm_start, problem, args.free_time, warn=warn) if args.warm_start else None
     adam = None if (args.no_adam or warm is not None) else adam_settings(args, problem)
-    prepare_run_dir(out, case, args.overwrite)  # refuse a file or another run's directory before any work
+    prepare_run_dir(out, case, args.overwrite, sys.argv)  # refuse a file or another run's directory before any work
     check = run_crosscheck(
         problem,
         args.transcription,
@@ -184,7 +184,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         from flipnlp.plots.run_figures import plot_run
 
         written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
-    written.append(write_manifest(out, case, written))
+    written.append(write_manifest(out, case, written, sys.argv))
     drag = f"C_D {case.aero.drag_coefficient:g}, " if isinstance(case.aero, ConstantDragAero) else "surrogate aero, "
     horizon = "t_f free" if args.free_time else f"t_f {case.time.final_time_s:g} s"
     title = f"{case.name}: {drag}{problem.nodes} intervals, {args.transcription}, {horizon}"

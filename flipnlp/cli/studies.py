@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from flipnlp.case import CaseError, load_case, resolve_case_path
@@ -75,6 +76,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         dask_address=args.dask,
         resume=args.resume,
         progress=not args.no_progress,
+        command=sys.argv,
     )
     summary = summarize(rows)
     write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})

@@ -12,18 +12,13 @@ truncated or foreign file.
 
 from __future__ import annotations
 
-import datetime
 import hashlib
 import json
-import platform
-import subprocess
-import sys
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from flipnlp import __version__
 from flipnlp.case import Case, CaseError
 from flipnlp.files import write_json
+from flipnlp.io import manifest
 from flipnlp.methods import Method
 from flipnlp.report import summary_rows
 from flipnlp.solution import read_trajectory, save_solution
@@ -48,10 +43,10 @@ def run_files(out: Path) -> list[Path]:
     return sorted(out / n for n in names if (out / n).is_file() and "/" not in n)
 
 
-def prepare_run_dir(out: Path, case: Case, overwrite: bool = False) -> Path:
+def prepare_run_dir(out: Path, case: Case, overwrite: bool = False, command: list[str] | None = None) -> Path:
     """Make ``out`` ready for a new run, or refuse it with a one-line error, before any work.
 
-    A directory holding an earlier run of the very same command and case is
+    A directory holding an earlier run of the very same ``command`` (its arguments) and case is
     replaced; one holding any other run is refused unless ``overwrite``.
 
     Raises
@@ -63,7 +58,7 @@ def prepare_run_dir(out: Path, case: Case, overwrite: bool = False) -> Path:
     if out.exists() and not out.is_dir():
         raise CaseError(f"--out: {out} is a file, not a directory")
     previous = run_files(out) if out.is_dir() else []
-    if previous and not (overwrite or _same_run(out, case)):
+    if previous and not (overwrite or _same_run(out, case, command)):
         raise CaseError(
             f"--out: {out} holds another run ({len(previous)} files, e.g. {previous[0].name}); "
             "pass --overwrite to replace it, or choose another directory"
@@ -74,11 +69,13 @@ def prepare_run_dir(out: Path, case: Case, overwrite: bool = False) -> Path:
     return out
 
 
-def _same_run(out: Path, case: Case) -> bool:
-    """Whether ``out/run.json`` records this command (arguments) on this effective case."""
+def _same_run(out: Path, case: Case, command: list[str] | None) -> bool:
+    """Whether ``out/run.json`` records ``command`` (its arguments) on this effective case."""
+    if command is None:
+        return False
     try:
-        manifest = json.loads((out / MANIFEST).read_text())
-        return manifest["command"][1:] == sys.argv[1:] and manifest["case_sha256"] == case_sha256(case)
+        recorded = json.loads((out / MANIFEST).read_text())
+        return recorded["command"][1:] == list(command)[1:] and recorded["case_sha256"] == case_sha256(case)
     except (OSError, json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
         return False
 
@@ -88,40 +85,15 @@ def case_sha256(case: Case) -> str:
     return hashlib.sha256(json.dumps(case.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
-def _git_commit() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        done = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return done.stdout.strip() if done.returncode == 0 else None
-
-
-def _versions() -> dict:
-    out = {"python": platform.python_version()}
-    for package in ("casadi", "numpy", "scipy", "torch"):
-        try:
-            out[package] = version(package)
-        except PackageNotFoundError:
-            out[package] = None
-    return out
-
-
-def write_manifest(out: Path, case: Case, files: list[Path], command: list[str] | None = None) -> Path:
-    """Write ``out/run.json`` describing this run and listing ``files``."""
-    out = Path(out)
-    manifest = {
-        "flipnlp": __version__,
-        "git_commit": _git_commit(),
-        "command": list(sys.argv if command is None else command),
-        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "platform": platform.platform(),
-        "versions": _versions(),
-        "case": case.name,
-        "case_sha256": case_sha256(case),
-        "files": sorted({Path(f).name for f in files}),
-    }
-    return write_json(out / MANIFEST, manifest)
+def write_manifest(out: Path, case: Case, files: list[Path], command: list[str] | None) -> Path:
+    """Write ``out/run.json`` (:func:`flipnlp.io.manifest.write_manifest`) describing this run and listing ``files``."""
+    return manifest.write_manifest(
+        Path(out) / MANIFEST,
+        command,
+        case=case.name,
+        case_sha256=case_sha256(case),
+        files=sorted({Path(f).name for f in files}),
+    )
 
 
 def add_files(out: Path, files: list[Path]) -> None:

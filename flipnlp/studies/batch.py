@@ -20,6 +20,7 @@ from pathlib import Path
 
 from flipnlp.case import CaseError
 from flipnlp.files import json_safe, write_text_atomic
+from flipnlp.io.manifest import write_manifest
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -55,8 +56,11 @@ def append_rows(path: Path, rows: list[dict]) -> None:
         os.fsync(fh.fileno())
 
 
-def open_batch(out: Path, manifest: str, identity: str, jobs: int, resume: bool, kind: str, what: str) -> list[dict]:
-    """The rows already in ``out/rows.jsonl``, after checking they belong to this batch; writes the manifest.
+def open_batch(
+    out: Path, manifest: str, identity: str, jobs: int, resume: bool, kind: str, what: str, command=None
+) -> list[dict]:
+    """The rows already in ``out/rows.jsonl``, after checking they belong to this batch; writes the manifest
+    (:func:`flipnlp.io.manifest.write_manifest`: provenance, ``command``, the batch's ``sha256`` and ``jobs``).
 
     Raises
     ------
@@ -78,7 +82,7 @@ def open_batch(out: Path, manifest: str, identity: str, jobs: int, resume: bool,
                 f"--resume: {out} holds another {kind} ({what} differ, or it has no {manifest}); "
                 "continue it with the same arguments, or choose another --out"
             )
-    write_text_atomic(manifest_path, json.dumps({"sha256": identity, "jobs": jobs}) + "\n")
+    write_manifest(manifest_path, command, sha256=identity, jobs=jobs)
     return done
 
 

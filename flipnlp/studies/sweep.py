@@ -141,12 +141,14 @@ def run_sweep(
     dask_address: str | None = None,
     resume: bool = False,
     progress: bool = True,
+    command: list[str] | None = None,
 ) -> list[dict]:
-    """Solve ``samples`` (skipping those already in ``out/rows.jsonl`` with ``resume``)."""
+    """Solve ``samples`` (skipping those already in ``out/rows.jsonl`` with ``resume``); ``command`` is recorded
+    in ``sweep.json``."""
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, C_D, seed, dispersions or Adam iterations"
-    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), resume, "sweep", what)
+    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), resume, "sweep", what, command)
     finished = {r["id"] for r in done}
     todo = [s for s in samples if s.id not in finished]
     collect(

@@ -272,14 +272,16 @@ def run_batch(
     dask_address: str | None = None,
     resume: bool = False,
     progress: bool = True,
+    command: list[str] | None = None,
 ) -> list[dict]:
-    """Fly ``specs`` (skipping runs already complete in ``out/rows.jsonl`` with ``resume``)."""
+    """Fly ``specs`` (skipping runs already complete in ``out/rows.jsonl`` with ``resume``); ``command`` is
+    recorded in ``closed_loop.json``."""
     from flipnlp.studies.batch import collect, open_batch, write_rows
 
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, disturbances, guidance, methods, seed or number of runs"
-    done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), resume, "closed-loop batch", what)
+    done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), resume, "closed-loop batch", what, command)
     methods = specs[0].methods
     complete = {r["run"] for r in done if sum(d["run"] == r["run"] for d in done) == len(methods)}
     if len(done) != len(methods) * len(complete):  # a run cut short between its rows: fly it again
