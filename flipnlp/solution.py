@@ -53,6 +53,40 @@ class Solution:
     sensitivities: dict = field(default_factory=dict)  # {parameter: {"d_fuel_kg", "per", "d_objective"}}
     active_bounds: dict = field(default_factory=dict)  # Ipopt's active set from its multipliers (nlp.active_set)
 
+    @classmethod
+    def from_result(
+        cls,
+        problem: Problem,
+        result,
+        method: str,
+        *,
+        converged: bool | None = None,
+        history: dict | None = None,
+        active_bounds: dict | None = None,
+    ) -> Solution:
+        """A solver's non-dimensional ``result`` in SI, verified by re-simulation.
+
+        ``result`` has ``states`` (8, K+1), ``controls`` (2, K), ``final_time``, ``status``, ``objective``,
+        ``iterations``, ``solve_time_s`` and ``build`` (a :class:`~flipnlp.solvers.codegen.BuildInfo`), and
+        ``converged`` and ``history`` unless they are given.
+        """
+        K = result.controls.shape[1]
+        return cls(
+            method=method,
+            t=np.linspace(0.0, result.final_time * problem.scales.time_s, K + 1),
+            states=result.states * problem.scales.state_si[:, None],
+            controls=controls_to_si(problem, result.controls),
+            status=result.status,
+            converged=result.converged if converged is None else converged,
+            objective=float(result.objective),
+            iterations=int(result.iterations),
+            solve_time_s=float(result.solve_time_s),
+            verification=verify(problem, result.controls, result.final_time, result.states),
+            history=(result.history if history is None else history) or {},
+            build=result.build.to_dict(),
+            active_bounds=active_bounds or {},
+        )
+
     @property
     def success(self) -> bool:
         """Converged *and* passed the independent re-simulation."""
@@ -99,39 +133,6 @@ def controls_from_si(problem: Problem, controls_si: np.ndarray) -> np.ndarray:
 def thrust_max_n(problem: Problem) -> float:
     """The problem's full thrust [N] (a parameter of the NLP: it may differ from the case file's)."""
     return float(problem.params.thrust_max * problem.scales.force_n)
-
-
-def make_solution(
-    problem: Problem,
-    *,
-    method: str,
-    states: np.ndarray,
-    controls: np.ndarray,
-    final_time: float,
-    status: str,
-    converged: bool,
-    objective: float,
-    iterations: int,
-    solve_time_s: float,
-    history: dict | None = None,
-    build: dict | None = None,
-) -> Solution:
-    """Convert a non-dimensional result to SI and verify it by re-simulation."""
-    K = controls.shape[1]
-    return Solution(
-        method=method,
-        t=np.linspace(0.0, final_time * problem.scales.time_s, K + 1),
-        states=states * problem.scales.state_si[:, None],
-        controls=controls_to_si(problem, controls),
-        status=status,
-        converged=converged,
-        objective=float(objective),
-        iterations=int(iterations),
-        solve_time_s=float(solve_time_s),
-        verification=verify(problem, controls, final_time, states),
-        history=history or {},
-        build=build or {},
-    )
 
 
 def save_solution(solution: Solution, problem: Problem, path: Path) -> Path:

@@ -5,28 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from flipnlp.problem import Problem
-from flipnlp.solution import Solution, make_solution
+from flipnlp.solution import Solution
 from flipnlp.solvers.nlp import Guess, NlpResult, shared_nlp
 
 
 def solution_from_nlp(problem: Problem, result: NlpResult, label: str = "ipopt") -> Solution:
     """Verify an :class:`NlpResult` and wrap it as an SI :class:`Solution` (with its active set)."""
-    solution = make_solution(
-        problem,
-        method=f"{label} ({result.transcription})",
-        states=result.states,
-        controls=result.controls,
-        final_time=result.final_time,
-        status=result.status,
-        converged=result.converged,
-        objective=result.objective,
-        iterations=result.iterations,
-        solve_time_s=result.solve_time_s,
-        history=result.history,
-        build=result.build.to_dict(),
+    return Solution.from_result(
+        problem, result, f"{label} ({result.transcription})", active_bounds=result.active_bounds
     )
-    solution.active_bounds = result.active_bounds
-    return solution
 
 
 def solve_ipopt(

@@ -14,7 +14,7 @@ import numpy as np
 
 from flipnlp.methods import Method
 from flipnlp.problem import Problem
-from flipnlp.solution import Solution, controls_from_si, make_solution
+from flipnlp.solution import Solution, controls_from_si
 from flipnlp.solvers.adam import AdamResult, run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.ipopt import solution_from_nlp
@@ -24,20 +24,8 @@ from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult, shared_nlp
 def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) -> Solution:
     """Verify Adam's best iterate and wrap it as an SI :class:`Solution`."""
     history = dict(result.history, best_iteration=result.best_iteration, best_loss=result.loss)
-    return make_solution(
-        problem,
-        method=f"adam ({settings.grad} gradient)",
-        states=result.states,
-        controls=result.controls,
-        final_time=result.final_time,
-        status=result.status,
-        converged=result.completed,
-        objective=result.objective,
-        iterations=result.iterations,
-        solve_time_s=result.solve_time_s,
-        history=history,
-        build=result.build.to_dict(),
-    )
+    method = f"adam ({settings.grad} gradient)"
+    return Solution.from_result(problem, result, method, converged=result.completed, history=history)
 
 
 def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
