@@ -67,7 +67,7 @@ OPTIMUM_FUEL_KG = {"case1": 8572.8, "case2": 8995.8}
 def test_compiled_and_vm_ipopt_reach_the_same_verified_optimum(nlps):
     problem, *built = nlps
     vm, compiled = (nlp.solve() for nlp in built)
-    assert vm.converged and compiled.converged
+    assert vm.status == compiled.status == "Solve_Succeeded"
     assert compiled.objective == pytest.approx(vm.objective, rel=1e-8)  # Ipopt's tolerance, scaled
     np.testing.assert_allclose(compiled.controls, vm.controls, atol=1e-6)
     for result in (vm, compiled):
