@@ -23,7 +23,7 @@ _EXPORTS = {
     "AdamSettings": "solvers.adam_settings",
     "run_adam": "solvers.adam",
     "Case": "case",
-    "CaseError": "case",
+    "InputError": "errors",
     "load_case": "case",
     "with_overrides": "case",
     "CrossCheck": "studies.crosscheck",

@@ -20,12 +20,10 @@ import typing
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+from flipnlp.errors import InputError
+
 DATA_DIR = Path(str(importlib.resources.files("flipnlp") / "data"))  # cases/, surrogate/: package data (or links)
 CASES_DIR = DATA_DIR / "cases"
-
-
-class CaseError(ValueError):
-    """A case file (or an override) is malformed or physically impossible."""
 
 
 Pair = tuple[float, float]
@@ -264,12 +262,12 @@ SECTIONS = {f.name: _CASE_HINTS[f.name] for f in fields(Case) if f.name not in (
 
 def _number(value, key: str, kind: type) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise CaseError(f"{key}: expected a number, got {type(value).__name__} {value!r}")
+        raise InputError(f"{key}: expected a number, got {type(value).__name__} {value!r}")
     if not math.isfinite(value):
-        raise CaseError(f"{key}: must be finite, got {value!r}")
+        raise InputError(f"{key}: must be finite, got {value!r}")
     if kind is int:
         if isinstance(value, float) and not value.is_integer():
-            raise CaseError(f"{key}: expected an integer, got {value!r}")
+            raise InputError(f"{key}: expected an integer, got {value!r}")
         return int(value)
     return float(value)
 
@@ -277,39 +275,39 @@ def _number(value, key: str, kind: type) -> float | int:
 def _convert(value, key: str, annotation):
     if annotation is bool:
         if not isinstance(value, bool):
-            raise CaseError(f"{key}: expected true or false, got {value!r}")
+            raise InputError(f"{key}: expected true or false, got {value!r}")
         return value
     if annotation is str:
         if not isinstance(value, str):
-            raise CaseError(f"{key}: expected a string, got {value!r}")
+            raise InputError(f"{key}: expected a string, got {value!r}")
         return value
     if typing.get_origin(annotation) is tuple:
         n = len(typing.get_args(annotation))
         if not isinstance(value, list) or len(value) != n:
-            raise CaseError(f"{key}: expected a list of {n} numbers, got {value!r}")
+            raise InputError(f"{key}: expected a list of {n} numbers, got {value!r}")
         return tuple(_number(v, key, float) for v in value)
     return _number(value, key, annotation)
 
 
 def _section(cls, table, prefix: str):
     if not isinstance(table, dict):
-        raise CaseError(f"{prefix}: expected a table [{prefix}]")
+        raise InputError(f"{prefix}: expected a table [{prefix}]")
     hints = typing.get_type_hints(cls)
     names = [f.name for f in fields(cls)]
     for key in table:
         if key not in names:
-            raise CaseError(f"{prefix}.{key}: unknown key")
+            raise InputError(f"{prefix}.{key}: unknown key")
     values = {}
     for name in names:
         if name not in table:
-            raise CaseError(f"{prefix}.{name}: missing key")
+            raise InputError(f"{prefix}.{name}: missing key")
         values[name] = _convert(table[name], f"{prefix}.{name}", hints[name])
     return cls(**values)
 
 
 def _check(condition: bool, key: str, message: str) -> None:
     if not condition:
-        raise CaseError(f"{key}: {message}")
+        raise InputError(f"{key}: {message}")
 
 
 def validate(case: Case) -> Case:
@@ -386,17 +384,17 @@ def parse_case(data: dict, source: str = "<dict>") -> Case:
     known = set(SECTIONS) | {"name", "aero"}
     for key in data:
         if key not in known:
-            raise CaseError(f"{key}: unknown key")
+            raise InputError(f"{key}: unknown key")
     for key in sorted(known):
         if key not in data:
-            raise CaseError(f"{key}: missing key")
+            raise InputError(f"{key}: missing key")
     name = _convert(data["name"], "name", str)
     aero_table = data["aero"]
     if not isinstance(aero_table, dict):
-        raise CaseError("aero: expected a table [aero]")
+        raise InputError("aero: expected a table [aero]")
     model = aero_table.get("model")
     if not isinstance(model, str) or model not in AERO_MODELS:
-        raise CaseError(f"aero.model: expected one of {sorted(AERO_MODELS)}, got {model!r}")
+        raise InputError(f"aero.model: expected one of {sorted(AERO_MODELS)}, got {model!r}")
     sections = {key: _section(cls, data[key], key) for key, cls in SECTIONS.items()}
     aero = _section(AERO_MODELS[model], aero_table, "aero")
     return validate(Case(name=name, aero=aero, source=source, **sections))
@@ -410,14 +408,14 @@ def resolve_case_path(case: str | Path) -> Path:
 
     Raises
     ------
-    CaseError
+    InputError
         A number that is not a shipped case.
     """
     text = str(case)
     if text in SHIPPED_CASES:
         return CASES_DIR / f"case{text}.toml"
     if text.isdigit():
-        raise CaseError(f"--case: {text} is not a shipped case: use {' or '.join(SHIPPED_CASES)}, or a TOML path")
+        raise InputError(f"`case`: {text} is not a shipped case: use {' or '.join(SHIPPED_CASES)}, or a TOML path")
     return Path(text)
 
 
@@ -426,18 +424,18 @@ def load_case(case: str | Path) -> Case:
 
     Raises
     ------
-    CaseError
+    InputError
         One-line reason naming the bad key, for any malformed input.
     """
     path = resolve_case_path(case)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise CaseError(f"case file {path}: {exc.strerror or exc}") from None
+        raise InputError(f"case file {path}: {exc.strerror or exc}") from None
     try:
         data = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CaseError(f"case file {path}: invalid TOML ({exc})") from None
+        raise InputError(f"case file {path}: invalid TOML ({exc})") from None
     return parse_case(data, source=str(path))
 
 
@@ -450,23 +448,23 @@ def with_settings(case: Case, settings: list[str]) -> Case:
 
     Raises
     ------
-    CaseError
+    InputError
         A malformed assignment, a section outside :data:`SETTABLE`, an unknown key or a bad value.
     """
     for text in settings:
         name, sep, value = text.partition("=")
         section, _, key = name.strip().partition(".")
         if not sep or not key:
-            raise CaseError(f"--set: expected SECTION.KEY=VALUE, got {text!r}")
+            raise InputError(f"`settings`: expected SECTION.KEY=VALUE, got {text!r}")
         if section not in SETTABLE:
-            raise CaseError(f"--set {name}: only {', '.join(SETTABLE)} keys can be set")
+            raise InputError(f"`settings` {name}: only {', '.join(SETTABLE)} keys can be set")
         try:
             parsed = tomllib.loads(f"v = {value.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             parsed = value.strip()
         table = dataclasses.asdict(getattr(case, section))
         if key not in table:
-            raise CaseError(f"{section}.{key}: unknown key")
+            raise InputError(f"{section}.{key}: unknown key")
         if typing.get_type_hints(SECTIONS[section])[key] is str and not isinstance(parsed, str):
             parsed = value.strip()  # truth_aero=2 names a case, not a number
         table[key] = parsed
@@ -481,20 +479,21 @@ def with_overrides(
     nodes: int | None = None,
     max_flip_time: float | None = None,
 ) -> Case:
-    """Return a copy with CLI-style overrides applied and validated (``max_flip_time`` [s] also enforces it)."""
+    """Return a copy with these overrides applied and validated (``max_flip_time`` [s] also enforces it); an
+    error names the override (```nodes`: must be >= 2``), not the case-file key it sets."""
     if drag_coefficient is not None:
         if not isinstance(case.aero, ConstantDragAero):
-            raise CaseError("--cd: only constant-drag cases have a drag coefficient")
-        value = _number(drag_coefficient, "--cd", float)
+            raise InputError("`drag_coefficient`: only constant-drag cases have a drag coefficient")
+        value = _number(drag_coefficient, "`drag_coefficient`", float)
         case = dataclasses.replace(case, aero=dataclasses.replace(case.aero, drag_coefficient=value))
     if nodes is not None:
-        value = _number(nodes, "--nodes", int)
+        value = _number(nodes, "`nodes`", int)
         case = dataclasses.replace(case, time=dataclasses.replace(case.time, nodes=value))
     if max_flip_time is not None:
-        value = _number(max_flip_time, "--max-flip-time", float)
+        value = _number(max_flip_time, "`max_flip_time`", float)
         case = dataclasses.replace(case, flip=dataclasses.replace(case.flip, max_time_s=value, enforce=True))
     try:
         return validate(case)
-    except CaseError as exc:
-        message = str(exc).replace("aero.drag_coefficient", "--cd").replace("time.nodes", "--nodes")
-        raise CaseError(message.replace("flip.max_time_s", "--max-flip-time")) from None
+    except InputError as exc:
+        message = str(exc).replace("aero.drag_coefficient", "`drag_coefficient`").replace("time.nodes", "`nodes`")
+        raise InputError(message.replace("flip.max_time_s", "`max_flip_time`")) from None

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 from flipnlp.files import write_json
 from flipnlp.model.dynamics import STATE_NAMES
 from flipnlp.problem import Problem
@@ -157,7 +157,7 @@ def read_trajectory(path: Path, what: str = "solution", finite: bool = False) ->
 
     Raises
     ------
-    CaseError
+    InputError
         Unreadable or invalid JSON, a missing key, a wrong length, a non-number,
         a time grid that does not start at 0 and increase (one line, naming ``what``
         and the file).
@@ -166,31 +166,31 @@ def read_trajectory(path: Path, what: str = "solution", finite: bool = False) ->
     try:
         data = json.loads(path.read_text())
     except OSError as exc:
-        raise CaseError(f"{what} {path}: {exc.strerror or exc}") from None
+        raise InputError(f"{what} {path}: {exc.strerror or exc}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CaseError(f"{what} {path}: invalid JSON (truncated?): {exc}") from None
+        raise InputError(f"{what} {path}: invalid JSON (truncated?): {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("t"), list):
-        raise CaseError(f"{what} {path}: missing key 't' (a list of times)")
+        raise InputError(f"{what} {path}: missing key 't' (a list of times)")
     n = len(data["t"])
     if n < 3:
-        raise CaseError(f"{what} {path}: 't' needs at least 3 samples, got {n}")
+        raise InputError(f"{what} {path}: 't' needs at least 3 samples, got {n}")
 
     def series(key: str, length: int) -> np.ndarray:
         if key not in data:
-            raise CaseError(f"{what} {path}: missing key '{key}'")
+            raise InputError(f"{what} {path}: missing key '{key}'")
         raw = data[key]
         if not isinstance(raw, list) or not all(v is None or isinstance(v, (int, float)) for v in raw):
-            raise CaseError(f"{what} {path}: '{key}' must be a list of numbers")
+            raise InputError(f"{what} {path}: '{key}' must be a list of numbers")
         values = np.array([np.nan if v is None else v for v in raw], dtype=float)
         if values.shape != (length,):
-            raise CaseError(f"{what} {path}: '{key}' has shape {values.shape}, expected ({length},)")
+            raise InputError(f"{what} {path}: '{key}' has shape {values.shape}, expected ({length},)")
         if finite and not np.all(np.isfinite(values)):
-            raise CaseError(f"{what} {path}: '{key}' contains NaN or infinite values")
+            raise InputError(f"{what} {path}: '{key}' contains NaN or infinite values")
         return values
 
     t = series("t", n)
     if t[0] != 0.0 or np.any(np.diff(t) <= 0):
-        raise CaseError(f"{what} {path}: 't' must start at 0 and increase strictly")
+        raise InputError(f"{what} {path}: 't' must start at 0 and increase strictly")
     return {
         "t": t,
         "states": np.stack([series(name, n) for name in STATE_NAMES]),

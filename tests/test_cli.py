@@ -177,3 +177,32 @@ def test_a_table_piped_to_a_file_keeps_every_digit(capsys):
     print_table(table)  # pytest's capture is not a terminal
     out = capsys.readouterr().out
     assert all(v in out for v in values) and "…" not in out
+
+
+@pytest.mark.parametrize(
+    ("args", "library", "shown"),
+    [
+        (["closed-loop", "--methods", "lqr,pid"], "`methods`: expected some of", "--methods: expected some of"),
+        (["sweep", "--dispersions", "0"], "`dispersions`: must be >= 1", "--dispersions: must be >= 1"),
+        (["sweep", "--cd", "-1"], "`drag_coefficient`: must be > 0", "--cd: must be > 0"),
+        (["closed-loop", "--set", "x"], "`settings`: expected SECTION.KEY=VALUE", "--set: expected SECTION.KEY"),
+    ],
+)
+def test_the_library_names_parameters_and_the_cli_shows_them_as_flags(tmp_path, args, library, shown):
+    from flipnlp import InputError, load_case
+    from flipnlp.case import with_settings
+    from flipnlp.studies.closed_loop.study import draw_runs
+    from flipnlp.studies.sweep import draw_samples
+
+    calls = {
+        "`methods`": lambda: draw_runs(load_case(1), 1, 0, methods=("lqr", "pid")),
+        "`dispersions`": lambda: draw_samples(load_case(1), "1", [None], 0, 0),
+        "`drag_coefficient`": lambda: draw_samples(load_case(1), "1", [-1.0], 2, 0),
+        "`settings`": lambda: with_settings(load_case(1), ["x"]),
+    }
+    with pytest.raises(InputError, match=library):  # the library's words: its parameter, never a flag
+        calls[library.split(":")[0]]()
+    result = run_cli(*args, "--out", str(tmp_path / "x"))
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert lines[0].startswith(f"flipnlp: error: {shown}") and "`" not in lines[0], lines[0]

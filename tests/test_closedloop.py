@@ -11,7 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from flipnlp.case import CaseError, with_settings
+from flipnlp.case import with_settings
+from flipnlp.errors import InputError
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics
 from flipnlp.solvers.nlp import FlipNlp
@@ -459,14 +460,14 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
     specs = [RunSpec(i, small_case, zero_draw(small_case), methods=QUICK) for i in range(2)]
     specs = [dataclasses.replace(s, draw=dataclasses.replace(s.draw, nav_seed=s.index)) for s in specs]
     rows = run_batch(specs[:1], tmp_path, workers=1, progress=False)  # another batch: refused on resume
-    with pytest.raises(CaseError, match="another closed-loop batch"):
+    with pytest.raises(InputError, match="another closed-loop batch"):
         run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
     (tmp_path / "rows.jsonl").unlink()
     rows = run_batch(specs, tmp_path, workers=1, progress=False)
     path = tmp_path / "rows.jsonl"
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[: len(QUICK) + 1]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
-    with pytest.raises(CaseError, match="--resume"):
+    with pytest.raises(InputError, match="`resume`"):
         run_batch(specs, tmp_path, workers=1, progress=False)
     again = run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
     ids = [r["id"] for r in read_rows(path)]

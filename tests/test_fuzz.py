@@ -7,7 +7,7 @@ import tomli_w
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from flipnlp import CaseError, build_problem
+from flipnlp import InputError, build_problem
 from flipnlp.case import parse_case
 
 from helpers import CASE1, case1_table, run_cli, write_case
@@ -72,7 +72,7 @@ def test_any_mutated_case_parses_or_names_its_field(mutations):
         mutate(table, m)
     try:
         case = parse_case(table)
-    except CaseError as exc:
+    except InputError as exc:
         message = str(exc)
         assert "\n" not in message and ":" in message
         return
@@ -88,7 +88,7 @@ def test_truncated_case_files_are_refused_or_complete(tmp_path_factory, cut):
 
     try:
         load_case(path)
-    except CaseError as exc:
+    except InputError as exc:
         assert "\n" not in str(exc)
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, rk4_step
 from flipnlp.studies.batch import read_rows
@@ -97,7 +97,7 @@ def test_methods_choose_the_flights_not_the_draws(small_case, tmp_path):
     every, some = draw_runs(small_case, 3, 5), draw_runs(small_case, 3, 5, methods=("lqr", "open_loop"))
     assert [s.draw for s in every] == [s.draw for s in some]
     assert some[0].methods == ("open_loop", "lqr") and every[0].methods == METHODS  # in the table's order
-    with pytest.raises(CaseError, match="--methods"):
+    with pytest.raises(InputError, match="`methods`"):
         draw_runs(small_case, 1, 5, methods=("lqr", "mpc"))
     out = tmp_path / "cl"
     args = ["closed-loop", "--case", str(small_case_file(tmp_path)), "--runs", "2", "--seed", "5", "--workers", "1"]

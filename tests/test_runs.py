@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from flipnlp import CaseError, FlipNlp
+from flipnlp import FlipNlp, InputError
 from flipnlp.solvers.adam import run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.studies.batch import read_rows
@@ -111,9 +111,9 @@ def test_the_cli_starts_without_heavy_imports():
 
 
 def test_library_validates_adam_settings_and_the_cli_names_the_flag(problem1):
-    with pytest.raises(CaseError, match=r"adam\.lr_max: must be a positive number"):
+    with pytest.raises(InputError, match=r"adam\.lr_max: must be a positive number"):
         AdamSettings.from_case(problem1, lr_max=-1.0)
-    with pytest.raises(CaseError, match=r"adam\.grad: expected one of"):
+    with pytest.raises(InputError, match=r"adam\.grad: expected one of"):
         AdamSettings.from_case(problem1, grad="finite-differences")
     _one_line_error(run_cli("solve", "--lr-max", "nan", "--out", "unused"), "--lr-max: must be a positive number")
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from flipnlp import CaseError, FlipNlp, Guess, build_problem, load_case, solve_ipopt
+from flipnlp import FlipNlp, Guess, InputError, build_problem, load_case, solve_ipopt
 from flipnlp.model.backends import numpy_ops, torch_ops
 from flipnlp.model.dynamics import dynamics, model_parameter_values
 from flipnlp.model.mlp import ACTIVATIONS, casadi_function, load_weights, random_weights, save_weights
@@ -166,7 +166,7 @@ def _edit_csv(tmp_path, transform):
     ],
 )
 def test_bad_tables_are_refused(tmp_path, transform, message):
-    with pytest.raises(CaseError, match=message):
+    with pytest.raises(InputError, match=message):
         read_table(_edit_csv(tmp_path, transform))
 
 
@@ -176,17 +176,17 @@ def test_weights_that_disagree_with_metadata_are_refused(tmp_path):
     meta = json.loads((tmp_path / "mlp.json").read_text())
     meta["widths"] = [6, 5]
     (tmp_path / "mlp.json").write_text(json.dumps(meta))
-    with pytest.raises(CaseError, match="has shape"):
+    with pytest.raises(InputError, match="has shape"):
         load_weights(tmp_path)
     (tmp_path / "mlp.safetensors").unlink()
-    with pytest.raises(CaseError, match="missing file"):
+    with pytest.raises(InputError, match="missing file"):
         load_weights(tmp_path)
 
 
 def test_corrupt_weights_file_is_refused(tmp_path):
     save_weights(tmp_path, random_weights([4]), {})
     (tmp_path / "mlp.safetensors").write_bytes(b"not a safetensors file")
-    with pytest.raises(CaseError, match="not a safetensors file"):
+    with pytest.raises(InputError, match="not a safetensors file"):
         load_weights(tmp_path)
 
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from flipnlp import CaseError, FlipNlp
+from flipnlp import FlipNlp, InputError
 from flipnlp.io.warmstart import load_warm_start, save_warm_start
 
 from helpers import run_cli, small_problem
@@ -64,7 +64,7 @@ def _write(tmp_path, problem, raw, edit):
 def test_bad_warm_starts_are_refused(tmp_path, optimum, edit, message):
     problem, raw = optimum
     path = _write(tmp_path, problem, raw, edit)
-    with pytest.raises(CaseError, match=message):
+    with pytest.raises(InputError, match=message):
         load_warm_start(path, problem)
 
 
@@ -73,7 +73,7 @@ def test_nan_values_are_refused(tmp_path, optimum):
     states = raw.states.copy()
     states[2, 5] = np.nan
     path = save_warm_start(tmp_path / "ws.json", problem, states, raw.controls, raw.final_time, "x")
-    with pytest.raises(CaseError, match="'theta' contains NaN"):  # NaN is written as null
+    with pytest.raises(InputError, match="'theta' contains NaN"):  # NaN is written as null
         load_warm_start(path, problem)
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from flipnlp.case import Case, CaseError, load_case, with_overrides
+from flipnlp.case import Case, load_case, with_overrides
 from flipnlp.cli.common import (
     add_case_arguments,
     add_compile_arguments,
@@ -15,6 +15,7 @@ from flipnlp.cli.common import (
     integer,
     warn,
 )
+from flipnlp.errors import InputError
 from flipnlp.studies.closed_loop.study import METHODS
 
 
@@ -99,7 +100,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
 
     case = _closed_loop_case(args)
     if not 0 <= args.show_run < args.runs:
-        raise CaseError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
+        raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
     save = args.out / "runs" if args.save_runs else None
     specs = draw_runs(case, args.runs, args.seed, save_dir=save, methods=args.methods, **compile_options(args))
     try:  # the planner's nominal optimum must verify before anything is flown

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
-from flipnlp.case import CaseError, load_case, with_overrides
+from flipnlp.case import load_case, with_overrides
+from flipnlp.errors import InputError
 from flipnlp.problem import build_problem
 
 EXAMPLES = """\
@@ -96,9 +98,9 @@ def problem_from_args(args: argparse.Namespace):
     flip = getattr(args, "max_flip_time", None)
     case = with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip)
     if case.flip.enforce and getattr(args, "free_time", False):
-        raise CaseError("--max-flip-time: needs a fixed t_f (the flip window is counted in nodes); drop --free-time")
+        raise InputError("--max-flip-time: needs a fixed t_f (the flip window is counted in nodes); drop --free-time")
     if case.flip.enforce and getattr(args, "sensitivities", False):
-        raise CaseError("--sensitivities: not with an enforced flip limit (its window is outside the linearisation)")
+        raise InputError("--sensitivities: not with an enforced flip limit (its window is outside the linearisation)")
     return case, build_problem(case)
 
 
@@ -111,3 +113,18 @@ def headless() -> None:
     import matplotlib
 
     matplotlib.use("Agg")
+
+
+PARAMETER_FLAGS = {"drag_coefficient": "--cd", "fmt": "--format", "settings": "--set"}
+"""Library parameters whose flag is not spelled like them (the others are: ``adam_iterations`` is
+``--adam-iterations``)."""
+
+
+def as_flags(message: str, parser: argparse.ArgumentParser) -> str:
+    """A library message with each backticked parameter (```runs`: must be >= 1``, :mod:`flipnlp.errors`) shown
+    as the flag that sets it in ``parser``'s command (``--runs: must be >= 1``)."""
+    flags = dict(PARAMETER_FLAGS)
+    for action in parser._actions:  # argparse keeps no public list of a parser's options
+        if action.option_strings:
+            flags.setdefault(action.dest, max(action.option_strings, key=len))
+    return re.sub(r"`(\w+)`", lambda m: flags.get(m[1], m[1]), message)

@@ -12,9 +12,9 @@ import argparse
 import sys
 
 from flipnlp import __version__
-from flipnlp.case import CaseError
 from flipnlp.cli import closed_loop, solve, studies, tools
-from flipnlp.cli.common import EXAMPLES, Parser
+from flipnlp.cli.common import EXAMPLES, Parser, as_flags
+from flipnlp.errors import InputError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,15 +28,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     for commands in (solve, tools, studies, closed_loop):  # the order --help lists them in
         commands.add_parsers(sub)
+    for command in sub.choices.values():
+        command.set_defaults(command_parser=command)  # whose flags name an error's parameters
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except CaseError as exc:
-        print(f"flipnlp: error: {exc}", file=sys.stderr)
+    except InputError as exc:  # the library names parameters; the user typed flags
+        print(f"flipnlp: error: {as_flags(str(exc), args.command_parser)}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"flipnlp: error: {exc.strerror or exc}: {exc.filename or ''}", file=sys.stderr)

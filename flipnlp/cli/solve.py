@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from flipnlp.case import Case, CaseError, ConstantDragAero
+from flipnlp.case import Case, ConstantDragAero
 from flipnlp.cli.common import (
     EXAMPLES,
     add_case_arguments,
@@ -18,6 +18,7 @@ from flipnlp.cli.common import (
     problem_from_args,
     warn,
 )
+from flipnlp.errors import InputError
 from flipnlp.solvers.adam_settings import GRAD_ROUTES, AdamSettings
 from flipnlp.transcription.schemes import TRANSCRIPTIONS
 
@@ -77,11 +78,11 @@ def adam_settings(args: argparse.Namespace, problem) -> AdamSettings:
     overrides = {name: getattr(args, flag[2:].replace("-", "_")) for name, flag in ADAM_FLAGS.items()}
     try:
         return AdamSettings.from_case(problem, **overrides)
-    except CaseError as exc:
+    except InputError as exc:
         message = str(exc)
         for name, flag in ADAM_FLAGS.items():
             message = message.replace(f"adam.{name}:", f"{flag}:")
-        raise CaseError(message) from None
+        raise InputError(message) from None
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -216,9 +217,9 @@ def cmd_warmstart(args: argparse.Namespace) -> int:
     _, problem = problem_from_args(args)
     settings = adam_settings(args, problem)
     if args.out.is_dir():
-        raise CaseError(f"--out: {args.out} is a directory; give a file name such as ws.json")
+        raise InputError(f"--out: {args.out} is a directory; give a file name such as ws.json")
     if args.out.parent.exists() and not args.out.parent.is_dir():
-        raise CaseError(f"--out: {args.out.parent} is a file, not a directory")
+        raise InputError(f"--out: {args.out.parent} is a file, not a directory")
     result = run_adam(problem, settings, progress=not args.no_progress, **compile_options(args))
     solution = adam_solution(problem, result, settings)
     notify_fallback([solution])

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from flipnlp.case import CaseError, load_case, resolve_case_path
+from flipnlp.case import load_case, resolve_case_path
 from flipnlp.cli.common import (
     add_case_arguments,
     add_compile_arguments,
@@ -16,6 +16,7 @@ from flipnlp.cli.common import (
     number_list,
     problem_from_args,
 )
+from flipnlp.errors import InputError
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -97,10 +98,10 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     case, problem = problem_from_args(args)
     for flag, values in (("--flip-times", args.flip_times), ("--final-times", args.final_times)):
         if not values or min(values) <= 0:
-            raise CaseError(f"{flag}: expected positive numbers, got {values}")
+            raise InputError(f"{flag}: expected positive numbers, got {values}")
     lo, hi = case.time.final_time_min_s, case.time.final_time_max_s
     if not all(lo <= tf <= hi for tf in args.final_times):
-        raise CaseError(f"--final-times: must lie within the case's [{lo:g}, {hi:g}] s")
+        raise InputError(f"--final-times: must lie within the case's [{lo:g}, {hi:g}] s")
     args.out.mkdir(parents=True, exist_ok=True)
     options = compile_options(args)
     flips = flip_front(problem, sorted(args.flip_times, reverse=True), **options)

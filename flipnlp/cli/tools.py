@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from flipnlp.case import CaseError
 from flipnlp.cli.common import (
     add_case_arguments,
     headless,
     integer,
     problem_from_args,
 )
+from flipnlp.errors import InputError
 from flipnlp.model.mlp import ACTIVATIONS
 from flipnlp.model.surrogate import SURROGATE_DIR
 
@@ -95,7 +95,7 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
     from flipnlp.report import print_table, training_table
 
     if args.epochs < 1 or any(w < 1 for w in args.widths):
-        raise CaseError("--epochs and --widths: must be >= 1")
+        raise InputError("--epochs and --widths: must be >= 1")
     validation = args.validation
     if validation is None and args.data.resolve() == (SURROGATE_DIR / "aero_table.csv").resolve():
         validation = SURROGATE_DIR / "aero_validation.csv"
@@ -143,7 +143,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for run_dir in args.run_dirs:
         name = run_dir.resolve().name
         if name in runs:
-            raise CaseError(f"compare: {run_dir} is given twice")
+            raise InputError(f"compare: {run_dir} is given twice")
         runs[name] = read_solution(run_dir / "solution_ipopt.json")
     print_table(compare_table(runs))
     headless()
@@ -156,10 +156,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_animate(args: argparse.Namespace) -> int:
     if args.fps < 1:
-        raise CaseError("--fps: must be >= 1")
+        raise InputError("--fps: must be >= 1")
     out = args.out or args.run_dir / "flip.gif"
     if out.suffix not in (".gif", ".mp4"):
-        raise CaseError(f"--out: expected a .gif or .mp4 file, got {out.name}")
+        raise InputError(f"--out: expected a .gif or .mp4 file, got {out.name}")
     headless()
     from flipnlp.io.run_dir import add_files
     from flipnlp.plots.run_figures import animate_run

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from flipnlp.case import Case, CaseError
+from flipnlp.case import Case
+from flipnlp.errors import InputError
 from flipnlp.files import write_text_atomic
 from flipnlp.io.run_dir import add_files, read_run_trajectory, run_files
 from flipnlp.model.dynamics import STATE_NAMES
@@ -57,15 +58,15 @@ def export_run(run_dir: Path, fmt: str) -> list[Path]:
 
     Raises
     ------
-    CaseError
+    InputError
         An unknown format, or a run without (valid) solution files.
     """
     if fmt not in FORMATS:
-        raise CaseError(f"--format: expected one of {FORMATS}, got {fmt!r}")
+        raise InputError(f"`fmt`: expected one of {FORMATS}, got {fmt!r}")
     run_dir = Path(run_dir)
     sources = [p for p in run_files(run_dir) if p.name.startswith("solution_") and p.suffix == ".json"]
     if not sources:
-        raise CaseError(f"export: no solution files in {run_dir}")
+        raise InputError(f"export: no solution files in {run_dir}")
     written = []
     for source in sources:
         trajectory = read_run_trajectory(source)  # refuses a broken or foreign file in one line

@@ -16,7 +16,8 @@ import hashlib
 import json
 from pathlib import Path
 
-from flipnlp.case import Case, CaseError
+from flipnlp.case import Case
+from flipnlp.errors import InputError
 from flipnlp.files import write_json
 from flipnlp.io import manifest
 from flipnlp.methods import Method
@@ -51,17 +52,17 @@ def prepare_run_dir(out: Path, case: Case, overwrite: bool = False, command: lis
 
     Raises
     ------
-    CaseError
+    InputError
         ``out`` is a file, or holds another run and ``overwrite`` is false.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise CaseError(f"--out: {out} is a file, not a directory")
+        raise InputError(f"`out`: {out} is a file, not a directory")
     previous = run_files(out) if out.is_dir() else []
     if previous and not (overwrite or _same_run(out, case, command)):
-        raise CaseError(
-            f"--out: {out} holds another run ({len(previous)} files, e.g. {previous[0].name}); "
-            "pass --overwrite to replace it, or choose another directory"
+        raise InputError(
+            f"`out`: {out} holds another run ({len(previous)} files, e.g. {previous[0].name}); "
+            "pass `overwrite` to replace it, or choose another directory"
         )
     for path in previous:
         path.unlink()
@@ -111,12 +112,12 @@ def read_run_trajectory(path: Path) -> dict:
 
     Raises
     ------
-    CaseError
+    InputError
         Missing, unreadable, truncated or not a flipnlp solution (one line naming the file).
     """
     trajectory = read_trajectory(path, "run")
     if not isinstance(trajectory["data"].get("case"), dict):
-        raise CaseError(f"run {path}: not a flipnlp solution file (missing key 'case')")
+        raise InputError(f"run {path}: not a flipnlp solution file (missing key 'case')")
     return trajectory
 
 

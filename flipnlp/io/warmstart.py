@@ -42,7 +42,7 @@ def load_warm_start(path: Path, problem: Problem, free_time: bool = False, warn=
 
     Raises
     ------
-    CaseError
+    InputError
         Missing file or key, wrong shapes, NaN/Inf values, a bad time grid.
     """
     path = Path(path)

@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 from safetensors.numpy import load_file, save_file
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 from flipnlp.model.backends import casadi_ops, ops_for
 
 ACTIVATIONS = ("tanh", "sigmoid", "softplus", "silu")
@@ -114,7 +114,7 @@ def load_weights(directory: Path) -> tuple[MlpWeights, dict]:
 
     Raises
     ------
-    CaseError
+    InputError
         Missing files, an unknown activation, or tensor shapes that disagree
         with the metadata's architecture.
     """
@@ -122,34 +122,34 @@ def load_weights(directory: Path) -> tuple[MlpWeights, dict]:
     tensor_path, meta_path = directory / "mlp.safetensors", directory / "mlp.json"
     for path in (tensor_path, meta_path):
         if not path.is_file():
-            raise CaseError(f"surrogate weights: missing file {path}")
+            raise InputError(f"surrogate weights: missing file {path}")
     try:
         meta = json.loads(meta_path.read_text())
         widths = [int(w) for w in meta["widths"]]
         act = meta["activation"]
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise CaseError(f"surrogate weights: {meta_path} is not valid metadata ({exc})") from None
+        raise InputError(f"surrogate weights: {meta_path} is not valid metadata ({exc})") from None
     if act not in ACTIVATIONS:
-        raise CaseError(f"surrogate weights: {meta_path}: activation {act!r} is not one of {ACTIVATIONS}")
+        raise InputError(f"surrogate weights: {meta_path}: activation {act!r} is not one of {ACTIVATIONS}")
     try:
         tensors = load_file(str(tensor_path))
     except Exception as exc:  # safetensors raises its own error types for corrupt files
-        raise CaseError(f"surrogate weights: {tensor_path} is not a safetensors file ({exc})") from None
+        raise InputError(f"surrogate weights: {tensor_path} is not a safetensors file ({exc})") from None
     sizes = [N_INPUTS, *widths, N_OUTPUTS]
     ws, bs = [], []
     for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
         for name, shape, bucket in ((f"W{i}", (n_out, n_in), ws), (f"b{i}", (n_out,), bs)):
             if name not in tensors:
-                raise CaseError(f"surrogate weights: {tensor_path} lacks tensor {name} for widths {widths}")
+                raise InputError(f"surrogate weights: {tensor_path} lacks tensor {name} for widths {widths}")
             if tensors[name].shape != shape:
-                raise CaseError(
+                raise InputError(
                     f"surrogate weights: tensor {name} has shape {tensors[name].shape}, metadata implies {shape}"
                 )
             bucket.append(tensors[name].astype(np.float64))
     extra = set(tensors) - {f"W{i}" for i in range(len(ws))} - {f"b{i}" for i in range(len(bs))}
     if extra != {"output_mean", "output_std"}:
-        raise CaseError(f"surrogate weights: {tensor_path}: unexpected tensors {sorted(extra)}")
+        raise InputError(f"surrogate weights: {tensor_path}: unexpected tensors {sorted(extra)}")
     for name in ("output_mean", "output_std"):
         if tensors[name].shape != (N_OUTPUTS,):
-            raise CaseError(f"surrogate weights: tensor {name} has shape {tensors[name].shape}, expected (3,)")
+            raise InputError(f"surrogate weights: tensor {name} has shape {tensors[name].shape}, expected (3,)")
     return MlpWeights(tuple(ws), tuple(bs), act, tensors["output_mean"], tensors["output_std"]), meta

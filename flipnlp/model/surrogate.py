@@ -13,7 +13,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from flipnlp.case import CASES_DIR, DATA_DIR, CaseError
+from flipnlp.case import CASES_DIR, DATA_DIR
+from flipnlp.errors import InputError
 from flipnlp.model.dynamics import moment_about_cg
 from flipnlp.model.mlp import MlpWeights, load_weights, mlp_forward
 
@@ -78,7 +79,7 @@ def surrogate_aero(case, scales, rho_nd: float, speed_floor: float) -> Surrogate
     for key in ("reference_area_m2", "reference_length_m", "moment_ref_from_nose_m"):
         trained = meta.get("table", {}).get(key)
         if trained is not None and not np.isclose(trained, getattr(a, key)):
-            raise CaseError(f"aero.{key}: {getattr(a, key)} disagrees with the surrogate's training table ({trained})")
+            raise InputError(f"aero.{key}: {getattr(a, key)} disagrees with the surrogate's training table ({trained})")
     return SurrogateAero(
         mlp=weights,
         force_factor=0.5 * rho_nd * a.reference_area_m2 / L**2,

@@ -15,7 +15,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 from flipnlp.io.run_dir import FIGURE_NAMES, add_files, read_solution, run_files
 from flipnlp.methods import Method
 from flipnlp.plots.style import BOUND, method_style, save
@@ -39,7 +39,7 @@ def load_run(run_dir: Path) -> dict[Method, dict]:
     if "solution_adam.json" in listed:
         out[Method.ADAM] = read_solution(run_dir / "solution_adam.json")
     if not out:
-        raise CaseError(f"{run_dir}: no solution_ipopt.json or solution_adam.json (is it a flipnlp solve run?)")
+        raise InputError(f"{run_dir}: no solution_ipopt.json or solution_adam.json (is it a flipnlp solve run?)")
     return out
 
 
@@ -331,8 +331,8 @@ def figure_compare(runs: dict[str, dict]):
     return fig
 
 
-def animate_run(run_dir: Path, path: Path, fps: int = 15) -> Path:
-    """The reference optimum as an animation (GIF, or MP4 when ``path`` ends so and ffmpeg exists):
+def animate_run(run_dir: Path, out: Path, fps: int = 15) -> Path:
+    """The reference optimum as an animation (GIF, or MP4 when ``out`` ends so and ffmpeg exists):
     the vehicle, its thrust (drawn from the base, length ∝ thrust) and the path flown so far."""
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 
@@ -374,14 +374,14 @@ def animate_run(run_dir: Path, path: Path, fps: int = 15) -> Path:
         return flown, body, flame, label
 
     animation = FuncAnimation(fig, draw, frames=len(x), blit=True)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    video = path.suffix == ".mp4"
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    video = out.suffix == ".mp4"
     if video and not FFMpegWriter.isAvailable():
-        raise CaseError(f"--out: {path.name} needs ffmpeg, which is not installed; write a .gif instead")
-    animation.save(path, writer=FFMpegWriter(fps=fps) if video else PillowWriter(fps=fps), dpi=80)
+        raise InputError(f"`out`: {out.name} needs ffmpeg, which is not installed; write a .gif instead")
+    animation.save(out, writer=FFMpegWriter(fps=fps) if video else PillowWriter(fps=fps), dpi=80)
     plt.close(fig)
-    return path
+    return out
 
 
 def plot_compare(runs: dict[str, dict], path: Path) -> list[Path]:

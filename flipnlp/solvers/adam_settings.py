@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 from flipnlp.problem import Problem
 
 GRAD_ROUTES = ("casadi", "torch", "adjoint")
@@ -24,7 +24,7 @@ class AdamSettings:
     grad: str = "casadi"
 
     def __post_init__(self):
-        """Refuse impossible settings with a one-line :class:`~flipnlp.case.CaseError` naming the field."""
+        """Refuse impossible settings with a one-line :class:`~flipnlp.case.InputError` naming the field."""
         b1, b2 = self.betas
         checks = (
             ("iterations", isinstance(self.iterations, int) and self.iterations >= 1, "must be an integer >= 1"),
@@ -37,7 +37,7 @@ class AdamSettings:
         )
         for name, ok, message in checks:
             if not ok:
-                raise CaseError(f"adam.{name}: {message}")
+                raise InputError(f"adam.{name}: {message}")
 
     @classmethod
     def from_case(cls, problem: Problem, **overrides) -> AdamSettings:

@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 from flipnlp.files import json_safe, write_text_atomic
 from flipnlp.io.manifest import write_manifest
 
@@ -64,23 +64,23 @@ def open_batch(
 
     Raises
     ------
-    CaseError
+    InputError
         Rows exist and ``resume`` is off, or they belong to another ``kind`` of batch (``what`` may differ).
     """
     out.mkdir(parents=True, exist_ok=True)
     rows_path, manifest_path = out / "rows.jsonl", out / manifest
     done = read_rows(rows_path)
     if done and not resume:
-        raise CaseError(f"--out: {rows_path} already holds {len(done)} rows; pass --resume to continue it")
+        raise InputError(f"`out`: {rows_path} already holds {len(done)} rows; pass `resume` to continue it")
     if done:
         try:
             recorded = json.loads(manifest_path.read_text()).get("sha256")
         except (OSError, json.JSONDecodeError, AttributeError):
             recorded = None
         if recorded != identity:
-            raise CaseError(
-                f"--resume: {out} holds another {kind} ({what} differ, or it has no {manifest}); "
-                "continue it with the same arguments, or choose another --out"
+            raise InputError(
+                f"`resume`: {out} holds another {kind} ({what} differ, or it has no {manifest}); "
+                "continue it with the same arguments, or choose another `out`"
             )
     write_manifest(manifest_path, command, sha256=identity, jobs=jobs)
     return done

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flipnlp.case import Case, CaseError, load_case, with_overrides
+from flipnlp.case import Case, load_case, with_overrides
+from flipnlp.errors import InputError
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.studies.batch import collect, open_batch
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
@@ -41,32 +42,32 @@ def draw_samples(
     case: Case,
     case_ref: str,
     cds: list[float | None],
-    n: int,
+    dispersions: int,
     seed: int,
     adam_iterations: int | None = None,
     compile: bool = False,
     cache_dir: Path | None = None,
 ) -> list[Sample]:
-    """``n`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
+    """``dispersions`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
 
     ``compile`` and ``cache_dir`` say how the workers evaluate (see :mod:`flipnlp.solvers.codegen`).
 
     Raises
     ------
-    CaseError
-        A C_D the case cannot take, ``n < 1`` or ``adam_iterations < 1`` (named as the CLI's flags).
+    InputError
+        A C_D the case cannot take, ``dispersions < 1`` or ``adam_iterations < 1`` (each named as its parameter).
     """
     for cd in cds:
         with_overrides(case, drag_coefficient=cd)
-    if n < 1:
-        raise CaseError(f"--dispersions: must be >= 1, got {n}")
+    if dispersions < 1:
+        raise InputError(f"`dispersions`: must be >= 1, got {dispersions}")
     if adam_iterations is not None and adam_iterations < 1:
-        raise CaseError(f"--adam-iterations: must be >= 1, got {adam_iterations}")
+        raise InputError(f"`adam_iterations`: must be >= 1, got {adam_iterations}")
     rng = np.random.default_rng(seed)
     half = initial_half_widths(case)
     samples = []
     for cd in cds:
-        for i in range(n):
+        for i in range(dispersions):
             offsets = dict(zip(DISPERSIONS, (rng.uniform(-1.0, 1.0, 6) * half).tolist(), strict=True))
             label = f"cd{cd:g}-{i:04d}" if cd is not None else f"{i:04d}"
             cache = None if cache_dir is None else str(cache_dir)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flipnlp.case import CaseError
+from flipnlp.errors import InputError
 
 COLUMNS = ("alpha_deg", "CL", "CD", "CM")
 METADATA_KEYS = ("reference_area_m2", "reference_length_m", "moment_ref_from_nose_m")
@@ -142,7 +142,7 @@ def read_table(path: Path) -> AeroTable:
 
     Raises
     ------
-    CaseError
+    InputError
         Missing file, metadata or column, NaN/Inf values, or angles that are
         not strictly increasing within [0, 360).
     """
@@ -150,7 +150,7 @@ def read_table(path: Path) -> AeroTable:
     try:
         text = path.read_text()
     except OSError as exc:
-        raise CaseError(f"aero table {path}: {exc.strerror or exc}") from None
+        raise InputError(f"aero table {path}: {exc.strerror or exc}") from None
     meta, rows, header = {}, [], None
     for number, line in enumerate(text.splitlines(), 1):
         line = line.strip()
@@ -165,30 +165,30 @@ def read_table(path: Path) -> AeroTable:
         if header is None:
             header = cells
             if tuple(header) != COLUMNS:
-                raise CaseError(f"aero table {path}: header must be {','.join(COLUMNS)}, got {line!r}")
+                raise InputError(f"aero table {path}: header must be {','.join(COLUMNS)}, got {line!r}")
             continue
         try:
             values = [float(cell) for cell in cells]
         except ValueError:
-            raise CaseError(f"aero table {path}: line {number}: not a number in {line!r}") from None
+            raise InputError(f"aero table {path}: line {number}: not a number in {line!r}") from None
         if len(values) != len(COLUMNS):
-            raise CaseError(f"aero table {path}: line {number}: expected {len(COLUMNS)} values")
+            raise InputError(f"aero table {path}: line {number}: expected {len(COLUMNS)} values")
         rows.append(values)
     for key in METADATA_KEYS:
         if key not in meta:
-            raise CaseError(f"aero table {path}: missing metadata line '# {key} = ...'")
+            raise InputError(f"aero table {path}: missing metadata line '# {key} = ...'")
     try:
         ref = {key: float(meta[key]) for key in METADATA_KEYS}
     except ValueError:
-        raise CaseError(f"aero table {path}: metadata values must be numbers") from None
+        raise InputError(f"aero table {path}: metadata values must be numbers") from None
     data = np.asarray(rows, float)
     if data.shape[0] < 4:
-        raise CaseError(f"aero table {path}: needs at least 4 rows, got {data.shape[0]}")
+        raise InputError(f"aero table {path}: needs at least 4 rows, got {data.shape[0]}")
     if not np.all(np.isfinite(data)):
-        raise CaseError(f"aero table {path}: contains NaN or infinite values")
+        raise InputError(f"aero table {path}: contains NaN or infinite values")
     alpha = data[:, 0]
     if np.any(np.diff(alpha) <= 0):
-        raise CaseError(f"aero table {path}: alpha_deg must increase strictly (no duplicates)")
+        raise InputError(f"aero table {path}: alpha_deg must increase strictly (no duplicates)")
     if alpha[0] < 0 or alpha[-1] >= 360:
-        raise CaseError(f"aero table {path}: alpha_deg must lie in [0, 360)")
+        raise InputError(f"aero table {path}: alpha_deg must lie in [0, 360)")
     return AeroTable(alpha, data[:, 1:].T.copy(), **ref)

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flipnlp.case import Case, CaseError
+from flipnlp.case import Case
+from flipnlp.errors import InputError
 from flipnlp.methods import GuidanceMethod
 
 METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
@@ -67,16 +68,16 @@ def draw_runs(
 
     Raises
     ------
-    CaseError
-        ``runs < 1``, or no or an unknown method (named as the CLI's flags).
+    InputError
+        ``runs < 1``, or no or an unknown method (each named as its parameter).
     """
     from flipnlp.studies.closed_loop.truth import draw_disturbances
 
     if runs < 1:
-        raise CaseError(f"--runs: must be >= 1, got {runs}")
+        raise InputError(f"`runs`: must be >= 1, got {runs}")
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
-        raise CaseError(f"--methods: expected some of {', '.join(METHODS)}, got {','.join(methods) or 'none'}")
+        raise InputError(f"`methods`: expected some of {', '.join(METHODS)}, got {','.join(methods) or 'none'}")
     methods = tuple(m for m in METHODS if m in methods)
     rng = np.random.default_rng(seed)
     cache = None if cache_dir is None else str(cache_dir)
