@@ -27,6 +27,7 @@ from rich.table import Table
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
 from flipnlp.solvers.adam import run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
+from flipnlp.solvers.codegen import Evaluation
 from flipnlp.solvers.ipopt import solution_from_nlp
 
 
@@ -36,9 +37,11 @@ def _median(values) -> float:
 
 def ipopt_row(label: str, problem, cache: Path, repeats: int, derivatives: str = "blocks") -> list[str]:
     t0 = time.perf_counter()
-    compiled = FlipNlp(problem, compile=True, cache_dir=cache, derivatives=derivatives)
+    compiled = FlipNlp(problem, evaluation=Evaluation(True, cache), derivatives=derivatives)
     first_build = time.perf_counter() - t0
-    again = FlipNlp(problem, compile=True, cache_dir=cache, derivatives=derivatives)  # as a second process: a cache hit
+    again = FlipNlp(
+        problem, evaluation=Evaluation(True, cache), derivatives=derivatives
+    )  # as a second process: a cache hit
     vm = FlipNlp(problem, derivatives=derivatives)
     times = {}
     for name, nlp in (("vm", vm), ("c", compiled)):
@@ -60,9 +63,9 @@ def ipopt_row(label: str, problem, cache: Path, repeats: int, derivatives: str =
 
 def adam_row(label: str, problem, cache: Path, repeats: int) -> list[str]:
     settings = AdamSettings.from_case(problem)
-    first = run_adam(problem, settings, compile=True, cache_dir=cache)  # compiles (a miss), then runs
+    first = run_adam(problem, settings, evaluation=Evaluation(True, cache))  # compiles (a miss), then runs
     vm = [run_adam(problem, settings) for _ in range(repeats)]
-    c = [run_adam(problem, settings, compile=True, cache_dir=cache) for _ in range(repeats)]
+    c = [run_adam(problem, settings, evaluation=Evaluation(True, cache)) for _ in range(repeats)]
     vm_s, c_s = _median(r.solve_time_s for r in vm), _median(r.solve_time_s for r in c)
     same = abs(vm[-1].loss - c[-1].loss) <= 1e-9 * abs(vm[-1].loss)
     return [

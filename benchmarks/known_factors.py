@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp import load_case
+from flipnlp.solvers.codegen import Evaluation
 from flipnlp.studies.batch import read_rows
 from flipnlp.studies.closed_loop.guidance import fly_closed_loop
 from flipnlp.studies.closed_loop.study import draw_runs, nominal_plan, touchdown
@@ -58,8 +59,8 @@ def main() -> None:
     args = parser.parse_args()
     case = load_case(args.case)
     runs = missed_landable(args.misses) if args.misses else [int(i) for i in args.runs.split(",")]
-    specs = draw_runs(case, max(runs) + 1, args.seed, compile=True)
-    plan, planner = nominal_plan(case, True, None)
+    specs = draw_runs(case, max(runs) + 1, args.seed, evaluation=Evaluation(compile=True))
+    plan, planner = nominal_plan(case, Evaluation(compile=True))
     g = case.guidance
     print(f"case {case.name}, seed {args.seed}: full guidance with its filter | with the factors known")
     print(" run | landed  miss [m]  speed [m/s] | landed  miss [m]  speed [m/s] | wall [s]")

@@ -36,6 +36,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from flipnlp import load_case
+from flipnlp.solvers.codegen import Evaluation
 from flipnlp.studies.closed_loop.guidance import oracle_verdict
 from flipnlp.studies.closed_loop.study import nominal_plan
 
@@ -63,7 +64,7 @@ def main() -> None:
     args = parser.parse_args()
     case = load_case(args.case)
     d = case.disturbance
-    plan, planner = nominal_plan(case, True, None)
+    plan, planner = nominal_plan(case, Evaluation(compile=True))
     if args.draws:
         sample(planner, plan, d, args.draws, args.seed, args.wind)
         return

@@ -18,6 +18,7 @@ from flipnlp.io.run_dir import prepare_run_dir, save_run, write_manifest
 from flipnlp.methods import Method
 from flipnlp.report import ROWS, summary_rows
 from flipnlp.solvers.adam_settings import AdamSettings
+from flipnlp.solvers.codegen import Evaluation
 from flipnlp.studies.crosscheck import run_crosscheck
 
 COLUMNS = (Method.ADAM, Method.IPOPT_WARM, Method.IPOPT_COLD)
@@ -46,7 +47,7 @@ def main() -> None:
         if cd is not None:
             case = with_overrides(case, drag_coefficient=cd)
         problem = build_problem(case)
-        check = run_crosscheck(problem, adam=AdamSettings.from_case(problem), compile=True)
+        check = run_crosscheck(problem, adam=AdamSettings.from_case(problem), evaluation=Evaluation(compile=True))
         rows = summary_rows(check.solutions, check.comparison)
         out = prepare_run_dir(args.out / (f"{case.name}-cd{cd:g}" if cd is not None else case.name), case, True)
         written = save_run(out, problem, check, transcription="multiple-shooting", free_time=False)

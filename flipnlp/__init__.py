@@ -6,7 +6,7 @@ and never touches matplotlib's backend or torch)
 >>> import flipnlp
 >>> case = flipnlp.load_case(1)                     # doctest: +SKIP
 >>> problem = flipnlp.build_problem(case)           # doctest: +SKIP
->>> solution, raw = flipnlp.solve_ipopt(problem, compile=True)  # doctest: +SKIP
+>>> solution, raw = flipnlp.solve_ipopt(problem, evaluation=flipnlp.Evaluation(compile=True))  # doctest: +SKIP
 >>> solution.success, solution.verification.fuel_kg  # doctest: +SKIP
 >>> check = flipnlp.run_crosscheck(problem, adam=flipnlp.AdamSettings.from_case(problem))  # doctest: +SKIP
 """
@@ -28,6 +28,7 @@ _EXPORTS = {
     "with_overrides": "case",
     "CrossCheck": "studies.crosscheck",
     "run_crosscheck": "studies.crosscheck",
+    "Evaluation": "solvers.codegen",
     "solve_ipopt": "solvers.ipopt",
     "FlipNlp": "solvers.nlp",
     "Guess": "solvers.nlp",

@@ -18,6 +18,7 @@ from flipnlp.solvers.adam import (
     loss_and_grad,
     run_adam,
 )
+from flipnlp.solvers.codegen import Evaluation
 from flipnlp.solvers.loss import controls_from_raw, raw_from_controls, raw_scale
 from flipnlp.studies.crosscheck import adam_solution
 
@@ -185,8 +186,8 @@ def test_fused_casadi_adam_steps_as_the_numpy_update_does(compile):
     settings = AdamSettings.from_case(problem)
     z0 = random_raw(problem, seed=6)
     fused, eager = (
-        FusedAdam(problem, settings, z0, compile, None),
-        EagerAdam(loss_and_grad(problem, settings, compile), z0, settings.betas),
+        FusedAdam(problem, settings, z0, Evaluation(compile)),
+        EagerAdam(loss_and_grad(problem, settings, Evaluation(compile)), z0, settings.betas),
     )
     assert fused.build.compiled == compile
     for k in range(20):

@@ -64,7 +64,7 @@ def test_without_disturbances_the_closed_loop_lands_the_nominal_optimum(calm, sm
     # KKT tolerance (1e-8), where the smoothness term lets the throttle move by ~1e-5 at a flat objective
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    nominal, _ = nominal_plan(small_case, False, None)
+    nominal, _ = nominal_plan(small_case)
     first = flights["closed_loop_naive"].plans[0]
     np.testing.assert_allclose(first.controls, nominal.controls, atol=1e-4)
     np.testing.assert_allclose(first.states, nominal.states, atol=1e-5)
@@ -155,7 +155,7 @@ def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misse
 def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
 
     class Known:
         estimate = np.array([0.97, 1.1, 2.0])  # thrust and aero factors [-], wind [m/s]
@@ -185,7 +185,7 @@ def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatc
 def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direction(small_case):
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    _, planner = nominal_plan(small_case, False, None)
+    _, planner = nominal_plan(small_case)
     estimator = FactorEstimator(planner.problem, small_case.guidance, 0.05)
     x = planner.problem.x0.copy()  # falling towards -x: a wind towards +x opposes it
     assert x[3] < 0 and estimator.alternative(x, 1.0) is None  # no measurement yet: no direction stands out
@@ -220,7 +220,7 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
 def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import method_row, nominal_plan, touchdown
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
 
     class Doubtful:
         estimate = np.array([0.5, 1.0, 0.0])  # half the thrust: no plan can land
@@ -265,7 +265,7 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
     from flipnlp.studies.closed_loop.study import nominal_plan
 
     _, _flights = calm
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     real = FlipNlp.solve
     calls = {"n": 0}
 
@@ -293,7 +293,7 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
 def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     real, calls, left = FlipNlp.solve, [], []
     ts = planner.problem.scales.time_s
 
@@ -324,7 +324,7 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
 def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []
 
     def failing(self, guess, **kwargs):
@@ -343,7 +343,7 @@ def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, mo
 def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []
 
     def fixed_time_fails(self, *args, **kwargs):
@@ -363,7 +363,7 @@ def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_
 def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import method_row, nominal_plan, touchdown
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []
 
     def slow(self, guess, **kwargs):  # every re-solve converges, after 10 iterations
@@ -399,7 +399,7 @@ def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
     from flipnlp.solvers.nlp import Guess, shared_nlp
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, _ = nominal_plan(small_case, False, None)
+    plan, _ = nominal_plan(small_case)
     problem = build_problem(small_case)
     fixed, free = shared_nlp(problem), shared_nlp(problem, free_time=True)
     lam = plan.multipliers
@@ -417,7 +417,7 @@ def test_landable_says_whether_any_guidance_could_land(small_case):
     from flipnlp.studies.closed_loop.guidance import landable
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     assert landable(Truth(small_case, zero_draw(small_case)), planner, plan) is True
     weak = dataclasses.replace(zero_draw(small_case), thrust_bias=-0.4)  # 40 % less thrust cannot stop the fall
     assert landable(Truth(small_case, weak), planner, plan) is False
@@ -429,7 +429,7 @@ def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small
     from flipnlp.studies.closed_loop.guidance import ORACLE_ITERATIONS, Planner, landable
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     starts = []
 
     def never(self, x, t_s, final_time_s, estimate, previous, cap=None, free_time=False, max_iter=None):

@@ -14,7 +14,7 @@ from flipnlp import FlipNlp, build_problem, load_case, with_overrides
 from flipnlp.problem import N_PARAMETERS, parameter_vector, simple_initial_guess
 from flipnlp.solvers.adam import casadi_loss_function, loss_and_grad, run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
-from flipnlp.solvers.codegen import cached_library, compile_source, compiled_function, generate
+from flipnlp.solvers.codegen import Evaluation, cached_library, compile_source, compiled_function, generate
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.solvers.nlp import NLP_FUNCTIONS, shared_nlp
 
@@ -31,7 +31,7 @@ def nlps(request):
     """Each case's K = 90 NLP in the VM and compiled (the CLI's structures: the session cache compiles each once;
     case 2's surrogate blocks take some 20 s)."""
     problem = build_problem(load_case(request.param))
-    return problem, FlipNlp(problem), FlipNlp(problem, compile=True)
+    return problem, FlipNlp(problem), FlipNlp(problem, evaluation=Evaluation(compile=True))
 
 
 def _random_point(nlp, problem, seed):
@@ -80,7 +80,7 @@ def test_compiled_and_vm_ipopt_reach_the_same_verified_optimum(nlps):
 def test_compiled_adam_loss_equals_the_vm():
     problem = small_problem(nodes=12, substeps=8)
     settings = AdamSettings.from_case(problem)
-    vm, compiled = loss_and_grad(problem, settings), loss_and_grad(problem, settings, compile=True)
+    vm, compiled = loss_and_grad(problem, settings), loss_and_grad(problem, settings, Evaluation(compile=True))
     assert compiled.build.compiled and not vm.build.compiled
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -90,7 +90,7 @@ def test_compiled_adam_loss_equals_the_vm():
         np.testing.assert_allclose(grad_b, grad_a, rtol=1e-11, atol=1e-12 * np.abs(grad_a).max())
         np.testing.assert_allclose(end_b, end_a, rtol=1e-12)
     short = dataclasses.replace(settings, iterations=50)
-    a, b = run_adam(problem, short), run_adam(problem, short, compile=True)
+    a, b = run_adam(problem, short), run_adam(problem, short, evaluation=Evaluation(compile=True))
     np.testing.assert_allclose(b.controls, a.controls, rtol=1e-9)  # 50 steps amplify 1e-16 differences a little
 
 
@@ -103,7 +103,7 @@ def test_adam_loss_with_the_taped_backward_fold_equals_casadis_own_gradient(case
     settings = AdamSettings.from_case(problem)
     reference = casadi_loss_function(problem, settings, ca.SX)  # one graph, CasADi's reverse mode
     taped = casadi_loss_function(problem, settings)
-    compiled = loss_and_grad(problem, settings, compile=True)
+    compiled = loss_and_grad(problem, settings, Evaluation(compile=True))
     p = parameter_vector(problem)
     rng = np.random.default_rng(4)
     for _ in range(3):

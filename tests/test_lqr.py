@@ -34,7 +34,7 @@ def test_a_long_horizon_riccati_gain_is_the_infinite_horizon_one():
 
 
 def test_the_linearisation_is_the_rk4_maps_derivative(small_case):
-    plan, planner = nominal_plan(small_case, False, None)
+    plan, planner = nominal_plan(small_case)
     p = planner.problem
     A, B = linearise(p, plan)
     assert A.shape == (30, 8, 8) and B.shape == (30, 8, 2)
@@ -53,7 +53,7 @@ def test_the_linearisation_is_the_rk4_maps_derivative(small_case):
 
 
 def test_bryson_weights_cost_one_unit_at_the_stated_deviation(small_case):
-    _plan, planner = nominal_plan(small_case, False, None)
+    _plan, planner = nominal_plan(small_case)
     p, lqr = planner.problem, small_case.lqr
     Q, R = bryson_weights(p, lqr)
     s = p.scales.state_si

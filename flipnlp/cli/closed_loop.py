@@ -10,7 +10,7 @@ from flipnlp.case import Case, load_case, with_overrides
 from flipnlp.cli.common import (
     add_case_arguments,
     add_compile_arguments,
-    compile_options,
+    evaluation_of,
     headless,
     integer,
     warn,
@@ -102,9 +102,9 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     if not 0 <= args.show_run < args.runs:
         raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
     save = args.out / "runs" if args.save_runs else None
-    specs = draw_runs(case, args.runs, args.seed, save_dir=save, methods=args.methods, **compile_options(args))
+    specs = draw_runs(case, args.runs, args.seed, save_dir=save, methods=args.methods, evaluation=evaluation_of(args))
     try:  # the planner's nominal optimum must verify before anything is flown
-        nominal_plan(case, specs[0].compile, specs[0].cache_dir)
+        nominal_plan(case, specs[0].evaluation)
     except RuntimeError as exc:
         warn(f"flipnlp: error: {exc}")
         return 1

@@ -10,6 +10,7 @@ from pathlib import Path
 from flipnlp.case import load_case, with_overrides
 from flipnlp.errors import InputError
 from flipnlp.problem import build_problem
+from flipnlp.solvers.codegen import Evaluation
 
 EXAMPLES = """\
 examples:
@@ -83,8 +84,9 @@ def add_compile_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def compile_options(args: argparse.Namespace) -> dict:
-    return {"compile": not args.no_compile, "cache_dir": args.cache_dir}
+def evaluation_of(args: argparse.Namespace) -> Evaluation:
+    """Generated C unless ``--no-compile``, cached in ``--cache-dir`` (the library's default is the VM)."""
+    return Evaluation(compile=not args.no_compile, cache_dir=args.cache_dir)
 
 
 def notify_fallback(solutions) -> None:

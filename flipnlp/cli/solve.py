@@ -11,7 +11,7 @@ from flipnlp.cli.common import (
     EXAMPLES,
     add_case_arguments,
     add_compile_arguments,
-    compile_options,
+    evaluation_of,
     headless,
     integer,
     notify_fallback,
@@ -170,7 +170,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         warm_start=warm,
         verbose=args.verbose,
         progress=not args.no_progress,
-        **compile_options(args),
+        evaluation=evaluation_of(args),
     )
     notify_fallback(check.solutions.values())
     reference = check.reference
@@ -220,7 +220,7 @@ def cmd_warmstart(args: argparse.Namespace) -> int:
         raise InputError(f"--out: {args.out} is a directory; give a file name such as ws.json")
     if args.out.parent.exists() and not args.out.parent.is_dir():
         raise InputError(f"--out: {args.out.parent} is a file, not a directory")
-    result = run_adam(problem, settings, progress=not args.no_progress, **compile_options(args))
+    result = run_adam(problem, settings, progress=not args.no_progress, evaluation=evaluation_of(args))
     solution = adam_solution(problem, result, settings)
     notify_fallback([solution])
     path = save_warm_start(args.out, problem, result.states, result.controls, result.final_time, solution.method)

@@ -10,7 +10,7 @@ from flipnlp.case import load_case, resolve_case_path
 from flipnlp.cli.common import (
     add_case_arguments,
     add_compile_arguments,
-    compile_options,
+    evaluation_of,
     headless,
     integer,
     number_list,
@@ -68,7 +68,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     case = load_case(args.case)
     case_ref = str(resolve_case_path(args.case).resolve())
     samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
-        case, case_ref, args.cd or [None], args.dispersions, args.seed, args.adam_iterations, **compile_options(args)
+        case,
+        case_ref,
+        args.cd or [None],
+        args.dispersions,
+        args.seed,
+        args.adam_iterations,
+        evaluation=evaluation_of(args),
     )
     rows = run_sweep(
         samples,
@@ -103,7 +109,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     if not all(lo <= tf <= hi for tf in args.final_times):
         raise InputError(f"--final-times: must lie within the case's [{lo:g}, {hi:g}] s")
     args.out.mkdir(parents=True, exist_ok=True)
-    options = compile_options(args)
+    options = {"evaluation": evaluation_of(args)}
     flips = flip_front(problem, sorted(args.flip_times, reverse=True), **options)
     times, optimum = time_front(problem, sorted(args.final_times), **options)
     write_json(args.out / "pareto.json", {"case": case.to_dict(), "flip": flips, "final_time": times,

@@ -8,7 +8,7 @@ Three gradient routes give the same gradient (``tests/test_adam.py``):
 ``casadi``  the loss and its gradient as one CasADi function: the rollout is a
             fold (``mapaccum``) of one interval function and the gradient a
             backward fold of its vector-Jacobian product, so the generated C
-            is small; compiled and cached with ``compile=True``;
+            is small; compiled and cached with ``Evaluation(compile=True)``;
 ``torch``   plain torch autograd through the unrolled RK4 rollout (reference);
 ``adjoint`` torchdiffeq ``odeint_adjoint`` per control interval (Neural ODE).
 
@@ -24,7 +24,6 @@ import functools
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -43,7 +42,7 @@ from flipnlp.problem import (
 from flipnlp.progress import steps_progress
 from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.adjoint import rollout_with_gradient
-from flipnlp.solvers.codegen import FAST_OPTIMISATION, VM, BuildInfo, compiled_function
+from flipnlp.solvers.codegen import FAST_OPTIMISATION, IN_VM, VM, BuildInfo, Evaluation, compiled_function
 from flipnlp.solvers.loss import controls_from_raw, penalty_loss, raw_from_controls, rollout
 from flipnlp.transcription.schemes import discrete_map
 
@@ -82,20 +81,20 @@ def casadi_loss_function(problem: Problem, settings: AdamSettings, symbol=ca.MX)
 _BUILT: dict = {}
 
 
-def _built(kind: str, problem: Problem, settings: AdamSettings, compile: bool, cache_dir: Path | None, make) -> tuple:
+def _built(kind: str, problem: Problem, settings: AdamSettings, evaluation: Evaluation, make) -> tuple:
     """``make(symbol)`` built once per structure and process: ``(function, BuildInfo)``.
 
-    ``compile=True``: C generated from the MX graph (a fold, small code), compiled
+    ``evaluation.compile``: C generated from the MX graph (a fold, small code), compiled
     and cached; otherwise, or after a fallback, the unrolled SX graph, which
     CasADi's VM evaluates fastest.
     """
     key = (kind, structure_key(problem), problem.height_min, problem.mass_bounds, settings.terminal_weight)
-    key += (settings.path_weight, compile, str(cache_dir))
+    key += (settings.path_weight, evaluation)
     if key not in _BUILT:
         t0 = time.perf_counter()
         build = BuildInfo(VM)
-        if compile:
-            function, build = compiled_function(make(ca.MX), cache_dir, repr(key), FAST_OPTIMISATION)
+        if evaluation.compile:
+            function, build = compiled_function(make(ca.MX), evaluation.cache_dir, repr(key), FAST_OPTIMISATION)
         if not build.compiled:
             function = make(ca.SX)
         build.build_time_s = time.perf_counter() - t0
@@ -120,9 +119,9 @@ class CasadiLoss:
     through preallocated buffers, so a call costs the arithmetic and a few µs.
     """
 
-    def __init__(self, problem: Problem, settings: AdamSettings, compile: bool = False, cache_dir: Path | None = None):
+    def __init__(self, problem: Problem, settings: AdamSettings, evaluation: Evaluation = IN_VM):
         make = functools.partial(casadi_loss_function, problem, settings)
-        function, self.build = _built("loss", problem, settings, compile, cache_dir, make)
+        function, self.build = _built("loss", problem, settings, evaluation, make)
         self._shape = (2, problem.nodes)
         self._args = [np.zeros(2 * problem.nodes), parameter_vector(problem)]
         self._res = [np.zeros(1), np.zeros(2 * problem.nodes), np.zeros(problem.x0.size)]
@@ -135,10 +134,10 @@ class CasadiLoss:
         return float(loss[0]), grad.reshape(self._shape, order="F").copy(), end.copy()
 
 
-def loss_and_grad(problem: Problem, settings: AdamSettings, compile: bool = False, cache_dir: Path | None = None):
+def loss_and_grad(problem: Problem, settings: AdamSettings, evaluation: Evaluation = IN_VM):
     """Return ``f(z) -> (loss, grad, x_K)`` for the route in ``settings.grad`` (``f.build``: how it is evaluated)."""
     if settings.grad == "casadi":
-        return CasadiLoss(problem, settings, compile, cache_dir)
+        return CasadiLoss(problem, settings, evaluation)
     from flipnlp.solvers.adam_torch import TorchLoss  # the paper's reference routes: torch only when asked for
 
     return TorchLoss(problem, settings)
@@ -195,11 +194,11 @@ class FusedAdam:
     nothing is copied or converted between iterations.
     """
 
-    def __init__(self, problem: Problem, settings: AdamSettings, z0: np.ndarray, compile: bool, cache_dir):
+    def __init__(self, problem: Problem, settings: AdamSettings, z0: np.ndarray, evaluation: Evaluation):
         def make(symbol):
             return fused_adam_step(casadi_loss_function(problem, settings, symbol))
 
-        function, self.build = _built("adam step", problem, settings, compile, cache_dir, make)
+        function, self.build = _built("adam step", problem, settings, evaluation, make)
         n = 2 * problem.nodes
         self._shape = (2, problem.nodes)
         self._z = [np.ravel(z0, order="F").astype(float), np.zeros(n)]
@@ -247,10 +246,10 @@ class EagerAdam:
         return loss, check, end
 
 
-def adam_stepper(problem: Problem, settings: AdamSettings, z0: np.ndarray, compile: bool, cache_dir):
+def adam_stepper(problem: Problem, settings: AdamSettings, z0: np.ndarray, evaluation: Evaluation):
     """The Adam iteration of ``settings.grad``: :class:`FusedAdam` (CasADi) or :class:`EagerAdam` (torch)."""
     if settings.grad == "casadi":
-        return FusedAdam(problem, settings, z0, compile, cache_dir)
+        return FusedAdam(problem, settings, z0, evaluation)
     return EagerAdam(loss_and_grad(problem, settings), z0, settings.betas)
 
 
@@ -280,18 +279,17 @@ def run_adam(
     settings: AdamSettings,
     z0: np.ndarray | None = None,
     progress: bool = False,
-    compile: bool = False,
-    cache_dir: Path | None = None,
+    evaluation: Evaluation = IN_VM,
 ) -> AdamResult:
     """Optimise the controls with Adam and a cosine-annealed learning rate.
 
     Stops early on Ctrl-C (status ``interrupted``) or a non-finite loss or
     gradient (status ``non-finite at iteration N``); the best finite iterate
-    is always returned. ``compile=True`` evaluates the CasADi route from cached C.
+    is always returned. ``evaluation`` says whether the CasADi route runs from cached C.
     """
     if z0 is None:
         z0 = raw_from_controls(simple_initial_guess(problem)[1], problem)
-    stepper = adam_stepper(problem, settings, z0, compile, cache_dir)
+    stepper = adam_stepper(problem, settings, z0, evaluation)
     lrs = cosine_learning_rates(settings)
     corrections = [bias_corrections(lr, settings.betas, it + 1) for it, lr in enumerate(lrs.tolist())]
     losses, ends = np.empty(settings.iterations), np.empty((settings.iterations, problem.x0.size))

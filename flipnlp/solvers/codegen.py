@@ -8,7 +8,7 @@ the same structure generates the same source and loads the library instead of
 compiling. Concurrent builders of one key each compile under a temporary name
 and rename into place, and every library is loaded only after its checksum
 (written beside it) matches: a truncated or corrupt file is rebuilt, never
-loaded. Without a compiler, or with ``compile=False``, callers fall back to
+loaded. Without a compiler, or with an :class:`Evaluation` in the VM, callers fall back to
 CasADi's virtual machine.
 
 Generating a large source only to learn its hash costs time (1.7 s for the NLP
@@ -49,6 +49,19 @@ static double flipnlp_tanh(double x) { double e = exp(-2.0 * fabs(x)); return co
 LIBRARIES = ["-lm"]  # link libm: versioned references (unlinked, exp binds to glibc's compatibility symbol)
 ENV_CACHE_DIR = "FLIPNLP_CACHE_DIR"
 COMPILED, VM = "compiled C", "CasADi VM"
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """How a solver's CasADi functions run: from generated C (``compile``), compiled once per structure into
+    ``cache_dir`` (default :func:`default_cache_dir`), or in CasADi's virtual machine (the library's default:
+    no surprise compile). Without a C compiler a compiled evaluation falls back to the VM with a notice."""
+
+    compile: bool = False
+    cache_dir: Path | None = None
+
+
+IN_VM = Evaluation()
 
 
 class CompileError(RuntimeError):

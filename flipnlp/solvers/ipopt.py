@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from flipnlp.problem import Problem
 from flipnlp.solution import Solution
+from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.solvers.nlp import Guess, NlpResult, shared_nlp
 
 
@@ -23,15 +22,14 @@ def solve_ipopt(
     free_time: bool = False,
     guess: Guess | None = None,
     verbose: bool = False,
-    compile: bool = False,
-    cache_dir: Path | None = None,
+    evaluation: Evaluation = IN_VM,
 ) -> tuple[Solution, NlpResult]:
     """Solve the NLP with Ipopt and verify the optimum by re-simulation.
 
     The solver is built once per structure and process (:func:`~flipnlp.solvers.nlp.shared_nlp`);
-    ``compile=True`` evaluates it from cached, compiled C. Returns the SI solution
+    ``evaluation`` says whether it runs from cached, compiled C. Returns the SI solution
     and the raw non-dimensional result (for warm starts).
     """
-    nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    nlp = shared_nlp(problem, transcription, free_time=free_time, evaluation=evaluation)
     result = nlp.solve(guess, verbose=verbose, problem=problem)
     return solution_from_nlp(problem, result), result

@@ -9,7 +9,7 @@ The NLP is parametric (:data:`~flipnlp.problem.PARAMETER_BLOCKS`): the initial
 state, the target, a fixed t_f and the vehicle's model parameters are inputs,
 so one built solver serves every C_D of a sweep, every dispersed sample and
 every re-plan. :func:`shared_nlp` keeps one solver per structure in a process;
-``compile=True`` evaluates it from generated C (:mod:`flipnlp.solvers.codegen`).
+``evaluation=Evaluation(compile=True)`` evaluates it from generated C (:mod:`flipnlp.solvers.codegen`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from flipnlp.problem import (
     split_parameters,
     structure_key,
 )
-from flipnlp.solvers.codegen import COMPILED, VM, BuildInfo, CompileError, cached_library, generate
+from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError, Evaluation, cached_library, generate
 from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
 from flipnlp.transcription.schemes import TRANSCRIPTIONS
@@ -87,10 +87,9 @@ class FlipNlp:
     expand : expand the whole NLP to one SX graph (VM only; slow to build at large K).
     ipopt_options : extra Ipopt options (e.g. ``{"mu_strategy": "adaptive"}``),
         applied over flipnlp's defaults.
-    compile : evaluate the NLP's functions from generated C, compiled once and
-        cached on disk; falls back to the VM, with :attr:`build` ``.notice``, when
-        there is no C compiler.
-    cache_dir : where compiled libraries live (default :func:`flipnlp.solvers.codegen.default_cache_dir`).
+    evaluation : generated C, compiled once and cached on disk, or CasADi's VM
+        (:class:`~flipnlp.solvers.codegen.Evaluation`); a compiled one falls back to the VM,
+        with :attr:`build` ``.notice``, when there is no C compiler.
     derivatives : ``"blocks"`` (multiple shooting: the Lagrangian Hessian and the
         constraint Jacobian assembled from one block per interval, :mod:`flipnlp.transcription.hessian`
         and :mod:`flipnlp.transcription.jacobian`) or ``"generic"`` (CasADi's derivatives of the whole
@@ -104,8 +103,7 @@ class FlipNlp:
         free_time: bool = False,
         expand: bool = False,
         ipopt_options: dict | None = None,
-        compile: bool = False,
-        cache_dir: Path | None = None,
+        evaluation: Evaluation = IN_VM,
         derivatives: str = "blocks",
     ):
         if transcription not in TRANSCRIPTIONS:
@@ -139,8 +137,8 @@ class FlipNlp:
         self._solvers: dict = {}
         self._library = None
         self.build = BuildInfo(VM)
-        if compile:
-            self._compile(cache_dir)
+        if evaluation.compile:
+            self._compile(evaluation.cache_dir)
         self.build.build_time_s = time.perf_counter() - t0
 
     def _compile(self, cache_dir: Path | None) -> None:
@@ -355,15 +353,14 @@ def shared_nlp(
     transcription: str = "multiple-shooting",
     *,
     free_time: bool = False,
-    compile: bool = False,
-    cache_dir: Path | None = None,
+    evaluation: Evaluation = IN_VM,
 ) -> FlipNlp:
     """The process's one :class:`FlipNlp` for this structure (built on first use).
 
     Problems that differ only in their parameters (C_D, initial state, target,
     t_f, thrust, I_sp, J_z) get the same object: nothing is rebuilt.
     """
-    key = (structure_key(problem), transcription, free_time, compile, str(cache_dir))
+    key = (structure_key(problem), transcription, free_time, evaluation)
     if key not in _SHARED:
-        _SHARED[key] = FlipNlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+        _SHARED[key] = FlipNlp(problem, transcription, free_time=free_time, evaluation=evaluation)
     return _SHARED[key]

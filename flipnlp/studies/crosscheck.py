@@ -8,7 +8,6 @@ measured), and compares the controls with the Ipopt optimum.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +16,7 @@ from flipnlp.problem import Problem
 from flipnlp.solution import Solution, controls_from_si
 from flipnlp.solvers.adam import AdamResult, run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
+from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult, shared_nlp
 
@@ -64,17 +64,16 @@ def run_crosscheck(
     warm_start: Guess | None = None,
     verbose: bool = False,
     progress: bool = False,
-    compile: bool = False,
-    cache_dir: Path | None = None,
+    evaluation: Evaluation = IN_VM,
 ) -> CrossCheck:
     """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified.
 
-    ``compile=True`` evaluates Adam's gradient and the NLP from cached, compiled C.
+    ``evaluation`` says whether Adam's gradient and the NLP run from cached, compiled C.
     """
-    nlp = shared_nlp(problem, transcription, free_time=free_time, compile=compile, cache_dir=cache_dir)
+    nlp = shared_nlp(problem, transcription, free_time=free_time, evaluation=evaluation)
     solutions: dict[Method, Solution] = {}
     if adam is not None and warm_start is None:
-        result = run_adam(problem, adam, progress=progress, compile=compile, cache_dir=cache_dir)
+        result = run_adam(problem, adam, progress=progress, evaluation=evaluation)
         solutions[Method.ADAM] = adam_solution(problem, result, adam)
         warm_start = Guess(result.states, result.controls, result.final_time)
     results = {}

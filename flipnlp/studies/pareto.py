@@ -9,9 +9,9 @@ All solves share one built solver (the limits are bounds, t_f a parameter).
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 from flipnlp.problem import Problem
+from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.solvers.nlp import NlpResult, shared_nlp
 from flipnlp.verification import verify
 
@@ -30,11 +30,9 @@ def _point(problem: Problem, result: NlpResult) -> dict:
     }
 
 
-def flip_front(
-    problem: Problem, limits_s: list[float], *, compile: bool = False, cache_dir: Path | None = None
-) -> list[dict]:
+def flip_front(problem: Problem, limits_s: list[float], *, evaluation: Evaluation = IN_VM) -> list[dict]:
     """One verified point per flip limit [s] (``limit_s`` None: unconstrained), fixed t_f."""
-    nlp = shared_nlp(problem, compile=compile, cache_dir=cache_dir)
+    nlp = shared_nlp(problem, evaluation=evaluation)
     points = []
     for limit in [None, *limits_s]:
         limited = dataclasses.replace(problem, flip_limit=None if limit is None else limit / problem.scales.time_s)
@@ -43,14 +41,14 @@ def flip_front(
 
 
 def time_front(
-    problem: Problem, final_times_s: list[float], *, compile: bool = False, cache_dir: Path | None = None
+    problem: Problem, final_times_s: list[float], *, evaluation: Evaluation = IN_VM
 ) -> tuple[list[dict], dict]:
     """Verified points over fixed landing times [s], and the free-time optimum (flip free)."""
     free = dataclasses.replace(problem, flip_limit=None)
-    nlp = shared_nlp(free, compile=compile, cache_dir=cache_dir)
+    nlp = shared_nlp(free, evaluation=evaluation)
     points = []
     for tf in final_times_s:
         fixed = dataclasses.replace(free, final_time=tf / problem.scales.time_s)
         points.append(_point(fixed, nlp.solve(problem=fixed)))
-    optimum = shared_nlp(free, free_time=True, compile=compile, cache_dir=cache_dir)
+    optimum = shared_nlp(free, free_time=True, evaluation=evaluation)
     return points, _point(free, optimum.solve(problem=free))

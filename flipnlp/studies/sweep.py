@@ -20,6 +20,7 @@ import numpy as np
 from flipnlp.case import Case, load_case, with_overrides
 from flipnlp.errors import InputError
 from flipnlp.methods import SWEEP_ORDER, Method
+from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.studies.batch import collect, open_batch
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 
@@ -34,8 +35,7 @@ class Sample:
     offsets: dict
     adam_iterations: int | None = None
     transcription: str = "multiple-shooting"
-    compile: bool = False
-    cache_dir: str | None = None
+    evaluation: Evaluation = IN_VM
 
 
 def draw_samples(
@@ -45,12 +45,11 @@ def draw_samples(
     dispersions: int,
     seed: int,
     adam_iterations: int | None = None,
-    compile: bool = False,
-    cache_dir: Path | None = None,
+    evaluation: Evaluation = IN_VM,
 ) -> list[Sample]:
     """``dispersions`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
 
-    ``compile`` and ``cache_dir`` say how the workers evaluate (see :mod:`flipnlp.solvers.codegen`).
+    ``evaluation`` says how the workers evaluate (:class:`~flipnlp.solvers.codegen.Evaluation`).
 
     Raises
     ------
@@ -70,8 +69,7 @@ def draw_samples(
         for i in range(dispersions):
             offsets = dict(zip(DISPERSIONS, (rng.uniform(-1.0, 1.0, 6) * half).tolist(), strict=True))
             label = f"cd{cd:g}-{i:04d}" if cd is not None else f"{i:04d}"
-            cache = None if cache_dir is None else str(cache_dir)
-            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations, compile=compile, cache_dir=cache))
+            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations, evaluation=evaluation))
     return samples
 
 
@@ -104,9 +102,7 @@ def solve_sample(sample: Sample) -> dict:
     try:
         problem = build_problem(dispersed_case(sample))
         adam = AdamSettings.from_case(problem, iterations=sample.adam_iterations)
-        check = run_crosscheck(
-            problem, sample.transcription, adam=adam, compile=sample.compile, cache_dir=sample.cache_dir
-        )
+        check = run_crosscheck(problem, sample.transcription, adam=adam, evaluation=sample.evaluation)
         for method in SWEEP_ORDER:
             row.update(_metrics(method.slug, check.solutions[method]))
     except Exception as exc:  # a crashed sample is a failed row, not a failed sweep

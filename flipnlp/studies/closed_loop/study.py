@@ -30,6 +30,7 @@ import numpy as np
 from flipnlp.case import Case
 from flipnlp.errors import InputError
 from flipnlp.methods import GuidanceMethod
+from flipnlp.solvers.codegen import IN_VM, Evaluation
 
 METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
 REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that re-solve the NLP in flight
@@ -44,8 +45,7 @@ class RunSpec:
     index: int
     case: Case
     draw: object  # flipnlp.studies.closed_loop.truth.Draw
-    compile: bool = False
-    cache_dir: str | None = None
+    evaluation: Evaluation = IN_VM
     save_dir: str | None = None
     methods: tuple[str, ...] = METHODS
 
@@ -59,8 +59,7 @@ def draw_runs(
     runs: int,
     seed: int,
     *,
-    compile: bool = False,
-    cache_dir: Path | None = None,
+    evaluation: Evaluation = IN_VM,
     save_dir: Path | None = None,
     methods: tuple[str, ...] = METHODS,
 ) -> list[RunSpec]:
@@ -80,9 +79,8 @@ def draw_runs(
         raise InputError(f"`methods`: expected some of {', '.join(METHODS)}, got {','.join(methods) or 'none'}")
     methods = tuple(m for m in METHODS if m in methods)
     rng = np.random.default_rng(seed)
-    cache = None if cache_dir is None else str(cache_dir)
     save = None if save_dir is None else str(save_dir)
-    return [RunSpec(i, case, draw_disturbances(case, rng), compile, cache, save, methods) for i in range(runs)]
+    return [RunSpec(i, case, draw_disturbances(case, rng), evaluation, save, methods) for i in range(runs)]
 
 
 def batch_identity(specs: list[RunSpec]) -> str:
@@ -98,15 +96,15 @@ _NOMINAL: dict = {}
 _GAINS: dict = {}
 
 
-def _nominal_key(case: Case, compile: bool, cache_dir: str | None) -> tuple:
+def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
     from flipnlp.io.export import case_toml
 
-    return case_toml(case), compile, cache_dir
+    return case_toml(case), evaluation
 
 
-def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
+def nominal_plan(case: Case, evaluation: Evaluation = IN_VM):
     """The planner's nominal optimum (verified) and its planner, built once per process and case."""
-    key = _nominal_key(case, compile, cache_dir)
+    key = _nominal_key(case, evaluation)
     if key not in _NOMINAL:
         from flipnlp.problem import build_problem
         from flipnlp.solvers.nlp import shared_nlp
@@ -114,27 +112,26 @@ def nominal_plan(case: Case, compile: bool, cache_dir: str | None):
         from flipnlp.verification import verify
 
         problem = build_problem(case)
-        options = {"compile": compile, "cache_dir": None if cache_dir is None else Path(cache_dir)}
-        nlp = shared_nlp(problem, **options)
+        nlp = shared_nlp(problem, evaluation=evaluation)
         result = nlp.solve()
         check = verify(problem, result.controls, result.final_time, result.states)
         if not (result.converged and check.passed):
             raise RuntimeError(f"the nominal optimum did not verify ({result.status}; {', '.join(check.failures)})")
         tf = result.final_time * problem.scales.time_s
         plan = Plan(0.0, tf, result.states, result.controls, result.multipliers)
-        planner = Planner(nlp, problem, case.guidance, shared_nlp(problem, free_time=True, **options))
+        planner = Planner(nlp, problem, case.guidance, shared_nlp(problem, free_time=True, evaluation=evaluation))
         _NOMINAL[key] = plan, planner
     return _NOMINAL[key]
 
 
-def nominal_gains(case: Case, compile: bool, cache_dir: str | None) -> np.ndarray:
+def nominal_gains(case: Case, evaluation: Evaluation = IN_VM) -> np.ndarray:
     """The LQR gains tracking :func:`nominal_plan` (:func:`flipnlp.studies.closed_loop.lqr.tracking_gains`), once
     per process and case."""
-    key = _nominal_key(case, compile, cache_dir)
+    key = _nominal_key(case, evaluation)
     if key not in _GAINS:
         from flipnlp.studies.closed_loop.lqr import tracking_gains
 
-        plan, planner = nominal_plan(case, compile, cache_dir)
+        plan, planner = nominal_plan(case, evaluation)
         _GAINS[key] = tracking_gains(planner.problem, plan, case.lqr)
     return _GAINS[key]
 
@@ -145,12 +142,12 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     from flipnlp.studies.closed_loop.lqr import fly_lqr
     from flipnlp.studies.closed_loop.truth import Truth
 
-    plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)
+    plan, planner = nominal_plan(spec.case, spec.evaluation)
     truth = Truth(spec.case, spec.draw)
     g = spec.case.guidance
     flights = {
         "open_loop": lambda: fly_open_loop(truth, plan, plan.duration_s),
-        "lqr": lambda: fly_lqr(truth, planner.problem, plan, nominal_gains(spec.case, spec.compile, spec.cache_dir)),
+        "lqr": lambda: fly_lqr(truth, planner.problem, plan, nominal_gains(spec.case, spec.evaluation)),
         "closed_loop_naive": lambda: fly_closed_loop(
             truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
         ),
@@ -250,7 +247,7 @@ def fly_run(spec: RunSpec) -> list[dict]:
 
     try:
         flights = fly_methods(spec)
-        plan, planner = nominal_plan(spec.case, spec.compile, spec.cache_dir)  # cached: the flights' own
+        plan, planner = nominal_plan(spec.case, spec.evaluation)  # cached: the flights' own
         judged = landable(flights["truth"], planner, plan)
         landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in spec.methods}
         rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in spec.methods]
