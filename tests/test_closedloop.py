@@ -432,9 +432,9 @@ def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small
     plan, planner = nominal_plan(small_case)
     starts = []
 
-    def never(self, x, t_s, final_time_s, estimate, previous, cap=None, free_time=False, max_iter=None):
-        starts.append((free_time, final_time_s, max_iter))
-        return None, "Infeasible_Problem_Detected", max_iter
+    def never(self, attempt):
+        starts.append((attempt.free_time, attempt.landing_s, attempt.max_iter))
+        return None, "Infeasible_Problem_Detected", attempt.max_iter
 
     monkeypatch.setattr(Planner, "solve", never)
     assert landable(Truth(small_case, zero_draw(small_case)), planner, plan) is False

@@ -191,6 +191,22 @@ class FactorEstimator:
         return moved
 
 
+@dataclass(frozen=True)
+class Attempt:
+    """One re-solve's question to the :class:`Planner`: land at ``landing_s`` [s] from ``x`` (non-dimensional)
+    measured at ``t_s`` [s], with the :data:`ESTIMATED` ``factors``, warm from the ``previous`` plan; ``cap`` a
+    throttle reserve, ``free_time`` a free landing time, ``max_iter`` Ipopt's limit (None: the guidance's)."""
+
+    x: np.ndarray
+    t_s: float
+    landing_s: float
+    factors: np.ndarray
+    previous: Plan
+    cap: float | None = None
+    free_time: bool = False
+    max_iter: int | None = None
+
+
 class Planner:
     """Re-solves the parametric NLP from a measured state for the time left.
 
@@ -230,29 +246,19 @@ class Planner:
         controls = plan.command(0.5 * (new_t[1:] + new_t[:-1]))
         return Guess(states, controls, (final_time_s - t_s) / self.problem.scales.time_s, plan.multipliers)
 
-    def solve(
-        self,
-        x: np.ndarray,
-        t_s: float,
-        final_time_s: float,
-        estimate: np.ndarray,
-        previous: Plan,
-        cap: float | None = None,
-        free_time: bool = False,
-        max_iter: int | None = None,
-    ) -> tuple[Plan | None, str, int]:
-        """One re-solve (at most ``max_iter`` Ipopt iterations, default ``guidance.max_iterations``):
-        ``(plan or None, Ipopt status, iterations)``."""
-        problem = self.problem_at(x, t_s, final_time_s, estimate)
-        guess = self.guess(previous, x, t_s, final_time_s)
-        nlp = self.free_nlp if free_time else self.nlp
+    def solve(self, attempt: Attempt) -> tuple[Plan | None, str, int]:
+        """One re-solve: ``(plan or None, Ipopt status, iterations)``."""
+        a = attempt
+        problem = self.problem_at(a.x, a.t_s, a.landing_s, a.factors)
+        guess = self.guess(a.previous, a.x, a.t_s, a.landing_s)
+        nlp = self.free_nlp if a.free_time else self.nlp
         guess.multipliers = nlp.fitted_multipliers(guess.multipliers)
-        max_iter = self.guidance.max_iterations if max_iter is None else max_iter
-        result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=cap)
+        max_iter = self.guidance.max_iterations if a.max_iter is None else a.max_iter
+        result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap)
         if not result.converged:
             return None, result.status, result.iterations
         duration_s = result.final_time * self.problem.scales.time_s
-        plan = Plan(t_s, duration_s, result.states, result.controls, result.multipliers, free_time)
+        plan = Plan(a.t_s, duration_s, result.states, result.controls, result.multipliers, a.free_time)
         return plan, result.status, result.iterations
 
 
@@ -271,7 +277,8 @@ def oracle_verdict(
     """
     starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
     for free_time, later in starts:
-        plan, _, _ = planner.solve(x0, 0.0, landing_s + later, factors, nominal, None, free_time, ORACLE_ITERATIONS)
+        attempt = Attempt(x0, 0.0, landing_s + later, factors, nominal, free_time=free_time, max_iter=ORACLE_ITERATIONS)
+        plan, _, _ = planner.solve(attempt)
         if plan is not None:
             return free_time
     return None
@@ -394,7 +401,8 @@ def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypothese
         landing_s = tf + later_s if free_time else tf
         limit = reserve_limit if attempt_cap is not None else g.max_iterations
         factors = alternative if on_alternative else estimate
-        new, status, more = planner.solve(measured, t, landing_s, factors, plan, attempt_cap, free_time, limit)
+        asked = Attempt(measured, t, landing_s, factors, plan, cap=attempt_cap, free_time=free_time, max_iter=limit)
+        new, status, more = planner.solve(asked)
         iterations, retimed = iterations + more, retimed or free_time
         if new is not None:
             break
