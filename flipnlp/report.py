@@ -8,6 +8,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from flipnlp.case import ConstantDragAero
 from flipnlp.solution import Solution
 
 ROWS = (
@@ -69,6 +70,22 @@ def summary_table(solutions: dict[str, Solution], title: str, extra_rows: dict[s
     for name, values in (extra_rows or {}).items():
         table.add_row(escape(name), *(_fmt(values.get(label, float("nan"))) for label in solutions))
     return table
+
+
+def run_title(case, nodes: int, transcription: str, free_time: bool) -> str:
+    """The main job's table title: case, C_D (or the surrogate), intervals, transcription, t_f."""
+    drag = f"C_D {case.aero.drag_coefficient:g}, " if isinstance(case.aero, ConstantDragAero) else "surrogate aero, "
+    horizon = "t_f free" if free_time else f"t_f {case.time.final_time_s:g} s"
+    return f"{case.name}: {drag}{nodes} intervals, {transcription}, {horizon}"
+
+
+def comparison_rows(check) -> dict:
+    """Control differences to the reference optimum, for every other column (the reference shows —)."""
+    others = {k: v for k, v in check.comparison.items() if k != check.reference_label}
+    return {
+        f"throttle MAE vs {check.reference_label} [% range]": {k: v["throttle_mae_pct"] for k, v in others.items()},
+        f"gimbal MAE vs {check.reference_label} [% range]": {k: v["gimbal_mae_pct"] for k, v in others.items()},
+    }
 
 
 def sensitivity_table(sensitivities: dict, label: str) -> Table:

@@ -154,7 +154,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 def cmd_solve(args: argparse.Namespace) -> int:
     from flipnlp.io.run_dir import prepare_run_dir, save_run, write_manifest
     from flipnlp.io.warmstart import load_warm_start
-    from flipnlp.report import print_table, sensitivity_table, summary_table
+    from flipnlp.report import comparison_rows, print_table, run_title, sensitivity_table, summary_table
     from flipnlp.studies.crosscheck import run_crosscheck
 
     case, problem = problem_from_args(args)
@@ -171,14 +171,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
         verbose=args.verbose,
         progress=not args.no_progress,
         evaluation=evaluation_of(args),
+        sensitivities=args.sensitivities,
     )
     notify_fallback(check.solutions.values())
     reference = check.reference
-    if args.sensitivities and check.results[check.reference_label].converged:
-        from flipnlp.solvers.sensitivity import sensitivities
-
-        found = sensitivities(check.nlp, check.results[check.reference_label], problem)
-        reference.sensitivities = {name: s.to_dict() for name, s in found.items()}
     written = save_run(out, problem, check, transcription=args.transcription, free_time=args.free_time)
     if not args.no_plots:
         headless()
@@ -186,10 +182,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
         written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
     written.append(write_manifest(out, case, written, sys.argv))
-    drag = f"C_D {case.aero.drag_coefficient:g}, " if isinstance(case.aero, ConstantDragAero) else "surrogate aero, "
-    horizon = "t_f free" if args.free_time else f"t_f {case.time.final_time_s:g} s"
-    title = f"{case.name}: {drag}{problem.nodes} intervals, {args.transcription}, {horizon}"
-    print_table(summary_table(check.solutions, title=title, extra_rows=_comparison_rows(check)))
+    title = run_title(case, problem.nodes, args.transcription, args.free_time)
+    print_table(summary_table(check.solutions, title=title, extra_rows=comparison_rows(check)))
     if reference.sensitivities:
         print_table(sensitivity_table(reference.sensitivities, check.reference_label))
     if not reference.success:
@@ -198,15 +192,6 @@ def cmd_solve(args: argparse.Namespace) -> int:
     for path in written:
         print(f"wrote {path}")
     return 0 if reference.success else 1
-
-
-def _comparison_rows(check) -> dict:
-    """Control differences to the reference optimum, for every other column (the reference shows —)."""
-    others = {k: v for k, v in check.comparison.items() if k != check.reference_label}
-    return {
-        f"throttle MAE vs {check.reference_label} [% range]": {k: v["throttle_mae_pct"] for k, v in others.items()},
-        f"gimbal MAE vs {check.reference_label} [% range]": {k: v["gimbal_mae_pct"] for k, v in others.items()},
-    }
 
 
 def cmd_warmstart(args: argparse.Namespace) -> int:

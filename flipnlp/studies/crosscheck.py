@@ -65,10 +65,13 @@ def run_crosscheck(
     verbose: bool = False,
     progress: bool = False,
     evaluation: Evaluation = IN_VM,
+    sensitivities: bool = False,
 ) -> CrossCheck:
     """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified.
 
-    ``evaluation`` says whether Adam's gradient and the NLP run from cached, compiled C.
+    ``evaluation`` says whether Adam's gradient and the NLP run from cached, compiled C; with
+    ``sensitivities`` the reference optimum carries its KKT sensitivities (:mod:`flipnlp.solvers.sensitivity`)
+    when it converged.
     """
     nlp = shared_nlp(problem, transcription, free_time=free_time, evaluation=evaluation)
     solutions: dict[Method, Solution] = {}
@@ -84,4 +87,9 @@ def run_crosscheck(
     check = CrossCheck(solutions=solutions, results=results, nlp=nlp)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
+    if sensitivities and results[check.reference_label].converged:
+        from flipnlp.solvers.sensitivity import sensitivities as kkt_sensitivities
+
+        found = kkt_sensitivities(nlp, results[check.reference_label], problem)
+        reference.sensitivities = {name: s.to_dict() for name, s in found.items()}
     return check
