@@ -1,9 +1,8 @@
 """A run directory that describes itself: ``run.json`` beside the files it lists.
 
-``run.json`` records the flipnlp version, the git commit when the package
-lives in a git checkout, the command line, the UTC time, the platform, the
-versions of CasADi, numpy, scipy and torch, a hash of the effective case, and
-the files the run wrote. :func:`prepare_run_dir` refuses a directory that
+``run.json`` is a manifest (:mod:`flipnlp.io.manifest`: version, commit, command,
+time, platform, package versions) plus a hash of the effective case and the files
+the run wrote. :func:`prepare_run_dir` refuses a directory that
 holds another run (unless told to replace it, which removes that run's files
 and nothing else) before any work is done; :func:`read_solution` is the one
 reader of a run's solution files, with a one-line error for a missing,
@@ -34,11 +33,11 @@ def run_files(out: Path) -> list[Path]:
     """The files of the run in ``out``: those its manifest lists, the manifest, and flipnlp's known names."""
     out = Path(out)
     names = set(LEGACY_FILES)
-    manifest = out / MANIFEST
-    if manifest.is_file():
+    listing = out / MANIFEST
+    if listing.is_file():
         names.add(MANIFEST)
         try:
-            names.update(str(n) for n in json.loads(manifest.read_text()).get("files", []))
+            names.update(str(n) for n in json.loads(listing.read_text()).get("files", []))
         except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
             pass  # a damaged manifest still marks the directory as a run
     return sorted(out / n for n in names if (out / n).is_file() and "/" not in n)
@@ -99,12 +98,12 @@ def write_manifest(out: Path, case: Case, files: list[Path], command: list[str] 
 
 def add_files(out: Path, files: list[Path]) -> None:
     """List more files (e.g. figures drawn later) in an existing manifest."""
-    manifest = Path(out) / MANIFEST
-    if not manifest.is_file():
+    listing = Path(out) / MANIFEST
+    if not listing.is_file():
         return
-    data = json.loads(manifest.read_text())
+    data = json.loads(listing.read_text())
     data["files"] = sorted(set(data.get("files", [])) | {Path(f).name for f in files})
-    write_json(manifest, data)
+    write_json(listing, data)
 
 
 def read_run_trajectory(path: Path) -> dict:

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from flipnlp.files import write_text_atomic
+
 OPTIMISATION = "-O1"  # -O2 compiles the NLP's Hessian 2-3x slower for a few per cent of run time
 FAST_OPTIMISATION = "-O2"  # for small sources evaluated very often (Adam's loss: 10 % faster)
 PRELUDE = """/* flipnlp: tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|) */
@@ -153,7 +155,7 @@ def cached_library(
     if link.is_file() and _valid(library := cache / link.read_text().strip()):
         return library, True, 0.0
     library, hit, seconds = compile_source(make_source(), name, cache, optimisation)
-    _write_atomic(link, library.name.encode())
+    write_text_atomic(link, library.name)
     return library, hit, seconds
 
 
@@ -185,7 +187,7 @@ def compile_source(
     if _valid(library):
         return library, True, 0.0
     c_file = cache / f"{name}-{key}.c"  # one fixed name: every builder's library has the same bytes
-    _write_atomic(c_file, source.encode())
+    write_text_atomic(c_file, source)
     fd, tmp = tempfile.mkstemp(dir=cache, prefix=f".{name}-{key}.", suffix=".so")
     os.close(fd)
     t0 = time.perf_counter()
@@ -198,19 +200,8 @@ def compile_source(
         os.replace(tmp, library)
     finally:
         Path(tmp).unlink(missing_ok=True)
-    _write_atomic(checksum, digest.encode())
+    write_text_atomic(checksum, digest)
     return library, False, time.perf_counter() - t0
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def generate(functions: list[ca.Function]) -> str:
