@@ -21,206 +21,30 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from flipnlp.errors import InputError
+from flipnlp.sections import (
+    Adam,
+    ConstantDragAero,
+    Disturbance,
+    Environment,
+    Flip,
+    Guidance,
+    Initial,
+    Lqr,
+    Numerics,
+    Objective,
+    PathConstraint,
+    Scaling,
+    SurrogateAero,
+    Sweep,
+    Target,
+    Time,
+    Tolerance,
+    Touchdown,
+    Vehicle,
+)
 
 DATA_DIR = Path(str(importlib.resources.files("flipnlp") / "data"))  # cases/, surrogate/: package data (or links)
 CASES_DIR = DATA_DIR / "cases"
-
-
-Pair = tuple[float, float]
-
-
-@dataclass(frozen=True)
-class Vehicle:
-    length_m: float
-    cg_from_nose_m: float
-    engine_from_nose_m: float
-    inertia_kgm2: float
-    mass_wet_kg: float
-    mass_dry_kg: float
-    isp_s: float
-    thrust_max_n: float
-    throttle_min: float
-    throttle_max: float
-    gimbal_max_deg: float
-    gimbal_time_constant_s: float
-
-
-@dataclass(frozen=True)
-class Environment:
-    gravity_mps2: float
-    air_density_kgm3: float
-
-
-@dataclass(frozen=True)
-class ConstantDragAero:
-    model: str
-    reference_area_m2: float
-    drag_coefficient: float
-    cp_from_nose_m: float
-
-
-@dataclass(frozen=True)
-class SurrogateAero:
-    model: str
-    reference_area_m2: float
-    reference_length_m: float
-    moment_ref_from_nose_m: float
-    weights: str
-
-
-@dataclass(frozen=True)
-class Initial:
-    position_m: Pair
-    velocity_mps: Pair
-    pitch_deg: float
-    pitch_rate_degps: float
-    gimbal_deg: float
-
-
-@dataclass(frozen=True)
-class Target:
-    position_m: Pair
-    velocity_mps: Pair
-    pitch_deg: float
-    pitch_rate_degps: float
-
-
-@dataclass(frozen=True)
-class PathConstraint:
-    max_below_target_m: float
-
-
-@dataclass(frozen=True)
-class Time:
-    final_time_s: float
-    final_time_min_s: float
-    final_time_max_s: float
-    nodes: int
-    rk4_substeps: int
-    collocation_degree: int
-
-
-@dataclass(frozen=True)
-class Objective:
-    smoothness_weight_s: float
-
-
-@dataclass(frozen=True)
-class Adam:
-    iterations: int
-    lr_max: float
-    lr_min: float
-    beta1: float
-    beta2: float
-    terminal_weight: float
-    path_weight: float
-
-
-@dataclass(frozen=True)
-class Sweep:
-    speed_mps: float
-    flight_path_deg: float
-    pitch_deg: float
-    pitch_rate_degps: float
-    position_m: float
-
-
-@dataclass(frozen=True)
-class Disturbance:
-    """Half-widths of the uniform draws (and spreads) of ``flipnlp closed-loop``'s truth (docs/model.md)."""
-
-    thrust_bias: float
-    thrust_drift_per_s: float
-    gimbal_misalignment_deg: float
-    gimbal_time_constant: float
-    aero_factor: float
-    truth_aero: str
-    wind_mps: float
-    gust_mps: float
-    gust_time_constant_s: float
-    gust_step_s: float
-    isp: float
-    mass_kg: float
-    initial_state: float
-    nav_position_m: float
-    nav_velocity_mps: float
-    nav_pitch_deg: float
-    nav_pitch_rate_degps: float
-
-
-@dataclass(frozen=True)
-class Guidance:
-    """Shrinking-horizon re-planning of ``flipnlp closed-loop`` (docs/model.md)."""
-
-    replan_every_s: float
-    flyout_s: float
-    max_iterations: int
-    solver_iterations_per_s: float
-    free_time_fallback: bool
-    retime_guess_s: float
-    estimate: bool
-    estimation_prior: float
-    estimation_drift: float
-    estimation_wind_mps: float
-    estimation_noise_mps: float
-    estimation_noise_kg: float
-    alternative_sigmas: float
-    thrust_reserve: float
-
-
-@dataclass(frozen=True)
-class Touchdown:
-    """The closed-loop landing envelope at t_f (not the optimiser's verification tolerances)."""
-
-    position_m: float
-    velocity_mps: float
-    pitch_deg: float
-    pitch_rate_degps: float
-
-
-@dataclass(frozen=True)
-class Lqr:
-    """Time-varying LQR tracking of the nominal optimum, a closed-loop baseline (docs/model.md).
-
-    Bryson's rule: each field is the deviation that costs one unit, per node; the terminal
-    state's weights are ``terminal_weight`` times the running ones.
-    """
-
-    position_m: float
-    velocity_mps: float
-    pitch_deg: float
-    pitch_rate_degps: float
-    throttle: float
-    gimbal_deg: float
-    terminal_weight: float
-
-
-@dataclass(frozen=True)
-class Tolerance:
-    position_m: float
-    velocity_mps: float
-    pitch_deg: float
-    pitch_rate_degps: float
-    bound_relative: float
-
-
-@dataclass(frozen=True)
-class Flip:
-    max_time_s: float
-    pitch_band_deg: float
-    enforce: bool
-
-
-@dataclass(frozen=True)
-class Scaling:
-    length_m: float
-    velocity_mps: float
-    mass_kg: float
-
-
-@dataclass(frozen=True)
-class Numerics:
-    speed_floor_mps: float
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flipnlp.case import Case, ConstantDragAero, Tolerance
+from flipnlp.case import Case
 from flipnlp.model.backends import ops_for
 from flipnlp.model.dynamics import (
     MODEL_PARAMETERS,
@@ -23,6 +23,7 @@ from flipnlp.model.dynamics import (
     model_parameter_values,
     with_model_parameters,
 )
+from flipnlp.sections import ConstantDragAero, Tolerance
 
 TERMINAL_STATES = slice(0, 6)  # x, y, theta, vx, vy, omega are fixed at t_f
 PARAMETER_BLOCKS = {"x0": N_STATES, "target": 6, "final_time": 1, "model": len(MODEL_PARAMETERS)}

@@ -8,7 +8,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from flipnlp.case import ConstantDragAero
+from flipnlp.sections import ConstantDragAero
 from flipnlp.solution import Solution
 
 ROWS = (

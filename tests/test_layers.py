@@ -7,7 +7,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "flipnlp"
 # Lowest first: a module may import its own layer and those below, never one above (docs/architecture.md).
 LAYERS = [
-    ("progress", "methods", "errors", "files", "case"),  # the vocabulary, user errors, whole files, the case file
+    ("progress", "methods", "errors", "files", "sections", "case"),  # vocabulary, user errors, files, the case file
     ("model",),  # backends, dynamics, aerodynamics, the MLP
     ("problem",),  # the scaled problem
     ("transcription",),  # shooting, collocation, their derivative blocks, the flip window

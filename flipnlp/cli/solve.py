@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from flipnlp.case import Case, ConstantDragAero
+from flipnlp.case import Case
 from flipnlp.cli.common import (
     EXAMPLES,
     add_case_arguments,
@@ -19,6 +19,7 @@ from flipnlp.cli.common import (
     warn,
 )
 from flipnlp.errors import InputError
+from flipnlp.sections import ConstantDragAero
 from flipnlp.solvers.adam_settings import GRAD_ROUTES, AdamSettings
 from flipnlp.transcription.schemes import TRANSCRIPTIONS
 

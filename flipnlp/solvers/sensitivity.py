@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from flipnlp.case import ConstantDragAero
 from flipnlp.model.dynamics import N_STATES
 from flipnlp.problem import Problem, parameter_vector
+from flipnlp.sections import ConstantDragAero
 from flipnlp.solvers.nlp import FlipNlp, NlpResult, active_mask
 
 

@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from flipnlp.case import Case, Initial
+from flipnlp.case import Case
+from flipnlp.sections import Initial
 
 DISPERSIONS = ("d_speed_mps", "d_flight_path_deg", "d_pitch_deg", "d_pitch_rate_degps", "d_x_m", "d_y_m")
 

@@ -31,10 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flipnlp.case import Guidance
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, model_parameter_values, rk4_step, with_model_parameters
 from flipnlp.problem import Problem
+from flipnlp.sections import Guidance
 from flipnlp.solvers.nlp import FlipNlp, Guess
 from flipnlp.studies.closed_loop.truth import Truth
 

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flipnlp.case import Case, ConstantDragAero, load_case
+from flipnlp.case import Case, load_case
 from flipnlp.model.dynamics import ModelParams
 from flipnlp.problem import Problem, build_problem
+from flipnlp.sections import ConstantDragAero
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 from flipnlp.verification import ATOL, RTOL, held_rhs
 
