@@ -192,6 +192,9 @@ def _validate_closed_loop(case: Case) -> None:
         _check(getattr(d, name) < 1, f"disturbance.{name}", f"a relative spread must be < 1, got {getattr(d, name)}")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
+    _check(g.latency_intervals >= 0, "guidance.latency_intervals", f"must be >= 0, got {g.latency_intervals}")
+    lead_s = g.latency_intervals * g.replan_every_s
+    _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
     for name in ("solver_iterations_per_s", "flyout_s", "retime_guess_s", "estimation_drift", "alternative_sigmas"):
         _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg"):

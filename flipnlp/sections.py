@@ -135,6 +135,8 @@ class Guidance:
     """Shrinking-horizon re-planning of ``flipnlp closed-loop`` (docs/model.md)."""
 
     replan_every_s: float
+    latency_intervals: int
+    predict: bool
     flyout_s: float
     max_iterations: int
     solver_iterations_per_s: float

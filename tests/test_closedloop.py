@@ -17,7 +17,8 @@ from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics
 from flipnlp.solvers.nlp import FlipNlp
 from flipnlp.studies.batch import read_rows
-from flipnlp.studies.closed_loop.guidance import FactorEstimator, fly_closed_loop
+from flipnlp.studies.closed_loop.estimation import FactorEstimator
+from flipnlp.studies.closed_loop.guidance import fly_closed_loop
 from flipnlp.studies.closed_loop.study import (
     METHODS,
     REPLANNING,
@@ -60,14 +61,16 @@ def test_without_disturbances_the_closed_loop_lands_the_nominal_optimum(calm, sm
         # within the optimiser's own verification tolerances: the truth is the model, integrated exactly
         assert td["position_m"] <= tol.position_m and td["velocity_mps"] <= tol.velocity_mps, (method, td)
         assert td["pitch_deg"] <= tol.pitch_deg and td["landed"], (method, td)
-    # without a reserve the first plan is the open-loop optimum: re-solved from itself, Ipopt stops within its
-    # KKT tolerance (1e-8), where the smoothness term lets the throttle move by ~1e-5 at a flat objective
-    from flipnlp.studies.closed_loop.study import nominal_plan
-
-    nominal, _ = nominal_plan(small_case)
+    # the first plan starts one interval (1 s) after its measurement, from the state predicted there: the
+    # planner's RK4 (K = 30, six substeps) against the truth's DOP853 over 1 s of the nominal commands
     first = flights["closed_loop_naive"].plans[0]
-    np.testing.assert_allclose(first.controls, nominal.controls, atol=1e-4)
-    np.testing.assert_allclose(first.states, nominal.states, atol=1e-5)
+    assert first.start_s == small_case.guidance.latency_intervals * small_case.guidance.replan_every_s == 1.0
+    truth_states = np.array(flights["closed_loop_naive"].states)
+    at = list(flights["closed_loop_naive"].segments["t_end_s"]).index(pytest.approx(1.0))
+    predicted = first.states[:, 0] * flights["truth"].problem.scales.state_si
+    np.testing.assert_allclose(predicted[:2], truth_states[at + 1, :2], atol=1e-3)  # m
+    # m/s: RK4 steps of 0.11 s against the gimbal's 0.1 s time constant (2e-4 m/s measured)
+    np.testing.assert_allclose(predicted[3:5], truth_states[at + 1, 3:5], atol=1e-3)
     assert not any(r["released"] or not r["accepted"] for r in flights["closed_loop"].resolves)
     fuel = {m: touchdown(flights["truth"], rows[m], small_case)["fuel_kg"] for m in METHODS}
     # kg: re-planning alone costs next to nothing; it corrects the planner's coarse RK4 (K = 30) against the truth
@@ -311,7 +314,8 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert calls[:3] == [(10, pytest.approx(1.0 - 0.05), False), (10, None, False), (10, None, True)]
     first = flight.resolves[0]
     assert first["iterations"] == 9 and first["released"] and first["retimed"] and not first["accepted"]
-    assert left[:3] == pytest.approx([20.0, 20.0, 20.0], abs=1e-9)  # all from the plan's landing
+    # all from the plan's landing, each from the state predicted one interval (1 s) after the measurement
+    assert left[:3] == pytest.approx([19.0, 19.0, 19.0], abs=1e-9)
     # the reserve stays released: every later re-plan tries the fixed t_f, then a free one, which after
     # a wholly failed re-plan starts from a landing retime_guess_s later
     assert calls[3:] == [(10, None, False), (10, None, True)] * (len(flight.resolves) - 1)
@@ -375,23 +379,59 @@ def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_c
         return result
 
     monkeypatch.setattr(FlipNlp, "solve", slow)
-    # 4 iterations per second with a re-plan every second: a 10-iteration re-solve needs 3 intervals
+    # 4 iterations per second with a re-plan every second: a 10-iteration re-solve needs 3 intervals, so its
+    # plan is applied 3 s after its measurement (1 s of latency at least, 2 s more of computing)
     assert small_case.guidance.replan_every_s == 1.0
     monkeypatch.setattr(planner, "guidance", dataclasses.replace(small_case.guidance, solver_iterations_per_s=4.0))
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.0)
     starts = [r["t_s"] for r in flight.resolves]
-    assert starts[:4] == pytest.approx([0.0, 2.0, 4.0, 6.0])  # the solver is busy for two more intervals
-    assert [r["latency_s"] for r in flight.resolves[:3]] == pytest.approx([2.0, 2.0, 2.0])
-    assert all(r["accepted"] for r in flight.resolves[:3])  # late, not failed: each is flown when it arrives
+    # the solver is busy for two more intervals (the marked plans, one constant gimbal each, fly the vehicle off
+    # its optimum: from the third re-plan on, no attempt converges, so only the first two are compared)
+    assert starts[:3] == pytest.approx([0.0, 3.0, 6.0])
+    assert [r["latency_s"] for r in flight.resolves[:2]] == pytest.approx([3.0, 3.0])
+    assert all(r["accepted"] and r["late"] for r in flight.resolves[:2])  # late, not failed: flown when it arrives
     spec = RunSpec(0, small_case, zero_draw(small_case))
     row = method_row(spec, flight, touchdown(Truth(small_case, spec.draw), flight, small_case))
     assert row["late_replans"] == len(flight.resolves) and row["replans"] == len(flight.resolves)
     segments = flight.segments
     for t0, gimbal_deg in zip(segments["t_start_s"], segments["gimbal_cmd_deg"], strict=True):
-        if t0 < 2.0 - 1e-9:  # the nominal plan until the first result arrives at 2 s ...
+        if t0 < 3.0 - 1e-9:  # the nominal plan until the first result arrives at 3 s ...
             assert gimbal_deg == pytest.approx(math.degrees(plan.command(t0 + 1e-6)[1]))
-        elif t0 < 6.0 - 1e-9:  # ... then the plan of the re-solve that started two intervals earlier
-            assert gimbal_deg == pytest.approx(math.degrees(1e-3 * (int(t0 // 2.0))))
+        elif t0 < 9.0 - 1e-9:  # ... then the plan of the re-solve that started three intervals earlier
+            assert gimbal_deg == pytest.approx(math.degrees(1e-3 * (int(t0 // 3.0))))
+
+
+def test_with_latency_a_plan_from_the_predicted_state_lands_where_one_from_the_measured_state_misses(small_case):
+    """One interval (1 s here) from measurement to command: a plan solved from the stale measured state is a
+    second behind the vehicle; predicted to its application time it lands (a fixed full-size draw)."""
+    from flipnlp.studies.closed_loop.study import touchdown
+
+    draw = draw_disturbances(small_case, np.random.default_rng(2))
+    blind = with_settings(small_case, ["guidance.predict=false"])
+    landings = {}
+    for name, case in (("predicted", small_case), ("blind", blind)):
+        flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
+        landings[name] = touchdown(flights["truth"], flights["closed_loop"], case)
+        assert all(r["latency_s"] >= 1.0 for r in flights["closed_loop"].resolves)
+    assert landings["predicted"]["landed"], landings["predicted"]
+    # measured 1068 m and 127 m/s: each plan's first second of commands is flown a second late
+    assert not landings["blind"]["landed"] and landings["blind"]["velocity_mps"] > 10.0
+
+
+def test_with_zero_latency_the_first_plan_is_the_nominal_optimum_flown_from_the_start(small_case):
+    """The ablation: a plan flown from the instant of its measurement. Calm and without a reserve, the first
+    re-solve is the open-loop optimum from itself: Ipopt stops within its KKT tolerance (1e-8), where the
+    smoothness term lets the throttle move by ~1e-5 at a flat objective."""
+    from flipnlp.studies.closed_loop.study import nominal_plan
+
+    instant = with_settings(small_case, ["guidance.latency_intervals=0"])
+    nominal, planner = nominal_plan(instant)
+    flight = fly_closed_loop(Truth(instant, zero_draw(instant)), planner, nominal, estimate=False, reserve=0.0,
+                             record_plans=True)  # fmt: skip
+    first = flight.plans[0]
+    assert first.start_s == 0.0 and flight.resolves[0]["latency_s"] == 0.0
+    np.testing.assert_allclose(first.controls, nominal.controls, atol=1e-4)
+    np.testing.assert_allclose(first.states, nominal.states, atol=1e-5)
 
 
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
@@ -414,7 +454,7 @@ def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
 
 
 def test_landable_says_whether_any_guidance_could_land(small_case):
-    from flipnlp.studies.closed_loop.guidance import landable
+    from flipnlp.studies.closed_loop.oracle import landable
     from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case)
@@ -426,7 +466,8 @@ def test_landable_says_whether_any_guidance_could_land(small_case):
 
 
 def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.guidance import ORACLE_ITERATIONS, Planner, landable
+    from flipnlp.studies.closed_loop.guidance import Planner
+    from flipnlp.studies.closed_loop.oracle import ORACLE_ITERATIONS, landable
     from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case)

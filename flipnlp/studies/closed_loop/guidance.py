@@ -1,24 +1,29 @@
-"""Closed-loop guidance: shrinking-horizon re-planning from the measured state.
+"""Closed-loop guidance: shrinking-horizon re-planning from the navigation's state.
 
 Every ``guidance.replan_every_s`` the parametric NLP (:class:`~flipnlp.solvers.nlp.FlipNlp`,
-one built solver for the whole flight) is re-solved from the measured state
-over the time left to the fixed t_f, warm-started from the previous plan
-resampled on the new grid. The engine flies the newest accepted plan's
-commands (zero-order hold on the plan's own grid). A re-solve that fails is
-counted and the previous plan flown on. The solver runs
-``guidance.solver_iterations_per_s`` Ipopt iterations per second (the flight
-computer's speed, as a count so that runs are reproducible): a re-solve that
-needs more than one re-plan interval's worth is late, and the previous plan is
-flown on until its result arrives, when the next re-solve starts. With less
-than ``guidance.flyout_s`` left the last plan is flown out.
+one built solver for the whole flight) is re-solved for the time left to the
+landing, warm-started from the previous plan resampled on the new grid. The
+engine flies the newest accepted plan's commands (zero-order hold on the plan's
+own grid). A re-solve that fails is counted and the previous plan flown on.
 
-Two switchable aids (docs/model.md): an online least-squares estimate of the
-thrust and aerodynamic factors from the measured velocity (:class:`FactorEstimator`),
+**Latency.** A flight computer measures, solves, then commands: a plan is applied
+``guidance.latency_intervals`` re-plan intervals after its measurement, or later
+when its iterations need longer at ``guidance.solver_iterations_per_s`` (the
+flight computer's speed, as a count so that runs are reproducible). With
+``guidance.predict`` the re-solve starts from the state *predicted* to that
+application time: the measured state flown ahead in the planner's model, with the
+current estimate, under the commands already committed. A plan that arrives
+later still is flown from its arrival, on its own time grid; until then the
+previous plan is flown on and no re-solve starts. ``latency_intervals = 0`` is the
+zero-latency convention (a plan flown from the instant of its measurement), kept
+as an ablation. With less than ``guidance.flyout_s`` left the last plan is flown out.
+
+Two switchable aids (docs/model.md): the online estimate of the thrust and
+aerodynamic factors and the wind (:class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator`),
 fed to the planner's model parameters, and a throttle reserve (plans keep the
 throttle ``thrust_reserve`` below its maximum; the reserve is released for a
 re-solve that is infeasible with it). Once it is released, a re-plan first
-tries the estimate's alternative hypothesis (:meth:`FactorEstimator.alternative`,
-``guidance.alternative_sigmas``), then the estimate.
+tries the estimate's alternative hypothesis (``guidance.alternative_sigmas``), then the estimate.
 """
 
 from __future__ import annotations
@@ -31,15 +36,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flipnlp.model.backends import numpy_ops
-from flipnlp.model.dynamics import dynamics, model_parameter_values, rk4_step, with_model_parameters
 from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 from flipnlp.solvers.nlp import FlipNlp, Guess
+from flipnlp.studies.closed_loop.estimation import FactorEstimator, planner_parameters, propagate
+from flipnlp.studies.closed_loop.navigation import measure, navigation_noise
 from flipnlp.studies.closed_loop.truth import Truth
 
 EPS_S = 1e-9  # time comparisons [s]
-FACTOR_RANGE = (0.5, 1.5)  # the thrust and aerodynamic factors a hypothesis may take [-]
 
 
 @dataclass
@@ -72,6 +76,11 @@ class Plan:
         """The plan's control switches inside ``(t0, t1)`` [s]."""
         t = self.node_times_s
         return t[(t > t0_s + EPS_S) & (t < t1_s - EPS_S)]
+
+    def pieces(self, t0_s: float, t1_s: float, time_s: float) -> list:
+        """The commands from ``t0`` to ``t1`` [s] as ``(dt, u)`` pieces, ``dt`` in units of ``time_s`` [s]."""
+        cuts = np.unique(np.concatenate([[t0_s, t1_s], self.switch_times(t0_s, t1_s)]))
+        return [((b - a) / time_s, self.command(0.5 * (a + b))) for a, b in itertools.pairwise(cuts)]
 
 
 @dataclass
@@ -111,84 +120,6 @@ def fly_open_loop(truth: Truth, plan: Plan, final_time_s: float) -> Flight:
     flight.states.append(x * truth.problem.scales.state_si)
     fly(truth, flight, x, 0.0, final_time_s, plan)
     return flight
-
-
-ESTIMATED = ("thrust_factor", "aero_factor", "wind_x_mps")
-"""What the guidance estimates: thrust and aerodynamic forces over their nominal values [-], horizontal wind [m/s]."""
-
-
-def planner_parameters(problem: Problem, estimate: np.ndarray):
-    """``problem``'s model parameters with an :data:`ESTIMATED` vector applied."""
-    theta = model_parameter_values(problem.params)
-    theta[0] *= estimate[0]
-    theta[3] *= estimate[1]
-    theta[4] = estimate[2] / problem.scales.velocity_mps
-    return with_model_parameters(problem.params, theta)
-
-
-class FactorEstimator:
-    """A Kalman filter on the thrust and aerodynamic factors and the horizontal wind.
-
-    The estimate (:data:`ESTIMATED`) follows a random walk of ``drift`` per
-    square-root second (the wind: ``drift`` times its prior) from a prior of
-    standard deviation ``prior`` around 1 (the wind ``wind_prior_mps`` around 0).
-    Each flown interval is one measurement: the measured end velocity and mass
-    against the planner's model flown from the measured start state under the
-    commands actually sent (RK4 per segment), linearised at the current
-    estimate by finite differences, with ``noise_mps`` standard deviation per
-    velocity axis (navigation noise and unmodelled forces such as gusts) and
-    ``noise_kg`` on the mass. The mass flow separates the thrust factor from
-    the drag: in the belly-flop the engine pushes along the same horizontal
-    line as a head- or tailwind's drag.
-    """
-
-    MEASURED = (3, 4, 6)  # vx, vy, mass
-
-    def __init__(self, problem: Problem, guidance: Guidance, noise_mps: float):
-        self.problem, g = problem, guidance
-        s = problem.scales
-        v_noise = noise_mps / s.velocity_mps
-        self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])
-        self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
-        self.estimate = np.array([1.0, 1.0, 0.0])
-        self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps])
-        self.covariance = np.diag(self.prior_std**2)
-        self.measurements = 0
-
-    def _predict(self, estimate: np.ndarray, x: np.ndarray, segments: list) -> np.ndarray:
-        params = planner_parameters(self.problem, estimate)
-        for dt, u in segments:
-            x = rk4_step(lambda xi, ui: dynamics(xi, ui, params, numpy_ops), x, u, dt, self.problem.substeps)
-        return x[list(self.MEASURED)]
-
-    def update(self, duration_s: float, x_start: np.ndarray, segments: list, x_end: np.ndarray) -> np.ndarray:
-        """Fold in one measured interval (states non-dimensional, ``(dt, u)`` segments); return the estimate."""
-        steps = np.array([1e-4, 1e-4, 1e-2])
-        base = self._predict(self.estimate, x_start, segments)
-        columns = [self._predict(self.estimate + step, x_start, segments) for step in np.diag(steps)]
-        H = (np.column_stack(columns) - base[:, None]) / steps
-        P = self.covariance + np.diag(self.drift**2) * duration_s
-        S = H @ P @ H.T + np.diag(self.noise**2)
-        gain = P @ H.T @ np.linalg.inv(S)
-        self.estimate = self.estimate + gain @ (x_end[list(self.MEASURED)] - base)
-        self.estimate[:2] = np.clip(self.estimate[:2], *FACTOR_RANGE)
-        self.covariance = (np.eye(3) - gain @ H) @ P
-        self.measurements += 1
-        return self.estimate
-
-    def alternative(self, x: np.ndarray, sigmas: float) -> np.ndarray | None:
-        """The estimate moved ``sigmas`` standard deviations along its least-certain direction, to the side
-        where the wind opposes the horizontal velocity of ``x``: the same drag now, more as the vehicle slows.
-        Its factors are kept in :data:`FACTOR_RANGE`, as the estimate's are.
-        None before the first measurement (every direction is as uncertain as the prior)."""
-        if not self.measurements:
-            return None
-        prior = self.prior_std  # directions compared in prior standard deviations, not units
-        variances, directions = np.linalg.eigh(self.covariance / np.outer(prior, prior))
-        step = sigmas * math.sqrt(variances[-1]) * directions[:, -1] * prior
-        moved = self.estimate + (step if step[2] * x[3] < 0 else -step)
-        moved[:2] = np.clip(moved[:2], *FACTOR_RANGE)
-        return moved
 
 
 @dataclass(frozen=True)
@@ -262,56 +193,99 @@ class Planner:
         return plan, result.status, result.iterations
 
 
-ORACLE_ITERATIONS = 500  # generous: the question is whether a solution exists, not how fast
-ORACLE_LATER_GUESSES_S = (0.0, 5.0, 10.0)  # free-time starts: the nominal landing, and these much later [s]
+class Replanner:
+    """The re-plans of one flight: its planner, estimator, throttle cap and the record it keeps in ``flight``.
 
-
-def oracle_verdict(
-    planner: Planner, x0: np.ndarray, landing_s: float, factors: np.ndarray, nominal: Plan
-) -> bool | None:
-    """Does the planner's NLP from ``x0`` at t = 0 with the :data:`ESTIMATED` ``factors`` have a solution?
-    Tried with the fixed landing ``landing_s`` [s], then with a free one started from each of
-    :data:`ORACLE_LATER_GUESSES_S` after it, :data:`ORACLE_ITERATIONS` each.
-
-    Returns ``None`` when no start converged, else whether the first that did needed a free landing time.
+    ``estimator`` is anything with an ``estimate``, ``update`` and ``alternative``
+    (:class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator`); ``reserve`` the throttle kept back [-].
     """
-    starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
-    for free_time, later in starts:
-        attempt = Attempt(x0, 0.0, landing_s + later, factors, nominal, free_time=free_time, max_iter=ORACLE_ITERATIONS)
-        plan, _, _ = planner.solve(attempt)
-        if plan is not None:
-            return free_time
-    return None
 
+    def __init__(self, planner: Planner, flight: Flight, estimator, *, estimate: bool, reserve: float, record_plans):
+        p, self.guidance = planner.problem, planner.guidance
+        self.planner, self.flight, self.estimator, self.record_plans = planner, flight, estimator, record_plans
+        self.cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
+        self.use_alternative = estimate and self.guidance.alternative_sigmas > 0
+        per_interval = self.guidance.solver_iterations_per_s * self.guidance.replan_every_s
+        self.per_interval = per_interval  # Ipopt iterations the flight computer runs per re-plan interval
 
-def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
-    """Could any guidance land this run? The planner's NLP from the truth's initial state at t = 0,
-    given the truth's constant thrust and aerodynamic factors and steady wind (not its drift, gusts,
-    I_sp, lag or misalignment), has a solution from one of :func:`oracle_verdict`'s starts (the
-    nominal landing time fixed, or free from it and from later landings).
+    @property
+    def lead_s(self) -> float:
+        """The smallest delay from a measurement to the commands planned from it [s]."""
+        return self.guidance.latency_intervals * self.guidance.replan_every_s
 
-    ``False`` means that no start converged: a local solver's verdict, very likely but not provably
-    beyond the vehicle. ``None`` when the truth flies another aerodynamic model: the planner's
-    cannot represent it.
-    """
-    if truth.case.disturbance.truth_aero:
-        return None
-    d = truth.draw
-    factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps])
-    return oracle_verdict(planner, truth.problem.x0, nominal.end_s, factors, nominal) is not None
+    def replan(self, plan: Plan, measured: np.ndarray, t_s: float) -> tuple[float, Plan | None]:
+        """One re-plan from the state measured at ``t_s`` [s]: ``(the time its plan is applied [s], plan or None)``."""
+        g, start = self.guidance, time.perf_counter()
+        start_s = min(t_s + self.lead_s, plan.end_s)
+        predicting = g.predict and start_s > t_s
 
+        def initial(factors: np.ndarray) -> np.ndarray:  # where the plan starts, under these factors
+            if not predicting:
+                return measured
+            pieces = plan.pieces(t_s, start_s, self.planner.problem.scales.time_s)
+            return propagate(self.planner.problem, factors, measured, pieces)
 
-def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The navigation's estimate of ``x``: Gaussian noise of ``noise_nd`` (8,) standard deviations added."""
-    return x + noise_nd * rng.standard_normal(x.size) if np.any(noise_nd) else x.copy()
+        alternative = self.estimator.alternative(measured, g.alternative_sigmas) if self.use_alternative else None
+        new, record = self._attempts(plan, initial, start_s if predicting else t_s, alternative)
+        extra_s = g.replan_every_s * max(math.ceil(record["iterations"] / self.per_interval) - 1, 0)
+        extra_s = extra_s if self.per_interval else 0.0
+        latency_s = start_s - t_s + extra_s
+        record.update(t_s=t_s, wall_s=time.perf_counter() - start, latency_s=latency_s, late=extra_s > 0)
+        self.flight.resolves.append(record)
+        if new is not None and self.record_plans:
+            self.flight.plans.append(new)
+        return t_s + latency_s, new
 
+    def _attempts(self, plan: Plan, initial, t_s: float, alternative) -> tuple[Plan | None, dict]:
+        """Ask the planner in turn until one attempt converges: ``(the plan or None, the re-solve's record)``.
 
-def navigation_noise(truth: Truth) -> np.ndarray:
-    """Standard deviations of the measured state (8,), non-dimensional; mass and gimbal are exact."""
-    d, scale = truth.case.disturbance, truth.problem.scales.state_si
-    pos, vel = d.nav_position_m, d.nav_velocity_mps
-    si = np.array([pos, pos, np.radians(d.nav_pitch_deg), vel, vel, np.radians(d.nav_pitch_rate_degps), 0.0, 0.0])
-    return si / scale
+        Each attempt plans from ``initial(factors)``, the state at ``t_s`` [s] under its hypothesis.
+
+        Fixed landing time: the estimate with the reserve, while it is kept;
+        without the reserve (released for good by the first attempt with it that
+        fails) the alternative, then the estimate; then a free landing time (the
+        next re-plan aims at the time it chose). Once a free landing time has been
+        needed, the next re-plan tries it first and the fixed time second: the
+        problem that just failed would most likely fail again. Each attempt may
+        spend ``guidance.max_iterations`` Ipopt iterations, the one with the
+        reserve at most one re-plan interval's. Every attempt starts from the
+        previous plan and its multipliers; after a re-plan that failed every
+        attempt, the free-time attempt starts from a landing
+        ``guidance.retime_guess_s`` later than the plan's.
+        """
+        g, flight = self.guidance, self.flight
+        stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
+        later_s = g.retime_guess_s if stuck else 0.0
+        fixed, free, other = (None, False, False), (None, True, False), (None, False, True)  # cap, free, alternative
+        others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
+        if plan.free_time:
+            attempts = [free, fixed]
+        else:
+            attempts = [(self.cap, False, False)] * (self.cap is not None) + [*others, fixed, *frees]
+        reserve_limit = min(g.max_iterations, max(int(self.per_interval), 1)) if self.per_interval else g.max_iterations
+        iterations, released, retimed = 0, False, False
+        for cap, free_time, on_alternative in attempts:
+            landing_s = plan.end_s + later_s if free_time else plan.end_s
+            limit = reserve_limit if cap is not None else g.max_iterations
+            factors = alternative if on_alternative else self.estimator.estimate
+            x = initial(factors)
+            asked = Attempt(x, t_s, landing_s, factors, plan, cap=cap, free_time=free_time, max_iter=limit)
+            new, status, more = self.planner.solve(asked)
+            iterations, retimed = iterations + more, retimed or free_time
+            if new is not None:
+                break
+            released = released or cap is not None
+        if released:
+            self.cap = None
+        record = {
+            "status": status,
+            "iterations": iterations,
+            "accepted": new is not None,
+            "released": released,
+            "retimed": retimed,
+            "alternative": new is not None and on_alternative,
+        }
+        return new, record
 
 
 def fly_closed_loop(
@@ -327,32 +301,25 @@ def fly_closed_loop(
 ) -> Flight:
     """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``.
 
-    ``estimator`` (default: a :class:`FactorEstimator` for this run) is anything with its
-    ``estimate``, ``update`` and ``alternative``, used when ``estimate`` is true.
+    ``estimate``: fold each interval into ``estimator`` (default: a
+    :class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator` for this run) and plan with its estimate;
+    ``reserve``: the throttle plans keep back [-].
     """
     g, p = planner.guidance, planner.problem
     rng = np.random.default_rng(truth.draw.nav_seed)
     noise = navigation_noise(truth)
     if estimator is None:
         estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
-    cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
-    use_alternative = estimate and g.alternative_sigmas > 0
     flight = Flight(method)
+    replanner = Replanner(planner, flight, estimator, estimate=estimate, reserve=reserve, record_plans=record_plans)
     x = truth.problem.x0.copy()
     flight.states.append(x * truth.problem.scales.state_si)
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
     measured = measure(x, noise, rng)
     while t < plan.end_s - EPS_S:
-        if arrival is not None and t > arrival[0] - EPS_S:
-            plan, arrival = arrival[1] or plan, None
+        plan, arrival = _arrived(plan, arrival, t)
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
-            alternative = estimator.alternative(measured, g.alternative_sigmas) if use_alternative else None
-            hypotheses = estimator.estimate, alternative
-            new, cap, latency_s = _replan(planner, flight, plan, measured, t, hypotheses, cap, record_plans)
-            if latency_s > 0:
-                arrival = t + latency_s, new
-            else:
-                plan = new or plan
+            plan, arrival = _arrived(plan, replanner.replan(plan, measured, t), t)
         tf = plan.end_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         x, flown = fly(truth, flight, x, t, t_next, plan)
@@ -364,66 +331,8 @@ def fly_closed_loop(
     return flight
 
 
-def _replan(planner: Planner, flight: Flight, plan: Plan, measured, t, hypotheses, cap, record_plans) -> tuple:
-    """One re-plan: ``(the new plan or None, the throttle cap from now on, its latency [s])``.
-
-    ``hypotheses`` are the estimate and its alternative (:meth:`FactorEstimator.alternative`,
-    or None). Fixed landing time: the estimate with the reserve, while it is
-    kept; without the reserve (released for good by the first attempt with it
-    that fails) the alternative, then the estimate; then a free landing time
-    (the next re-plan aims at the time it chose). Once a free landing time
-    has been needed, the next re-plan tries it first and the fixed time
-    second: the problem that just failed would most likely fail again. Each
-    attempt may spend ``guidance.max_iterations`` Ipopt
-    iterations, the one with the reserve at most one re-plan interval's
-    (``guidance.solver_iterations_per_s``). Every attempt starts from the
-    previous plan and its multipliers; after a re-plan that
-    failed every attempt, the free-time attempt starts from a landing
-    ``guidance.retime_guess_s`` later than the plan's. The latency is the
-    whole re-plan intervals beyond the first that its iterations need at
-    ``guidance.solver_iterations_per_s`` (0: none, as if the solver took no time).
-    """
-    start, g = time.perf_counter(), planner.guidance
-    tf = plan.end_s
-    stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
-    later_s = g.retime_guess_s if stuck else 0.0
-    estimate, alternative = hypotheses
-    fixed, free, other = (None, False, False), (None, True, False), (None, False, True)  # (cap, free time, alternative)
-    others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
-    if plan.free_time:
-        attempts = [free, fixed]
-    else:
-        attempts = [(cap, False, False)] * (cap is not None) + [*others, fixed, *frees]
-    per_interval = g.solver_iterations_per_s * g.replan_every_s
-    reserve_limit = min(g.max_iterations, max(int(per_interval), 1)) if per_interval else g.max_iterations
-    iterations, released, retimed = 0, False, False
-    for attempt_cap, free_time, on_alternative in attempts:
-        landing_s = tf + later_s if free_time else tf
-        limit = reserve_limit if attempt_cap is not None else g.max_iterations
-        factors = alternative if on_alternative else estimate
-        asked = Attempt(measured, t, landing_s, factors, plan, cap=attempt_cap, free_time=free_time, max_iter=limit)
-        new, status, more = planner.solve(asked)
-        iterations, retimed = iterations + more, retimed or free_time
-        if new is not None:
-            break
-        released = released or attempt_cap is not None
-    if released:
-        cap = None
-    wall = time.perf_counter() - start
-    latency_s = g.replan_every_s * max(math.ceil(iterations / per_interval) - 1, 0) if per_interval else 0.0
-    flight.resolves.append(
-        {
-            "t_s": t,
-            "wall_s": wall,
-            "status": status,
-            "iterations": iterations,
-            "latency_s": latency_s,
-            "accepted": new is not None,
-            "released": released,
-            "retimed": retimed,
-            "alternative": new is not None and on_alternative,
-        }
-    )
-    if new is not None and record_plans:
-        flight.plans.append(new)
-    return new, cap, latency_s
+def _arrived(plan: Plan, arrival: tuple | None, t_s: float) -> tuple[Plan, tuple | None]:
+    """The plan to fly at ``t_s`` [s] and the re-solve still computing: ``arrival`` = (time, plan or None)."""
+    if arrival is not None and t_s > arrival[0] - EPS_S:
+        return arrival[1] or plan, None
+    return plan, arrival

@@ -20,7 +20,8 @@ import numpy as np
 from flipnlp.model.dynamics import model_parameter_values
 from flipnlp.problem import Problem
 from flipnlp.sections import Lqr
-from flipnlp.studies.closed_loop.guidance import Flight, Plan, fly, measure, navigation_noise
+from flipnlp.studies.closed_loop.guidance import Flight, Plan, fly
+from flipnlp.studies.closed_loop.navigation import measure, navigation_noise
 from flipnlp.studies.closed_loop.truth import Truth
 from flipnlp.transcription.schemes import interval_expression, interval_symbols
 

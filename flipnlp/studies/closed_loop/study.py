@@ -197,7 +197,7 @@ def method_row(spec: RunSpec, flight, landing: dict) -> dict:
     row.update(
         replans=len(resolves),
         failed_replans=sum(not r["accepted"] for r in resolves),
-        late_replans=sum(r["latency_s"] > 0 for r in resolves),
+        late_replans=sum(r["late"] for r in resolves),
         reserve_released=any(r["released"] for r in resolves),
         retimed_at_s=next((r["t_s"] for r in resolves if r["retimed"]), None),
         alternative_plans=sum(r["alternative"] for r in resolves),
@@ -243,7 +243,7 @@ def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
 def fly_run(spec: RunSpec) -> list[dict]:
     """The rows of one run (one per method, each with the run's ``landable``); never raises (an error
     becomes failed rows)."""
-    from flipnlp.studies.closed_loop.guidance import landable
+    from flipnlp.studies.closed_loop.oracle import landable
 
     try:
         flights = fly_methods(spec)

@@ -1,0 +1,102 @@
+"""What the guidance believes about the vehicle: the planner's model with estimated factors, flown ahead.
+
+:data:`ESTIMATED` names the three unknowns (thrust factor, aerodynamic factor, horizontal
+wind); :func:`planner_parameters` applies them to the planner's model and :func:`propagate`
+flies that model (RK4, the case's substeps) over commanded pieces. :class:`FactorEstimator`
+is the Kalman filter that estimates them in flight; the guidance uses :func:`propagate`
+again to predict the state at the time a new plan will be applied.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics, model_parameter_values, rk4_step, with_model_parameters
+from flipnlp.problem import Problem
+from flipnlp.sections import Guidance
+
+ESTIMATED = ("thrust_factor", "aero_factor", "wind_x_mps")
+"""What the guidance estimates: thrust and aerodynamic forces over their nominal values [-], horizontal wind [m/s]."""
+FACTOR_RANGE = (0.5, 1.5)  # the thrust and aerodynamic factors a hypothesis may take [-]
+
+
+def planner_parameters(problem: Problem, estimate: np.ndarray):
+    """``problem``'s model parameters with an :data:`ESTIMATED` vector applied."""
+    theta = model_parameter_values(problem.params)
+    theta[0] *= estimate[0]
+    theta[3] *= estimate[1]
+    theta[4] = estimate[2] / problem.scales.velocity_mps
+    return with_model_parameters(problem.params, theta)
+
+
+def propagate(problem: Problem, estimate: np.ndarray, x: np.ndarray, pieces: list) -> np.ndarray:
+    """The planner's model with ``estimate`` flown from ``x`` over ``(dt, u)`` pieces (non-dimensional, RK4)."""
+    params = planner_parameters(problem, estimate)
+    for dt, u in pieces:
+        x = rk4_step(lambda xi, ui: dynamics(xi, ui, params, numpy_ops), x, u, dt, problem.substeps)
+    return x
+
+
+class FactorEstimator:
+    """A Kalman filter on the thrust and aerodynamic factors and the horizontal wind.
+
+    The estimate (:data:`ESTIMATED`) follows a random walk of ``drift`` per
+    square-root second (the wind: ``drift`` times its prior) from a prior of
+    standard deviation ``prior`` around 1 (the wind ``wind_prior_mps`` around 0).
+    Each flown interval is one measurement: the measured end velocity and mass
+    against the planner's model flown from the measured start state under the
+    commands actually sent (:func:`propagate`), linearised at the current
+    estimate by finite differences, with ``noise_mps`` standard deviation per
+    velocity axis (navigation noise and unmodelled forces such as gusts) and
+    ``noise_kg`` on the mass. The mass flow separates the thrust factor from
+    the drag: in the belly-flop the engine pushes along the same horizontal
+    line as a head- or tailwind's drag.
+    """
+
+    MEASURED = (3, 4, 6)  # vx, vy, mass
+
+    def __init__(self, problem: Problem, guidance: Guidance, noise_mps: float):
+        self.problem, g = problem, guidance
+        s = problem.scales
+        v_noise = noise_mps / s.velocity_mps
+        self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])
+        self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
+        self.estimate = np.array([1.0, 1.0, 0.0])
+        self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps])
+        self.covariance = np.diag(self.prior_std**2)
+        self.measurements = 0
+
+    def _predict(self, estimate: np.ndarray, x: np.ndarray, pieces: list) -> np.ndarray:
+        return propagate(self.problem, estimate, x, pieces)[list(self.MEASURED)]
+
+    def update(self, duration_s: float, x_start: np.ndarray, pieces: list, x_end: np.ndarray) -> np.ndarray:
+        """Fold in one measured interval (states non-dimensional, ``(dt, u)`` pieces); return the estimate."""
+        steps = np.array([1e-4, 1e-4, 1e-2])
+        base = self._predict(self.estimate, x_start, pieces)
+        columns = [self._predict(self.estimate + step, x_start, pieces) for step in np.diag(steps)]
+        H = (np.column_stack(columns) - base[:, None]) / steps
+        P = self.covariance + np.diag(self.drift**2) * duration_s
+        S = H @ P @ H.T + np.diag(self.noise**2)
+        gain = P @ H.T @ np.linalg.inv(S)
+        self.estimate = self.estimate + gain @ (x_end[list(self.MEASURED)] - base)
+        self.estimate[:2] = np.clip(self.estimate[:2], *FACTOR_RANGE)
+        self.covariance = (np.eye(3) - gain @ H) @ P
+        self.measurements += 1
+        return self.estimate
+
+    def alternative(self, x: np.ndarray, sigmas: float) -> np.ndarray | None:
+        """The estimate moved ``sigmas`` standard deviations along its least-certain direction, to the side
+        where the wind opposes the horizontal velocity of ``x``: the same drag now, more as the vehicle slows.
+        Its factors are kept in :data:`FACTOR_RANGE`, as the estimate's are.
+        None before the first measurement (every direction is as uncertain as the prior)."""
+        if not self.measurements:
+            return None
+        prior = self.prior_std  # directions compared in prior standard deviations, not units
+        variances, directions = np.linalg.eigh(self.covariance / np.outer(prior, prior))
+        step = sigmas * math.sqrt(variances[-1]) * directions[:, -1] * prior
+        moved = self.estimate + (step if step[2] * x[3] < 0 else -step)
+        moved[:2] = np.clip(moved[:2], *FACTOR_RANGE)
+        return moved
