@@ -40,6 +40,7 @@ from flipnlp.sections import (
     Time,
     Tolerance,
     Touchdown,
+    TruthPhysics,
     Vehicle,
 )
 
@@ -63,6 +64,7 @@ class Case:
     adam: Adam
     sweep: Sweep
     disturbance: Disturbance
+    truth: TruthPhysics
     guidance: Guidance
     touchdown: Touchdown
     lqr: Lqr
@@ -148,6 +150,8 @@ def validate(case: Case) -> Case:
         ("path.max_below_target_m", case.path.max_below_target_m),
     ):
         _check(value >= 0, key, f"must be >= 0, got {value}")
+    sink, landing = case.path.max_vertical_speed_mps, case.target.velocity_mps[1]
+    _check(sink >= landing, "path.max_vertical_speed_mps", f"must be >= target.velocity_mps[1] ({landing}), got {sink}")
     _check(v.mass_dry_kg < v.mass_wet_kg, "vehicle.mass_dry_kg", "must be below vehicle.mass_wet_kg")
     _check(v.throttle_min <= v.throttle_max, "vehicle.throttle_min", "must not exceed vehicle.throttle_max")
     _check(v.throttle_max <= 1.0, "vehicle.throttle_max", f"must be <= 1, got {v.throttle_max}")
@@ -190,6 +194,10 @@ def _validate_closed_loop(case: Case) -> None:
         _check(getattr(d, name) > 0, f"disturbance.{name}", f"must be > 0, got {getattr(d, name)}")
     for name in ("thrust_bias", "gimbal_time_constant", "aero_factor", "isp"):
         _check(getattr(d, name) < 1, f"disturbance.{name}", f"a relative spread must be < 1, got {getattr(d, name)}")
+    for f in fields(case.truth):
+        value = getattr(case.truth, f.name)
+        _check(value >= 0, f"truth.{f.name}", f"must be >= 0, got {value}")
+    _check(case.truth.wind_reference_height_m > 0, "truth.wind_reference_height_m", "must be > 0")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
     _check(g.latency_intervals >= 0, "guidance.latency_intervals", f"must be >= 0, got {g.latency_intervals}")
@@ -266,7 +274,7 @@ def load_case(case: str | Path) -> Case:
     return parse_case(data, source=str(path))
 
 
-SETTABLE = ("disturbance", "guidance", "touchdown", "lqr")
+SETTABLE = ("disturbance", "truth", "guidance", "touchdown", "lqr")
 """Sections whose keys ``flipnlp closed-loop --set SECTION.KEY=VALUE`` may change."""
 
 

@@ -91,6 +91,7 @@ class Problem:
     gimbal_max: float
     mass_bounds: tuple[float, float]
     height_min: float
+    vertical_speed_max: float  # v_y at every node after the first (inf: no bound)
     smoothness_weight: float
     collocation_degree: int
     terminal_scale: np.ndarray
@@ -133,7 +134,8 @@ def structure_key(problem: Problem) -> str:
     Left out: the parameters (:data:`PARAMETER_BLOCKS`) and the mass, height and
     t_f bounds, which are solver inputs too, and the verdict's tolerances.
     """
-    varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "final_time_bounds")
+    varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "vertical_speed_max")
+    varying += ("final_time_bounds",)
     varying += ("tolerance", "flip_band_deg", "flip_limit")  # the verdict's, or bounds (not the NLP's graph)
     neutral = dataclasses.replace(
         problem,
@@ -199,6 +201,7 @@ def build_problem(case: Case) -> Problem:
         gimbal_max=float(np.radians(v.gimbal_max_deg)),
         mass_bounds=(v.mass_dry_kg / s.mass_kg, v.mass_wet_kg / s.mass_kg),
         height_min=(tgt.position_m[1] - case.path.max_below_target_m) / L,
+        vertical_speed_max=case.path.max_vertical_speed_mps / scales.velocity_mps,
         smoothness_weight=case.objective.smoothness_weight_s / scales.time_s,
         collocation_degree=t.collocation_degree,
         terminal_scale=_terminal_scale(case, scales),

@@ -165,11 +165,13 @@ def pareto_tables(flips: list[dict], times: list[dict], optimum: dict, case) -> 
     return tables
 
 
-def closed_loop_table(summary: dict, case, runs: int, seed: int) -> Table:
+def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = False) -> Table:
     """Per method flown: landings (of the landable draws), touchdown miss and speed, fuel, re-solve times."""
     g = case.guidance
+    latency = f"latency {g.latency_intervals} interval{'s' * (g.latency_intervals != 1)}"
     title = (
-        f"closed loop: {runs} runs, seed {seed}, re-plan every {g.replan_every_s:g} s, "
+        f"closed loop: {runs} runs, {'TUNING seed' if tuning else 'held-out seed'} {seed}, "
+        f"re-plan every {g.replan_every_s:g} s, {latency}{'' if g.predict else ' unpredicted'}, "
         f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
     )
     table = Table(title=title, title_justify="left")

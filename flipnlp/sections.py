@@ -70,6 +70,7 @@ class Target:
 @dataclass(frozen=True)
 class PathConstraint:
     max_below_target_m: float
+    max_vertical_speed_mps: float
 
 
 @dataclass(frozen=True)
@@ -128,6 +129,18 @@ class Disturbance:
     nav_velocity_mps: float
     nav_pitch_deg: float
     nav_pitch_rate_degps: float
+
+
+@dataclass(frozen=True)
+class TruthPhysics:
+    """What ``flipnlp closed-loop``'s truth has and the planner does not (docs/model.md, "The truth")."""
+
+    throttle_time_constant_s: float
+    gimbal_rate_max_degps: float
+    density_scale_height_m: float
+    pad_altitude_m: float
+    wind_reference_height_m: float
+    wind_shear_exponent: float
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,7 @@ def test_main_job_writes_a_verified_solution(tmp_path):
     assert data["build"]["build_time_s"] >= data["build"]["compile_time_s"] >= 0
     back = load_trajectory(out / "solution_ipopt.json")
     assert back["states"].shape == (8, K + 1) and back["controls"].shape == (2, K)
-    assert v["fuel_kg"] == pytest.approx(8572.8, abs=0.5)  # docs/results.md; tolerance as in test_nlp.py
+    assert v["fuel_kg"] == pytest.approx(8573.8, abs=0.5)  # docs/results.md; tolerance as in test_nlp.py
     adam = json.loads((out / "solution_adam.json").read_text())
     assert adam["method"] == "adam (casadi gradient)" and adam["status"] == "completed"
     assert adam["iterations"] == 5000 and len(adam["t"]) == K + 1 and len(adam["thrust"]) == K

@@ -61,7 +61,7 @@ def test_every_generated_nlp_function_equals_the_vm(nlps):
 
 
 # The documented optima (docs/results.md, K = 90, t_f = 20 s) [kg]; 0.5 kg as in test_nlp.py
-OPTIMUM_FUEL_KG = {"case1": 8572.8, "case2": 8995.8}
+OPTIMUM_FUEL_KG = {"case1": 8573.8, "case2": 8995.8}
 
 
 def test_compiled_and_vm_ipopt_reach_the_same_verified_optimum(nlps):

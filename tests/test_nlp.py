@@ -14,7 +14,7 @@ from helpers import small_problem
 # The documented optima (docs/results.md, multiple shooting, K = 90, t_f = 20 s) [kg]. Tolerance 0.5 kg: the
 # docs round to 0.1 kg, collocation's integration differs from the RK4 map by up to 0.13 kg (measured), and
 # Ipopt's stopping tolerance moves the fuel by about 0.01 kg; a modelling regression moves it by kilograms.
-OPTIMUM_FUEL_KG = {0.5: 10006.2, 1.0: 8572.8, 1.5: 7570.0}
+OPTIMUM_FUEL_KG = {0.5: 10007.1, 1.0: 8573.8, 1.5: 7570.0}  # with the sink bound (docs/model.md)
 
 
 @pytest.mark.parametrize("cd", [0.5, 1.0, 1.5])

@@ -43,7 +43,7 @@ def flight_ending(end: dict, middle: dict | None = None):
 
     start = state(TARGET + np.array([0.0, 500.0, 0.0, 0.0, -50.0, 0.0]), {"mass": 135_000.0})
     states = [start, state(TARGET, middle or {"y": 50.0}), state(TARGET, end)]
-    return SimpleNamespace(states=states, segments={"t_end_s": [5.0, 12.0, 20.0]})
+    return SimpleNamespace(states=states, segments={"t_end_s": [5.0, 12.0, 20.0]}, contact_s=None)
 
 
 def test_the_exact_target_lands_and_reports_its_fuel(truth, case1):

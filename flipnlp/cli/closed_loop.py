@@ -16,7 +16,7 @@ from flipnlp.cli.common import (
     warn,
 )
 from flipnlp.errors import InputError
-from flipnlp.studies.closed_loop.study import METHODS
+from flipnlp.studies.closed_loop.study import FIRST_HELD_OUT_SEED, METHODS, is_tuning_seed
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -37,14 +37,26 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "the flown path) follow. Exit 0 when every run flew (whatever it landed), 1 when a run raised, 2 "
         "for bad input.",
         epilog="examples:\n"
-        "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 7 --out runs/cl\n"
+        "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 1000 --out runs/cl\n"
+        "  flipnlp closed-loop --case 1 --runs 20 --seed 7 --tuning --out runs/cl-tune\n"
         "  flipnlp closed-loop --case 1 --truth-aero 2 --runs 200 --out runs/cl-mismatch\n"
         "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n"
-        "  flipnlp closed-loop --case 1 --runs 200 --seed 7 --methods open_loop,lqr --out runs/cl-lqr\n",
+        "  flipnlp closed-loop --case 1 --runs 200 --methods open_loop,lqr --out runs/cl-lqr\n",
     )
     add_case_arguments(closed)
     closed.add_argument("--runs", type=integer, default=50, help="disturbed runs")
-    closed.add_argument("--seed", type=int, default=0, help="random seed of the draws")
+    closed.add_argument(
+        "--seed",
+        type=int,
+        default=FIRST_HELD_OUT_SEED,
+        help=f"random seed of the draws (default: {FIRST_HELD_OUT_SEED}; 0-999 and 424242 are tuning seeds, "
+        "which need --tuning)",
+    )
+    closed.add_argument(
+        "--tuning",
+        action="store_true",
+        help="label the study a tuning study (required for a tuning seed: the guidance was tuned on them)",
+    )
     closed.add_argument(
         "--methods",
         type=lambda text: tuple(m.strip() for m in text.split(",") if m.strip()),
@@ -99,6 +111,9 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     from flipnlp.studies.closed_loop.study import draw_runs, fly_methods, nominal_plan, run_batch, summarize
 
     case = _closed_loop_case(args)
+    if is_tuning_seed(args.seed) and not args.tuning:
+        raise InputError(f"--seed: {args.seed} is a tuning seed (0-999, 424242); label the study --tuning or draw "
+                         f"from a held-out seed (>= {FIRST_HELD_OUT_SEED})")  # fmt: skip
     if not 0 <= args.show_run < args.runs:
         raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
     save = args.out / "runs" if args.save_runs else None
@@ -111,13 +126,14 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     options = {"workers": args.workers, "dask_address": args.dask, "resume": args.resume, "command": sys.argv}
     rows = run_batch(specs, args.out, progress=not args.no_progress, **options)
     summary = summarize(rows, case)
-    write_json(args.out / "summary.json", {"seed": args.seed, "runs": args.runs, "summary": summary})
+    tuning = is_tuning_seed(args.seed)
+    write_json(args.out / "summary.json", {"seed": args.seed, "tuning": tuning, "runs": args.runs, "summary": summary})
     headless()
     from flipnlp.plots.closed_loop import plot_closed_loop, plot_closed_loop_run
 
     figures = [*plot_closed_loop(rows, case, args.out / "closed_loop")]
     shown = fly_methods(specs[args.show_run], record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
-    print_table(closed_loop_table(summary, case, args.runs, args.seed))
+    print_table(closed_loop_table(summary, case, args.runs, args.seed, tuning))
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))
     return 1 if any("error" in r for r in rows) else 0

@@ -88,8 +88,8 @@ def _built(kind: str, problem: Problem, settings: AdamSettings, evaluation: Eval
     and cached; otherwise, or after a fallback, the unrolled SX graph, which
     CasADi's VM evaluates fastest.
     """
-    key = (kind, structure_key(problem), problem.height_min, problem.mass_bounds, settings.terminal_weight)
-    key += (settings.path_weight, evaluation)
+    key = (kind, structure_key(problem), problem.height_min, problem.vertical_speed_max, problem.mass_bounds)
+    key += (settings.terminal_weight, settings.path_weight, evaluation)
     if key not in _BUILT:
         t0 = time.perf_counter()
         build = BuildInfo(VM)

@@ -11,6 +11,7 @@ same functions.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -77,5 +78,7 @@ def penalty_loss(states, controls, dt, problem: Problem, settings: AdamSettings,
     mass_unit = 1e-3 * (m_wet - m_dry)
     path = ops.sumsqr(ops.relu((problem.height_min - states[1, 1:]) / depth_unit))
     path = path + ops.sumsqr(ops.relu((m_dry - states[6, 1:]) / mass_unit))
+    if math.isfinite(problem.vertical_speed_max):
+        path = path + ops.sumsqr(ops.relu((states[4, 1:] - problem.vertical_speed_max) / scale[4]))
     fuel_and_smoothness = objective(states[6, 0], end[6], controls, dt, problem, ops)
     return fuel_and_smoothness + settings.terminal_weight * terminal + settings.path_weight * path

@@ -209,6 +209,9 @@ class FlipNlp:
             for name in ("X", "Xc"):
                 if name in lo:
                     lo[name][row, :], hi[name][row, :] = lower, upper
+        hi["X"][4, 1:] = p.vertical_speed_max  # always sinking after the start: at the pad only at t_f
+        if "Xc" in hi:
+            hi["Xc"][4, :] = p.vertical_speed_max
         lo["U"][:] = p.control_lower[:, None]
         hi["U"][:] = p.control_upper[:, None]
         if throttle_cap is not None:

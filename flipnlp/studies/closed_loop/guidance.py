@@ -85,7 +85,7 @@ class Plan:
 
 @dataclass
 class Flight:
-    """What one method flew: segments (SI), states at their ends, re-solves, estimates, plans."""
+    """What one method flew: segments (SI), states at their ends, re-solves, estimates, plans; the contact [s]."""
 
     method: str
     segments: dict = field(default_factory=dict)
@@ -93,32 +93,40 @@ class Flight:
     resolves: list = field(default_factory=list)
     estimates: list = field(default_factory=list)
     plans: list = field(default_factory=list)
+    contact_s: float | None = None  # when the path reached the pad's height: the flight ended there
+
+    def start(self, truth: Truth) -> np.ndarray:
+        """Record and return the truth's initial state."""
+        z = truth.z0
+        self.states.append(z[:8] * truth.problem.scales.state_si)
+        return z
 
 
-def fly(truth: Truth, flight: Flight, x: np.ndarray, t0_s: float, t1_s: float, plan: Plan) -> tuple:
-    """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments.
+def fly(truth: Truth, flight: Flight, z: np.ndarray, t0_s: float, t1_s: float, plan: Plan) -> tuple:
+    """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments; stop at contact.
 
-    Returns the state and the commands flown as ``(dt, u)`` pieces (non-dimensional, for the estimator).
+    Returns the truth's state and the commands flown as ``(dt, u)`` pieces (non-dimensional, for the estimator).
     """
     cuts = np.unique(np.concatenate([[t0_s, t1_s], plan.switch_times(t0_s, t1_s), truth.gust_times(t0_s, t1_s)]))
     flown = []
     for a, b in itertools.pairwise(cuts):
         command = plan.command(0.5 * (a + b))
         segment = truth.segment(float(a), float(b), command)
-        x = truth.fly(x, segment)
+        z, segment["t_end_s"] = truth.fly(z, segment)
         for key, value in segment.items():
             flight.segments.setdefault(key, []).append(value)
-        flight.states.append(x * truth.problem.scales.state_si)
-        flown.append(((b - a) / truth.problem.scales.time_s, command))
-    return x, flown
+        flight.states.append(z[:8] * truth.problem.scales.state_si)
+        flown.append(((segment["t_end_s"] - a) / truth.problem.scales.time_s, command))
+        if segment["t_end_s"] < b - EPS_S:
+            flight.contact_s = segment["t_end_s"]
+            break
+    return z, flown
 
 
 def fly_open_loop(truth: Truth, plan: Plan, final_time_s: float) -> Flight:
     """Play ``plan``'s controls back in the truth, no feedback."""
     flight = Flight("open_loop")
-    x = truth.problem.x0.copy()
-    flight.states.append(x * truth.problem.scales.state_si)
-    fly(truth, flight, x, 0.0, final_time_s, plan)
+    fly(truth, flight, flight.start(truth), 0.0, final_time_s, plan)
     return flight
 
 
@@ -312,19 +320,18 @@ def fly_closed_loop(
         estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
     flight = Flight(method)
     replanner = Replanner(planner, flight, estimator, estimate=estimate, reserve=reserve, record_plans=record_plans)
-    x = truth.problem.x0.copy()
-    flight.states.append(x * truth.problem.scales.state_si)
+    z = flight.start(truth)
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
-    measured = measure(x, noise, rng)
-    while t < plan.end_s - EPS_S:
+    measured = measure(z[:8], noise, rng)
+    while t < plan.end_s - EPS_S and flight.contact_s is None:
         plan, arrival = _arrived(plan, arrival, t)
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
             plan, arrival = _arrived(plan, replanner.replan(plan, measured, t), t)
         tf = plan.end_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
-        x, flown = fly(truth, flight, x, t, t_next, plan)
-        previous, measured = measured, measure(x, noise, rng)
-        if estimate:
+        z, flown = fly(truth, flight, z, t, t_next, plan)
+        previous, measured = measured, measure(z[:8], noise, rng)
+        if estimate and flight.contact_s is None:
             factors = estimator.update(t_next - t, previous, flown, measured)
             flight.estimates.append((t_next, *factors.tolist()))
         t = t_next

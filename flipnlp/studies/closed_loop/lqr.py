@@ -70,12 +70,13 @@ def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) ->
     rng = np.random.default_rng(truth.draw.nav_seed)
     noise = navigation_noise(truth)
     flight = Flight("lqr")
-    x = truth.problem.x0.copy()
-    flight.states.append(x * truth.problem.scales.state_si)
+    z = flight.start(truth)
     times = nominal.node_times_s
     for k in range(gains.shape[0]):
-        deviation = measure(x, noise, rng) - nominal.states[:, k]
+        if flight.contact_s is not None:
+            break
+        deviation = measure(z[:8], noise, rng) - nominal.states[:, k]
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
-        x, _ = fly(truth, flight, x, times[k], times[k + 1], held)
+        z, _ = fly(truth, flight, z, times[k], times[k + 1], held)
     return flight

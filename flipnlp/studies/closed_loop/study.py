@@ -35,6 +35,17 @@ from flipnlp.solvers.codegen import IN_VM, Evaluation
 METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
 REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that re-solve the NLP in flight
 MANIFEST = "closed_loop.json"
+TUNING_SEEDS = (range(1000), (424242,))
+"""Seeds the guidance's settings were chosen on (0-999; 424242, the latency measurement's): a study drawn
+from them is a tuning study, reported only with that label (docs/results.md, "Held-out seeds")."""
+FIRST_HELD_OUT_SEED = 1000
+
+
+def is_tuning_seed(seed: int) -> bool:
+    """Whether ``seed`` is one of :data:`TUNING_SEEDS`."""
+    return any(seed in seeds for seeds in TUNING_SEEDS)
+
+
 RUN_FORMAT = "flipnlp-closed-loop-run"
 
 
@@ -159,7 +170,11 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
 
 
 def touchdown(truth, flight, case: Case) -> dict:
-    """Touchdown errors at the flight's end [SI, deg], fuel, depth below the pad, and the verdict."""
+    """Touchdown errors at the flight's end [SI, deg], fuel, depth below the pad, and the verdict.
+
+    The flight ends at ground contact (the path reaching the pad's height), or at its last plan's end
+    when it never reached the pad: its height above the pad is then part of the position error.
+    """
     from flipnlp.verification import terminal_errors
 
     states = np.array(flight.states).T
@@ -180,6 +195,7 @@ def touchdown(truth, flight, case: Case) -> dict:
     return {
         **errors,
         "landed": bool(landed),
+        "contact": flight.contact_s is not None,
         "fuel_kg": float(states[6, 0] - end[6]),
         "final_mass_kg": float(end[6]),
         "below_pad_m": below,
@@ -229,11 +245,12 @@ def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
         }
     return {
         "format": RUN_FORMAT,
-        "version": 1,
+        "version": 2,
         "run": spec.index,
         "units": "SI; angles: pitch, gimbal in rad in states, degrees in segments; thrust_factor over thrust_max_n",
         "model": "docs/model.md, 'Closed-loop guidance': segments are flown one after another, each with its command, "
-        "thrust factor and wind held; achieved gimbal = command + draw.gimbal_misalignment_deg",
+        "thrust factor and gust held, the truth case's [truth] physics and the draw's steady wind; achieved gimbal = "
+        "command + draw.gimbal_misalignment_deg; the last segment ends at ground contact",
         "truth_case_toml": case_toml(truth.case),
         "draw": dataclasses.asdict(spec.draw),
         "methods": methods,

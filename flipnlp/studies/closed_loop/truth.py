@@ -1,14 +1,19 @@
-"""The truth a closed-loop run flies: the vehicle as it is, not as the planner believes.
+"""The truth a closed-loop run flies: the vehicle and the air as they are, not as the planner believes.
 
 A run's disturbances (:class:`Draw`) are drawn from the case's ``[disturbance]``
 table. Their constant part (I_sp, actuator time constant, initial mass and
 state, the aerodynamic model and its factor) makes a *truth case*, an ordinary
-case file; their time-varying part (thrust factor, wind) is held constant over
-each flown *segment*. A segment is a stretch of time with one engine command,
-one thrust factor and one wind, integrated with the verifier's adaptive
-integrator (DOP853, ``rtol = 1e-10``). The truth case, the gimbal
-misalignment and the list of segments are all it takes to re-fly a run
-(:func:`refly`).
+case file; their time-varying part (thrust factor, gusts) is held constant over
+each flown *segment*. On top, the case's ``[truth]`` table gives the truth
+physics the planner does not have (docs/model.md, "The truth"): the engine's
+throttle follows its command with a first-order lag (a ninth state, the
+achieved throttle), the gimbal's slew rate is limited, the air thins with
+altitude (exponential atmosphere) and the steady wind grows with height (power
+law). A segment is integrated with the verifier's adaptive integrator (DOP853,
+``rtol = 1e-10``) and stops at *ground contact*, the first instant the path
+reaches the pad's height: the flight ends there, and the touchdown is judged
+there. The truth case, the draw and the list of segments are all it takes to
+re-fly a run (:func:`refly`).
 """
 
 from __future__ import annotations
@@ -21,13 +26,14 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from flipnlp.case import Case, load_case
-from flipnlp.model.dynamics import ModelParams
+from flipnlp.model.backends import scalar_ops
+from flipnlp.model.dynamics import dynamics
 from flipnlp.problem import Problem, build_problem
 from flipnlp.sections import ConstantDragAero
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
-from flipnlp.verification import ATOL, RTOL, held_rhs
+from flipnlp.verification import ATOL, RTOL
 
-SEGMENT_FIELDS = ("t_start_s", "t_end_s", "throttle", "gimbal_cmd_deg", "thrust_factor", "wind_x_mps", "wind_y_mps")
+SEGMENT_FIELDS = ("t_start_s", "t_end_s", "throttle", "gimbal_cmd_deg", "thrust_factor", "gust_x_mps", "gust_y_mps")
 
 
 @dataclass(frozen=True)
@@ -140,44 +146,129 @@ def truth_problem(case: Case, aero_factor: float) -> Problem:
     return dataclasses.replace(problem, params=dataclasses.replace(problem.params, aero=scaled))
 
 
-def integrate_segment(problem: Problem, misalignment_rad: float, x: np.ndarray, segment: dict) -> np.ndarray:
-    """The truth's non-dimensional state after one segment (a dict of :data:`SEGMENT_FIELDS`, SI)."""
+@dataclass(frozen=True)
+class Physics:
+    """The ``[truth]`` table and the draw's steady wind and misalignment, non-dimensional, for one problem."""
+
+    throttle_time_constant: float  # 0: the engine follows its command at once
+    gimbal_rate_max: float  # 0: no limit
+    pad_y: float
+    pad_altitude_m: float
+    density_scale_height_m: float  # 0: the planner's constant density
+    wind_mps: float  # steady horizontal wind at the reference height [m/s]
+    wind_reference_height_m: float
+    wind_shear_exponent: float
+    misalignment_rad: float
+
+    @classmethod
+    def of(cls, case: Case, problem: Problem, draw_scalars: dict) -> Physics:
+        """``case.truth`` for ``problem``'s scales, with the draw's ``wind_mps`` and ``gimbal_misalignment_deg``."""
+        tr, s = case.truth, problem.scales
+        return cls(
+            throttle_time_constant=tr.throttle_time_constant_s / s.time_s,
+            gimbal_rate_max=math.radians(tr.gimbal_rate_max_degps) * s.time_s,
+            pad_y=problem.target[1],
+            pad_altitude_m=tr.pad_altitude_m,
+            density_scale_height_m=tr.density_scale_height_m,
+            wind_mps=draw_scalars["wind_mps"],
+            wind_reference_height_m=tr.wind_reference_height_m,
+            wind_shear_exponent=tr.wind_shear_exponent,
+            misalignment_rad=math.radians(draw_scalars["gimbal_misalignment_deg"]),
+        )
+
+    def steady_wind_mps(self, height_m: float) -> float:
+        """The steady wind at ``height_m`` above the pad [m/s]: power law, zero at the pad."""
+        if self.wind_shear_exponent == 0.0:
+            return self.wind_mps
+        return self.wind_mps * (max(height_m, 0.0) / self.wind_reference_height_m) ** self.wind_shear_exponent
+
+    def density_ratio(self, height_m: float) -> float:
+        """Air density at ``height_m`` above the pad over the planner's (sea-level) density [-]."""
+        if self.density_scale_height_m == 0.0:
+            return 1.0
+        return math.exp(-(self.pad_altitude_m + max(height_m, 0.0)) / self.density_scale_height_m)
+
+
+def truth_rhs(problem: Problem, physics: Physics, segment: dict):
+    """``f(t, z)`` for ``solve_ivp`` on ``z`` = (the 8 states, the achieved throttle), non-dimensional."""
+    s, base = problem.scales, problem.params
+    params = dataclasses.replace(base, thrust_max=base.thrust_max * segment["thrust_factor"])
+    aero, field = base.aero, base.aero.factor_field
+    factor = getattr(aero, field)
+    gust_x, gust_y = segment["gust_x_mps"], segment["gust_y_mps"]
+    throttle_cmd = segment["throttle"]
+    gimbal = math.radians(segment["gimbal_cmd_deg"]) + physics.misalignment_rad
+    tau, rate = physics.throttle_time_constant, physics.gimbal_rate_max
+
+    def rhs(_t, z):
+        x = z[:8].tolist()
+        height_m = (x[1] - physics.pad_y) * s.length_m
+        air = dataclasses.replace(
+            params,
+            aero=dataclasses.replace(aero, **{field: factor * physics.density_ratio(height_m)}),
+            wind_x=(physics.steady_wind_mps(height_m) + gust_x) / s.velocity_mps,
+            wind_y=gust_y / s.velocity_mps,
+        )
+        dx = list(dynamics(x, [float(z[8]), gimbal], air, scalar_ops))
+        if rate:
+            dx[7] = min(max(dx[7], -rate), rate)
+        dx.append((throttle_cmd - z[8]) / tau if tau else 0.0)
+        return dx
+
+    return rhs
+
+
+def integrate_segment(problem: Problem, physics: Physics, z: np.ndarray, segment: dict) -> tuple[np.ndarray, float]:
+    """Fly one segment (a dict of :data:`SEGMENT_FIELDS`, SI) from ``z`` (9 states, non-dimensional).
+
+    Returns the state at its end and that end [s]: the segment's own, or the ground contact inside it.
+    """
     s = problem.scales
-    base: ModelParams = problem.params
-    params = dataclasses.replace(
-        base,
-        thrust_max=base.thrust_max * segment["thrust_factor"],
-        wind_x=segment["wind_x_mps"] / s.velocity_mps,
-        wind_y=segment["wind_y_mps"] / s.velocity_mps,
-    )
-    u = [segment["throttle"], math.radians(segment["gimbal_cmd_deg"]) + misalignment_rad]
+    if not physics.throttle_time_constant:
+        z = np.append(z[:8], segment["throttle"])  # the engine is at its command at once
     duration = (segment["t_end_s"] - segment["t_start_s"]) / s.time_s
     if duration <= 0.0:
-        return x
-    sol = solve_ivp(held_rhs(params, u), (0.0, duration), x, method="DOP853", rtol=RTOL, atol=ATOL)
+        return z, segment["t_end_s"]
+
+    def contact(_t, zz):
+        return zz[1] - physics.pad_y
+
+    contact.terminal, contact.direction = True, -1.0
+    events = contact if z[1] > physics.pad_y else None
+    sol = solve_ivp(truth_rhs(problem, physics, segment), (0.0, duration), z, method="DOP853", rtol=RTOL,
+                    atol=ATOL, events=events)  # fmt: skip
     if not sol.success:
-        return np.full_like(x, np.nan)
-    return sol.y[:, -1]
+        return np.full_like(z, np.nan), segment["t_end_s"]
+    end = segment["t_end_s"] if sol.status == 0 else segment["t_start_s"] + float(sol.t[-1]) * s.time_s
+    return sol.y[:, -1], end
 
 
 class Truth:
-    """The vehicle a run flies: its truth case plus the draw's time-varying thrust factor and wind."""
+    """The vehicle a run flies: its truth case and physics, plus the draw's time-varying thrust factor and gusts.
+
+    Its state is the planner's 8 plus the achieved throttle (:attr:`z0`); :meth:`fly` integrates one segment.
+    """
 
     def __init__(self, case: Case, draw: Draw):
         self.draw = draw
         self.case = truth_case(case, draw)
         self.problem = truth_problem(self.case, draw.aero_factor)
-        self.misalignment_rad = math.radians(draw.gimbal_misalignment_deg)
+        self.physics = Physics.of(self.case, self.problem, dataclasses.asdict(draw))
         self._gusts = np.asarray(draw.gust_mps, float).reshape(-1, 2)
+
+    @property
+    def z0(self) -> np.ndarray:
+        """The initial state: the planner's 8, and the achieved throttle (NaN: at the first command)."""
+        return np.append(self.problem.x0, np.nan)
 
     def thrust_factor(self, t_s: float) -> float:
         """Thrust over its nominal value at ``t_s`` [-]."""
         return 1.0 + self.draw.thrust_bias + self.draw.thrust_drift_per_s * t_s
 
-    def wind_mps(self, t_s: float) -> tuple[float, float]:
-        """Wind (steady + the gust sample holding at ``t_s``) [m/s]."""
+    def gust_mps(self, t_s: float) -> tuple[float, float]:
+        """The gust sample holding at ``t_s`` [m/s]."""
         n = min(int(t_s / self.draw.gust_step_s + 1e-9), len(self._gusts) - 1)
-        return self.draw.wind_mps + self._gusts[n, 0], self._gusts[n, 1]
+        return float(self._gusts[n, 0]), float(self._gusts[n, 1])
 
     def gust_times(self, t0_s: float, t1_s: float) -> np.ndarray:
         """Times in ``(t0, t1)`` where the gust sample changes [s]."""
@@ -189,28 +280,30 @@ class Truth:
     def segment(self, t0_s: float, t1_s: float, command: np.ndarray) -> dict:
         """A segment from ``t0`` to ``t1`` [s] with ``command`` = (throttle, gimbal [rad]) held."""
         mid = 0.5 * (t0_s + t1_s)
-        wx, wy = self.wind_mps(mid)
+        gx, gy = self.gust_mps(mid)
         return {
             "t_start_s": t0_s,
             "t_end_s": t1_s,
             "throttle": float(command[0]),
             "gimbal_cmd_deg": math.degrees(float(command[1])),
             "thrust_factor": self.thrust_factor(mid),
-            "wind_x_mps": float(wx),
-            "wind_y_mps": float(wy),
+            "gust_x_mps": gx,
+            "gust_y_mps": gy,
         }
 
-    def fly(self, x: np.ndarray, segment: dict) -> np.ndarray:
-        """Integrate one segment from the non-dimensional state ``x``."""
-        return integrate_segment(self.problem, self.misalignment_rad, x, segment)
+    def fly(self, z: np.ndarray, segment: dict) -> tuple[np.ndarray, float]:
+        """Integrate one segment from ``z``: ``(the state at its end, that end [s])``, ended early by contact."""
+        if np.isnan(z[8]):
+            z = np.append(z[:8], segment["throttle"])
+        return integrate_segment(self.problem, self.physics, z, segment)
 
 
 def refly(record: dict) -> np.ndarray:
-    """Re-fly a saved flight from its own data: the truth case (TOML), misalignment and segments.
+    """Re-fly a saved flight from its own data: the truth case (TOML), the draw and the segments.
 
     ``record`` is one method's entry of a saved run (:mod:`flipnlp.studies.closed_loop.study`)
-    together with the run's ``truth_case_toml`` and ``draw`` (its ``aero_factor`` and
-    ``gimbal_misalignment_deg`` are what the case does not hold); returns the SI
+    together with the run's ``truth_case_toml`` and ``draw`` (its ``aero_factor``,
+    ``wind_mps`` and ``gimbal_misalignment_deg`` are what the case does not hold); returns the SI
     states at the segment ends, (8, n_segments + 1).
     """
     import tomllib
@@ -219,11 +312,11 @@ def refly(record: dict) -> np.ndarray:
 
     case = parse_case(tomllib.loads(record["truth_case_toml"]), source="<saved run>")
     problem = truth_problem(case, record["draw"]["aero_factor"])
-    misalignment = math.radians(record["draw"]["gimbal_misalignment_deg"])
+    physics = Physics.of(case, problem, record["draw"])
     segments = record["segments"]
-    x = problem.x0.copy()
-    out = [x]
+    z = np.append(problem.x0, segments["throttle"][0])
+    out = [z[:8]]
     for i in range(len(segments["t_start_s"])):
-        x = integrate_segment(problem, misalignment, x, {k: segments[k][i] for k in SEGMENT_FIELDS})
-        out.append(x)
+        z, _ = integrate_segment(problem, physics, z, {k: segments[k][i] for k in SEGMENT_FIELDS})
+        out.append(z[:8])
     return np.array(out).T * problem.scales.state_si[:, None]
