@@ -205,7 +205,8 @@ def _validate_closed_loop(case: Case) -> None:
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
     for name in ("solver_iterations_per_s", "flyout_s", "retime_guess_s", "estimation_drift", "alternative_sigmas"):
         _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
-    for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg"):
+    for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",
+                 "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps"):  # fmt: skip
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
     _check(
         0 <= g.thrust_reserve < v.throttle_max - v.throttle_min,

@@ -129,6 +129,10 @@ class Disturbance:
     nav_velocity_mps: float
     nav_pitch_deg: float
     nav_pitch_rate_degps: float
+    nav_position_bias_m: float
+    nav_velocity_bias_mps: float
+    nav_pitch_bias_deg: float
+    nav_pitch_rate_bias_degps: float
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,9 @@ class Guidance:
     estimation_wind_mps: float
     estimation_noise_mps: float
     estimation_noise_kg: float
+    nav_accel_noise_mps2: float
+    nav_angular_accel_noise_degps2: float
+    nav_mass_flow_noise_kgps: float
     alternative_sigmas: float
     thrust_reserve: float
 

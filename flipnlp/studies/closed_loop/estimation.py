@@ -46,23 +46,25 @@ class FactorEstimator:
     The estimate (:data:`ESTIMATED`) follows a random walk of ``drift`` per
     square-root second (the wind: ``drift`` times its prior) from a prior of
     standard deviation ``prior`` around 1 (the wind ``wind_prior_mps`` around 0).
-    Each flown interval is one measurement: the measured end velocity and mass
-    against the planner's model flown from the measured start state under the
-    commands actually sent (:func:`propagate`), linearised at the current
-    estimate by finite differences, with ``noise_mps`` standard deviation per
-    velocity axis (navigation noise and unmodelled forces such as gusts) and
-    ``noise_kg`` on the mass. The mass flow separates the thrust factor from
-    the drag: in the belly-flop the engine pushes along the same horizontal
-    line as a head- or tailwind's drag.
+    Each flown interval is one measurement: the read end velocity (and, with
+    ``mass_read``, mass) against the planner's model flown from the navigation's
+    start state under the commands actually sent (:func:`propagate`), linearised
+    at the current estimate by finite differences, with ``noise_mps`` standard
+    deviation per velocity axis (navigation noise and unmodelled forces such as
+    gusts) and ``noise_kg`` on the mass. A mass reading separates the thrust
+    factor from the drag (in the belly-flop the engine pushes along the same
+    horizontal line as a head- or tailwind's drag); without it, only their
+    different dependence on throttle and speed does.
     """
 
     MEASURED = (3, 4, 6)  # vx, vy, mass
 
-    def __init__(self, problem: Problem, guidance: Guidance, noise_mps: float):
+    def __init__(self, problem: Problem, guidance: Guidance, noise_mps: float, mass_read: bool = True):
         self.problem, g = problem, guidance
         s = problem.scales
         v_noise = noise_mps / s.velocity_mps
-        self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])
+        self.measured = list(self.MEASURED if mass_read else self.MEASURED[:2])  # without a mass reading: vx, vy
+        self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])[: len(self.measured)]
         self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
         self.estimate = np.array([1.0, 1.0, 0.0])
         self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps])
@@ -70,7 +72,7 @@ class FactorEstimator:
         self.measurements = 0
 
     def _predict(self, estimate: np.ndarray, x: np.ndarray, pieces: list) -> np.ndarray:
-        return propagate(self.problem, estimate, x, pieces)[list(self.MEASURED)]
+        return propagate(self.problem, estimate, x, pieces)[self.measured]
 
     def update(self, duration_s: float, x_start: np.ndarray, pieces: list, x_end: np.ndarray) -> np.ndarray:
         """Fold in one measured interval (states non-dimensional, ``(dt, u)`` pieces); return the estimate."""
@@ -81,7 +83,7 @@ class FactorEstimator:
         P = self.covariance + np.diag(self.drift**2) * duration_s
         S = H @ P @ H.T + np.diag(self.noise**2)
         gain = P @ H.T @ np.linalg.inv(S)
-        self.estimate = self.estimate + gain @ (x_end[list(self.MEASURED)] - base)
+        self.estimate = self.estimate + gain @ (x_end[self.measured] - base)
         self.estimate[:2] = np.clip(self.estimate[:2], *FACTOR_RANGE)
         self.covariance = (np.eye(3) - gain @ H) @ P
         self.measurements += 1

@@ -40,7 +40,7 @@ from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 from flipnlp.solvers.nlp import FlipNlp, Guess
 from flipnlp.studies.closed_loop.estimation import FactorEstimator, planner_parameters, propagate
-from flipnlp.studies.closed_loop.navigation import measure, navigation_noise
+from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
 
 EPS_S = 1e-9  # time comparisons [s]
@@ -314,15 +314,15 @@ def fly_closed_loop(
     ``reserve``: the throttle plans keep back [-].
     """
     g, p = planner.guidance, planner.problem
-    rng = np.random.default_rng(truth.draw.nav_seed)
-    noise = navigation_noise(truth)
+    navigation = Navigation(truth, p, g)
     if estimator is None:
-        estimator = FactorEstimator(p, g, max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps))
+        noise_mps = max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps)
+        estimator = FactorEstimator(p, g, noise_mps, mass_read=navigation.sensors.perfect)
     flight = Flight(method)
     replanner = Replanner(planner, flight, estimator, estimate=estimate, reserve=reserve, record_plans=record_plans)
     z = flight.start(truth)
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
-    measured = measure(z[:8], noise, rng)
+    measured = navigation.start(z)
     while t < plan.end_s - EPS_S and flight.contact_s is None:
         plan, arrival = _arrived(plan, arrival, t)
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
@@ -330,9 +330,9 @@ def fly_closed_loop(
         tf = plan.end_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         z, flown = fly(truth, flight, z, t, t_next, plan)
-        previous, measured = measured, measure(z[:8], noise, rng)
+        previous, measured = measured, navigation.step(z, flown, estimator.estimate)
         if estimate and flight.contact_s is None:
-            factors = estimator.update(t_next - t, previous, flown, measured)
+            factors = estimator.update(t_next - t, previous, flown, navigation.raw(measured))
             flight.estimates.append((t_next, *factors.tolist()))
         t = t_next
     return flight

@@ -21,7 +21,7 @@ from flipnlp.model.dynamics import model_parameter_values
 from flipnlp.problem import Problem
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.guidance import Flight, Plan, fly
-from flipnlp.studies.closed_loop.navigation import measure, navigation_noise
+from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
 from flipnlp.transcription.schemes import interval_expression, interval_symbols
 
@@ -67,16 +67,18 @@ def tracking_gains(problem: Problem, plan: Plan, lqr: Lqr) -> np.ndarray:
 
 def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) -> Flight:
     """Fly ``nominal`` in the truth with the LQR feedback of ``gains`` on the measured state, once per interval."""
-    rng = np.random.default_rng(truth.draw.nav_seed)
-    noise = navigation_noise(truth)
+    navigation, nominal_factors = Navigation(truth, problem, truth.case.guidance), np.array([1.0, 1.0, 0.0])
     flight = Flight("lqr")
     z = flight.start(truth)
+    estimate, flown = navigation.start(z), None
     times = nominal.node_times_s
     for k in range(gains.shape[0]):
         if flight.contact_s is not None:
             break
-        deviation = measure(z[:8], noise, rng) - nominal.states[:, k]
+        if flown is not None:
+            estimate = navigation.step(z, flown, nominal_factors)
+        deviation = estimate - nominal.states[:, k]
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
-        z, _ = fly(truth, flight, z, times[k], times[k + 1], held)
+        z, flown = fly(truth, flight, z, times[k], times[k + 1], held)
     return flight

@@ -1,20 +1,150 @@
-"""Navigation: what the guidance is told about the vehicle's state."""
+"""Navigation: what the guidance is told about the vehicle's state, and the filter between sensors and guidance.
+
+:class:`Sensors` read the truth's position, pitch, velocity and pitch rate once per
+re-plan interval with white noise of the ``[disturbance]`` table's ``nav_*`` standard
+deviations plus a constant bias per run (drawn with the run, ``Draw.nav_bias``); the
+gimbal's deflection is read exactly (its encoder) and the mass is not read at all.
+:class:`NavigationFilter` is an extended Kalman filter on the 8 states: it predicts with
+the planner's model (with the current factor estimate) under the commands sent, so
+the mass is the commanded thrust's integral from the nominal wet mass, and corrects
+with each reading. The bias is not estimated (no second sensor makes it observable):
+it passes to the guidance, as it would in flight. With every ``nav_*`` at zero the
+navigation is perfect: the guidance reads the truth (the ablation).
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from flipnlp.studies.closed_loop.truth import Truth
+from flipnlp.problem import Problem
+from flipnlp.sections import Guidance
+from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.truth import NAV_AXES, Truth
+
+READ = slice(0, 6)  # x, y, pitch, vx, vy, pitch rate
 
 
-def measure(x: np.ndarray, noise_nd: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The navigation's estimate of ``x``: Gaussian noise of ``noise_nd`` (8,) standard deviations added."""
-    return x + noise_nd * rng.standard_normal(x.size) if np.any(noise_nd) else x.copy()
+def nav_scale(problem: Problem) -> np.ndarray:
+    """SI over non-dimensional for the six read states, with angles in degrees (as the case file states them)."""
+    s = problem.scales.state_si[READ].copy()
+    s[[2, 5]] = np.degrees(s[[2, 5]])
+    return s
 
 
-def navigation_noise(truth: Truth) -> np.ndarray:
-    """Standard deviations of the measured state (8,), non-dimensional; mass and gimbal are exact."""
-    d, scale = truth.case.disturbance, truth.problem.scales.state_si
-    pos, vel = d.nav_position_m, d.nav_velocity_mps
-    si = np.array([pos, pos, np.radians(d.nav_pitch_deg), vel, vel, np.radians(d.nav_pitch_rate_degps), 0.0, 0.0])
-    return si / scale
+class Sensors:
+    """The run's navigation readings: ``read(x)`` = ``x[:6]`` + bias + white noise (non-dimensional)."""
+
+    def __init__(self, truth: Truth):
+        d, scale = truth.case.disturbance, nav_scale(truth.problem)
+        pos, vel, pitch, rate = d.nav_position_m, d.nav_velocity_mps, d.nav_pitch_deg, d.nav_pitch_rate_degps
+        self.sigma = np.array([pos, pos, pitch, vel, vel, rate]) / scale
+        self.bias = np.array([truth.draw.nav_bias[name] for name in NAV_AXES]) / scale
+        self.perfect = not (np.any(self.sigma) or np.any(self.bias))
+        self.rng = np.random.default_rng(truth.draw.nav_seed)
+
+    def read(self, x: np.ndarray) -> np.ndarray:
+        """One reading of the truth's state ``x`` (8,): the six read states (6,)."""
+        return x[READ] + self.bias + self.sigma * self.rng.standard_normal(6)
+
+
+class NavigationFilter:
+    """An extended Kalman filter on the state (8,), non-dimensional; the gimbal is read exactly.
+
+    Process noise: white accelerations of ``guidance.nav_accel_noise_mps2`` per axis and
+    ``guidance.nav_angular_accel_noise_degps2`` (the unmodelled forces: gusts, factor
+    errors), integrated into position and pitch, and ``guidance.nav_mass_flow_noise_kgps``
+    on the mass. Measurement noise: the sensors' white noise. Initial state: the first
+    reading, the nominal wet mass (standard deviation ``mass_sigma_kg``) and the gimbal.
+    """
+
+    def __init__(self, problem: Problem, guidance: Guidance, sigma: np.ndarray, mass_sigma_kg: float):
+        s = problem.scales
+        accel = guidance.nav_accel_noise_mps2 / (s.velocity_mps / s.time_s)
+        angular = math.radians(guidance.nav_angular_accel_noise_degps2) / (s.state_si[5] / s.time_s)
+        self.problem, self.R = problem, np.diag(np.maximum(sigma, 1e-12) ** 2)
+        self.q = np.array([accel, accel, angular]) ** 2  # spectral densities of x, y, pitch's second derivatives
+        self.q_mass = (guidance.nav_mass_flow_noise_kgps / (s.mass_kg / s.time_s)) ** 2
+        self.mass_sigma = mass_sigma_kg / s.mass_kg
+        self.x, self.P = None, None
+
+    def start(self, reading: np.ndarray, gimbal: float) -> np.ndarray:
+        """Initialise from the first reading and the read gimbal; return the estimate."""
+        self.x = np.concatenate([reading, [self.problem.x0[6], gimbal]])
+        self.P = np.zeros((8, 8))
+        self.P[READ, READ] = self.R
+        self.P[6, 6] = self.mass_sigma**2
+        return self.x.copy()
+
+    def process_noise(self, dt: float) -> np.ndarray:
+        """``Q`` (8, 8) over ``dt``: white acceleration into (position, velocity) pairs, and the mass flow."""
+        Q = np.zeros((8, 8))
+        for axis, (pos, vel) in enumerate(((0, 3), (1, 4), (2, 5))):
+            q = self.q[axis]
+            Q[pos, pos], Q[vel, vel] = q * dt**3 / 3.0, q * dt
+            Q[pos, vel] = Q[vel, pos] = q * dt**2 / 2.0
+        Q[6, 6] = self.q_mass * dt
+        return Q
+
+    def predict(self, pieces: list, estimate: np.ndarray) -> None:
+        """Fly the estimate ahead over the commanded ``(dt, u)`` pieces; grow the covariance."""
+
+        def step(x):
+            return propagate(self.problem, estimate, x, pieces)
+
+        base = step(self.x)
+        F = np.empty((8, 8))
+        for j in range(8):
+            h = 1e-7 * max(1.0, abs(self.x[j]))
+            moved = self.x.copy()
+            moved[j] += h
+            F[:, j] = (step(moved) - base) / h
+        self.x = base
+        self.P = F @ self.P @ F.T + self.process_noise(sum(dt for dt, _ in pieces))
+
+    def update(self, reading: np.ndarray, gimbal: float) -> np.ndarray:
+        """Correct with one reading (6,) and the read gimbal (Joseph form); return the estimate."""
+        H = np.zeros((6, 8))
+        H[:, READ] = np.eye(6)
+        S = H @ self.P @ H.T + self.R
+        gain = np.linalg.solve(S, H @ self.P).T
+        self.x = self.x + gain @ (reading - self.x[READ])
+        keep = np.eye(8) - gain @ H
+        self.P = keep @ self.P @ keep.T + gain @ self.R @ gain.T
+        self.x[7] = gimbal
+        self.P[7, :] = self.P[:, 7] = 0.0
+        return self.x.copy()
+
+
+class Navigation:
+    """What the guidance is told, once per interval: the filtered state (or the truth, when perfect)."""
+
+    def __init__(self, truth: Truth, problem: Problem, guidance: Guidance):
+        self.sensors = Sensors(truth)
+        mass_sigma = truth.case.disturbance.mass_kg / math.sqrt(3.0)  # the draw's uniform spread
+        self.filter = NavigationFilter(problem, guidance, self.sensors.sigma, max(mass_sigma, 1.0))
+        self.last_reading = None
+
+    def start(self, z: np.ndarray) -> np.ndarray:
+        """The first estimate, from the truth's initial state ``z``."""
+        if self.sensors.perfect:
+            return z[:8].copy()
+        self.last_reading = self.sensors.read(z)
+        return self.filter.start(self.last_reading, float(z[7]))
+
+    def step(self, z: np.ndarray, pieces: list, estimate: np.ndarray) -> np.ndarray:
+        """The estimate after flying ``pieces`` (commanded), read at the truth's state ``z``."""
+        if self.sensors.perfect:
+            return z[:8].copy()
+        self.filter.predict(pieces, estimate)
+        self.last_reading = self.sensors.read(z)
+        return self.filter.update(self.last_reading, float(z[7]))
+
+    def raw(self, estimate_state: np.ndarray) -> np.ndarray:
+        """The last reading in place of the estimate's read states (what the factor estimator measures)."""
+        if self.last_reading is None:
+            return estimate_state
+        out = estimate_state.copy()
+        out[READ] = self.last_reading
+        return out

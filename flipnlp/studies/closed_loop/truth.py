@@ -33,6 +33,8 @@ from flipnlp.sections import ConstantDragAero
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 from flipnlp.verification import ATOL, RTOL
 
+NAV_AXES = ("x_m", "y_m", "pitch_deg", "vx_mps", "vy_mps", "pitch_rate_degps")
+"""The navigation's read states, as the bias of a :class:`Draw` names them (SI, degrees)."""
 SEGMENT_FIELDS = ("t_start_s", "t_end_s", "throttle", "gimbal_cmd_deg", "thrust_factor", "gust_x_mps", "gust_y_mps")
 
 
@@ -55,12 +57,14 @@ class Draw:
     gust_step_s: float
     gust_mps: tuple
     nav_seed: int
+    nav_bias: dict  # the navigation's constant error per read state (:data:`NAV_AXES`), SI and degrees
 
     def scalars(self) -> dict:
         """The draw without the gust series (for rows and tables)."""
         out = dataclasses.asdict(self)
         gusts = np.asarray(self.gust_mps, float).reshape(-1, 2)
         out.pop("gust_mps")
+        out.update({f"nav_bias_{name}": value for name, value in out.pop("nav_bias").items()})
         out.update(out.pop("initial"))
         out["gust_rms_mps"] = float(np.sqrt(np.mean(gusts**2))) if gusts.size else 0.0
         return out
@@ -99,12 +103,21 @@ def draw_disturbances(case: Case, rng: np.random.Generator, scale: float = 1.0) 
     gusts[0] = rng.normal(0.0, sigma, 2)
     for n in range(1, steps):
         gusts[n] = a * gusts[n - 1] + math.sqrt(1.0 - a * a) * rng.normal(0.0, sigma, 2)
+    nav_seed = int(rng.integers(2**31))
+    pos, vel, pitch, rate = (
+        d.nav_position_bias_m,
+        d.nav_velocity_bias_mps,
+        d.nav_pitch_bias_deg,
+        d.nav_pitch_rate_bias_degps,
+    )
+    bias = rng.uniform(-1.0, 1.0, len(NAV_AXES)) * np.array([pos, pos, pitch, vel, vel, rate]) * scale
     return Draw(
         **scalars,
         initial=dict(zip(DISPERSIONS, offsets.tolist(), strict=True)),
         gust_step_s=d.gust_step_s,
         gust_mps=tuple(map(tuple, gusts.tolist())),
-        nav_seed=int(rng.integers(2**31)),
+        nav_seed=nav_seed,
+        nav_bias=dict(zip(NAV_AXES, bias.tolist(), strict=True)),
     )
 
 

@@ -1,0 +1,98 @@
+"""The navigation filter: consistent with its own covariance, the mass kept from the commanded thrust alone,
+readings with their stated noise and bias."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from flipnlp.case import with_settings
+from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.navigation import Navigation, NavigationFilter, Sensors
+from flipnlp.studies.closed_loop.study import nominal_plan
+from flipnlp.studies.closed_loop.truth import NAV_AXES, Truth, draw_disturbances, zero_draw
+
+REALISTIC = [
+    "disturbance.nav_position_m=0.5",
+    "disturbance.nav_velocity_mps=0.05",
+    "disturbance.nav_pitch_deg=0.1",
+    "disturbance.nav_pitch_rate_degps=0.05",
+]
+NOMINAL_FACTORS = np.array([1.0, 1.0, 0.0])
+
+
+def test_the_filter_error_lies_within_its_covariance(small_case):
+    """A synthetic truth that is the filter's own process model (the planner's RK4 plus white noise of the
+    filter's Q) read with the sensors' white noise: the normalised estimation error squared, averaged over
+    5 runs of 20 s (80 readings each), lies inside its two-sided 99 % chi-square bounds (7 states: the gimbal
+    is read exactly)."""
+    case = with_settings(small_case, REALISTIC)
+    plan, planner = nominal_plan(small_case)
+    problem, ts = planner.problem, planner.problem.scales.time_s
+    sensors = Sensors(Truth(case, zero_draw(case)))
+    runs, steps, n = 5, 80, 7
+    nees, mass_ratio = [], []
+    for run in range(runs):
+        rng = np.random.default_rng(100 + run)
+        nav = NavigationFilter(problem, case.guidance, sensors.sigma, mass_sigma_kg=300.0)
+        x = problem.x0.copy()
+        x[6] += 300.0 / problem.scales.mass_kg * rng.standard_normal()  # the mass's prior error
+        estimate = nav.start(x[:6] + sensors.sigma * rng.standard_normal(6), x[7])
+        for k in range(steps):
+            pieces = plan.pieces(0.25 * k, 0.25 * (k + 1), ts)
+            Q = nav.process_noise(sum(dt for dt, _ in pieces))
+            x = propagate(problem, NOMINAL_FACTORS, x, pieces)
+            keep = [i for i in range(8) if Q[i, i] > 0]
+            x[keep] += np.linalg.cholesky(Q[np.ix_(keep, keep)]) @ rng.standard_normal(len(keep))
+            nav.predict(pieces, NOMINAL_FACTORS)
+            estimate = nav.update(x[:6] + sensors.sigma * rng.standard_normal(6), x[7])
+            error = (estimate - x)[:n]
+            nees.append(error @ np.linalg.solve(nav.P[:n, :n], error))
+            mass_ratio.append(abs(error[6]) / np.sqrt(nav.P[6, 6]))
+    dof = runs * steps * n
+    low, high = chi2.ppf(0.005, dof) / (runs * steps), chi2.ppf(0.995, dof) / (runs * steps)
+    assert low <= np.mean(nees) <= high, (low, np.mean(nees), high)
+    # the mass is never read: its error stays within 4 of its own standard deviations throughout
+    assert max(mass_ratio) < 4.0
+
+
+def test_without_a_mass_reading_the_mass_follows_the_commanded_thrust(small_case):
+    """Noise-free readings of a calm flight: the filter's mass is the nominal wet mass less the commanded
+    burn (the planner's model), within the truth-vs-RK4 difference of kilograms, and its variance never
+    falls to zero (no reading tells it)."""
+    case = with_settings(small_case, REALISTIC)
+    plan, planner = nominal_plan(small_case)
+    truth = Truth(small_case, zero_draw(small_case))
+    from flipnlp.studies.closed_loop.guidance import Flight, fly
+
+    navigation = Navigation(Truth(case, zero_draw(case)), planner.problem, case.guidance)
+    navigation.sensors.sigma = np.full(6, 1e-9)  # exact readings, the filter unchanged
+    flight = Flight("open_loop")
+    z = flight.start(truth)
+    estimate = navigation.start(z)
+    for k in range(int(plan.duration_s / 0.25)):
+        z, flown = fly(truth, flight, z, 0.25 * k, 0.25 * (k + 1), plan)
+        estimate = navigation.step(z, flown, NOMINAL_FACTORS)
+    s = planner.problem.scales
+    assert (estimate[6] - z[6]) * s.mass_kg == pytest.approx(0.0, abs=5.0)  # kg, of a 8.6 t burn
+    assert navigation.filter.P[6, 6] * s.mass_kg**2 > 1.0
+
+
+def test_the_readings_carry_the_drawn_bias_and_the_stated_noise(small_case):
+    case = with_settings(small_case, [*REALISTIC, "disturbance.nav_position_bias_m=0.3"])
+    draw = draw_disturbances(case, np.random.default_rng(4))
+    assert abs(draw.nav_bias["y_m"]) <= 0.3 and draw.nav_bias["y_m"] != 0.0 and draw.nav_bias["vx_mps"] == 0.0
+    truth = Truth(case, draw)
+    sensors = Sensors(truth)
+    x = truth.problem.x0
+    readings = np.array([sensors.read(x) for _ in range(4000)])
+    scale = truth.problem.scales.state_si[:2]
+    mean_error = (readings[:, :2] - x[:2]).mean(axis=0) * scale
+    spread = (readings[:, :2] - x[:2]).std(axis=0) * scale
+    # 4000 readings: the mean within 4 standard errors (0.5 m / sqrt(4000) = 8 mm) of the bias
+    np.testing.assert_allclose(mean_error, [draw.nav_bias["x_m"], draw.nav_bias["y_m"]], atol=4 * 0.5 / 63.2)
+    np.testing.assert_allclose(spread, 0.5, rtol=0.05)
+    assert set(draw.nav_bias) == set(NAV_AXES)
+    perfect = Sensors(Truth(small_case, dataclasses.replace(zero_draw(small_case))))
+    assert perfect.perfect and not sensors.perfect
