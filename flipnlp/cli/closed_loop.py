@@ -106,9 +106,8 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
 
 
 def cmd_closed_loop(args: argparse.Namespace) -> int:
-    from flipnlp.files import write_json
     from flipnlp.report import closed_loop_table, print_table
-    from flipnlp.studies.closed_loop.study import draw_runs, fly_methods, nominal_plan, run_batch, summarize
+    from flipnlp.studies.closed_loop.study import fly_methods, run_study
 
     case = _closed_loop_case(args)
     if is_tuning_seed(args.seed) and not args.tuning:
@@ -116,24 +115,21 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
                          f"from a held-out seed (>= {FIRST_HELD_OUT_SEED})")  # fmt: skip
     if not 0 <= args.show_run < args.runs:
         raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
-    save = args.out / "runs" if args.save_runs else None
-    specs = draw_runs(case, args.runs, args.seed, save_dir=save, methods=args.methods, evaluation=evaluation_of(args))
+    batch = {"workers": args.workers, "dask_address": args.dask, "resume": args.resume, "command": sys.argv}
+    options = {"methods": args.methods, "evaluation": evaluation_of(args), "save_runs": args.save_runs}
     try:  # the planner's nominal optimum must verify before anything is flown
-        nominal_plan(case, specs[0].evaluation)
+        study = run_study(case, args.runs, args.seed, args.out, batch={**batch, "progress": not args.no_progress},
+                          **options)  # fmt: skip
     except RuntimeError as exc:
         warn(f"flipnlp: error: {exc}")
         return 1
-    options = {"workers": args.workers, "dask_address": args.dask, "resume": args.resume, "command": sys.argv}
-    rows = run_batch(specs, args.out, progress=not args.no_progress, **options)
-    summary = summarize(rows, case)
-    tuning = is_tuning_seed(args.seed)
-    write_json(args.out / "summary.json", {"seed": args.seed, "tuning": tuning, "runs": args.runs, "summary": summary})
+    rows, summary = study.rows, study.summary
     headless()
     from flipnlp.plots.closed_loop import plot_closed_loop, plot_closed_loop_run
 
     figures = [*plot_closed_loop(rows, case, args.out / "closed_loop")]
-    shown = fly_methods(specs[args.show_run], record_plans=True)
+    shown = fly_methods(study.specs[args.show_run], record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
-    print_table(closed_loop_table(summary, case, args.runs, args.seed, tuning))
+    print_table(closed_loop_table(summary, case, args.runs, args.seed, is_tuning_seed(args.seed)))
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))
     return 1 if any("error" in r for r in rows) else 0

@@ -356,3 +356,47 @@ def summarize(rows: list[dict], case: Case) -> dict:
             )
         out[method] = entry
     return out
+
+
+@dataclass(frozen=True)
+class Study:
+    """A finished closed-loop study: its runs, their rows (in run and method order) and ``summary.json``'s summary."""
+
+    specs: list
+    rows: list
+    summary: dict
+
+
+def run_study(
+    case: Case,
+    runs: int,
+    seed: int,
+    out: Path,
+    *,
+    methods: tuple[str, ...] = METHODS,
+    evaluation: Evaluation = IN_VM,
+    save_runs: bool = False,
+    batch: dict | None = None,
+) -> Study:
+    """Draw ``runs`` from ``seed``, check the nominal optimum verifies, fly them into ``out`` and write
+    ``out/summary.json`` (with ``tuning``: whether ``seed`` is a tuning seed). ``batch`` holds
+    :func:`run_batch`'s options (workers, dask_address, resume, progress, command).
+
+    Raises
+    ------
+    InputError
+        A bad number of runs or method (:func:`draw_runs`).
+    RuntimeError
+        The planner's nominal optimum does not verify: nothing is flown.
+    """
+    from flipnlp.files import write_json
+
+    save = Path(out) / "runs" if save_runs else None
+    specs = draw_runs(case, runs, seed, save_dir=save, methods=methods, evaluation=evaluation)
+    nominal_plan(case, evaluation)  # raises before anything is flown
+    rows = run_batch(specs, out, **(batch or {}))
+    summary = summarize(rows, case)
+    write_json(
+        Path(out) / "summary.json", {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary}
+    )
+    return Study(specs, rows, summary)
