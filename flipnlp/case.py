@@ -198,6 +198,8 @@ def _validate_closed_loop(case: Case) -> None:
         value = getattr(case.truth, f.name)
         _check(value >= 0, f"truth.{f.name}", f"must be >= 0, got {value}")
     _check(case.truth.wind_reference_height_m > 0, "truth.wind_reference_height_m", "must be > 0")
+    for name in ("upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps"):
+        _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
     _check(g.latency_intervals >= 0, "guidance.latency_intervals", f"must be >= 0, got {g.latency_intervals}")

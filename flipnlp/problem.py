@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +99,8 @@ class Problem:
     tolerance: Tolerance
     flip_band_deg: float
     flip_limit: float | None = None  # non-dimensional maximum flip duration Ipopt enforces (None: free)
+    upright: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Ipopt's last stretch before t_f: duration and the
+    # largest pitch error [rad] and rate there (non-dimensional); a closed-loop planner's choice, 0 s = off
 
     @property
     def control_range(self) -> np.ndarray:
@@ -134,7 +137,7 @@ def structure_key(problem: Problem) -> str:
     Left out: the parameters (:data:`PARAMETER_BLOCKS`) and the mass, height and
     t_f bounds, which are solver inputs too, and the verdict's tolerances.
     """
-    varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "vertical_speed_max")
+    varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "vertical_speed_max", "upright")
     varying += ("final_time_bounds",)
     varying += ("tolerance", "flip_band_deg", "flip_limit")  # the verdict's, or bounds (not the NLP's graph)
     neutral = dataclasses.replace(
@@ -252,3 +255,12 @@ def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     hover = np.clip(problem.x0[6] * p.gravity / p.thrust_max, *problem.throttle_bounds)
     controls = np.vstack([np.full(K, hover), np.zeros(K)])
     return states, controls
+
+
+def upright_nodes(problem: Problem, skip: int = 2) -> int:
+    """The first node bounded upright before t_f (``problem.upright``), never one of the first ``skip`` after the
+    start (a re-plan starts wherever the vehicle is); K + 1 when the stretch is off."""
+    duration = problem.upright[0]
+    if duration <= 0.0:
+        return problem.nodes + 1
+    return max(skip, math.ceil(problem.nodes * (1.0 - duration / problem.final_time) - 1e-9))

@@ -170,6 +170,9 @@ class Guidance:
     nav_mass_flow_noise_kgps: float
     alternative_sigmas: float
     thrust_reserve: float
+    upright_final_s: float
+    upright_pitch_deg: float
+    upright_pitch_rate_degps: float
 
 
 @dataclass(frozen=True)

@@ -140,3 +140,30 @@ def test_a_flight_through_every_truth_effect_is_reflown_from_its_saved_data(smal
     np.testing.assert_allclose(refly(record), flown, rtol=0, atol=1e-9 * np.abs(flown).max())
     # the played-back optimum misses: the truth's physics alone, without any draw but the wind
     assert not landings["open_loop"]["landed"]
+
+
+def test_the_planner_holds_the_vehicle_upright_over_its_last_stretch():
+    """Case 1, K = 90, t_f = 20 s: without the stretch the optimum still turns at 4 °/s 0.2 s before t_f, so an
+    early ground contact catches it rotating; the closed-loop planner's bounds hold nodes 88-90 (the last 0.5 s)
+    within 1° and 1 °/s of upright."""
+    import math
+
+    from flipnlp.case import load_case
+    from flipnlp.problem import build_problem, upright_nodes
+    from flipnlp.solvers.nlp import shared_nlp
+    from flipnlp.studies.closed_loop.study import planner_problem
+
+    case = load_case("1")
+    planner, paper = planner_problem(case), build_problem(case)
+    assert case.guidance.upright_final_s == 0.5 and upright_nodes(planner) == 88  # ceil(90 (1 - 0.5 / 20))
+    assert upright_nodes(paper) == 91  # the main job's problem is the paper's: no stretch
+    s = planner.scales.state_si
+    rates = {}
+    for name, problem in (("planner", planner), ("paper", paper)):
+        result = shared_nlp(problem).solve(problem=problem)
+        assert result.converged
+        rates[name] = np.degrees(np.abs(result.states[5, 88:]) * s[5])
+        pitch_error = np.degrees(np.abs(result.states[2, 88:] - math.pi / 2))
+        if name == "planner":
+            assert np.all(pitch_error <= 1.0 + 1e-6) and np.all(rates[name] <= 1.0 + 1e-6)
+    assert rates["paper"].max() > 3.0  # °/s: measured 4.3 at node 89

@@ -31,6 +31,7 @@ from flipnlp.problem import (
     simple_initial_guess,
     split_parameters,
     structure_key,
+    upright_nodes,
 )
 from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError, Evaluation, cached_library, generate
 from flipnlp.transcription.hessian import lagrangian_hessian
@@ -218,6 +219,10 @@ class FlipNlp:
             hi["U"][0, :] = min(throttle_cap, p.throttle_bounds[1])
         if pitch_bounds is not None:
             lo["X"][2, :], hi["X"][2, :] = pitch_bounds
+        first, (_, pitch_tol, rate_tol) = upright_nodes(p), p.upright  # upright over the last stretch before t_f
+        lo["X"][2, first:] = np.maximum(lo["X"][2, first:], p.target[2] - pitch_tol)
+        hi["X"][2, first:] = np.minimum(hi["X"][2, first:], p.target[2] + pitch_tol)
+        lo["X"][5, first:], hi["X"][5, first:] = -rate_tol, rate_tol
         if self.free_time:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
         return self._flatten(lo), self._flatten(hi)

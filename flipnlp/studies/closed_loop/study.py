@@ -113,16 +113,25 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
     return case_toml(case), evaluation
 
 
+def planner_problem(case: Case):
+    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f."""
+    from flipnlp.problem import build_problem
+
+    problem, g = build_problem(case), case.guidance
+    rate = math.radians(g.upright_pitch_rate_degps) / problem.scales.state_si[5]
+    upright = (g.upright_final_s / problem.scales.time_s, math.radians(g.upright_pitch_deg), rate)
+    return dataclasses.replace(problem, upright=upright)
+
+
 def nominal_plan(case: Case, evaluation: Evaluation = IN_VM):
     """The planner's nominal optimum (verified) and its planner, built once per process and case."""
     key = _nominal_key(case, evaluation)
     if key not in _NOMINAL:
-        from flipnlp.problem import build_problem
         from flipnlp.solvers.nlp import shared_nlp
         from flipnlp.studies.closed_loop.guidance import Plan, Planner
         from flipnlp.verification import verify
 
-        problem = build_problem(case)
+        problem = planner_problem(case)
         nlp = shared_nlp(problem, evaluation=evaluation)
         result = nlp.solve()
         check = verify(problem, result.controls, result.final_time, result.states)
