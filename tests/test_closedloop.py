@@ -559,7 +559,7 @@ def test_a_nominal_optimum_that_does_not_verify_stops_the_study_in_one_line(tmp_
     assert len(lines) == 1 and "nominal optimum did not verify" in lines[0], result.stderr
 
 
-@pytest.mark.parametrize("seed", ["7", "999", "424242"])
+@pytest.mark.parametrize("seed", ["7", "1000", "424242"])
 def test_a_study_on_a_tuning_seed_is_refused_without_its_label(seed, tmp_path):
     result = run_cli("closed-loop", "--runs", "1", "--seed", seed, "--out", str(tmp_path / "x"))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr

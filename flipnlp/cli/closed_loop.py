@@ -16,7 +16,7 @@ from flipnlp.cli.common import (
     warn,
 )
 from flipnlp.errors import InputError
-from flipnlp.studies.closed_loop.study import FIRST_HELD_OUT_SEED, METHODS, is_tuning_seed
+from flipnlp.studies.closed_loop.study import DEFAULT_SEED, METHODS, is_tuning_seed
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +37,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "the flown path) follow. Exit 0 when every run flew (whatever it landed), 1 when a run raised, 2 "
         "for bad input.",
         epilog="examples:\n"
-        "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 1000 --out runs/cl\n"
+        "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 2000 --out runs/cl\n"
         "  flipnlp closed-loop --case 1 --runs 20 --seed 7 --tuning --out runs/cl-tune\n"
         "  flipnlp closed-loop --case 1 --truth-aero 2 --runs 200 --out runs/cl-mismatch\n"
         "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n"
@@ -48,8 +48,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     closed.add_argument(
         "--seed",
         type=int,
-        default=FIRST_HELD_OUT_SEED,
-        help=f"random seed of the draws (default: {FIRST_HELD_OUT_SEED}; 0-999 and 424242 are tuning seeds, "
+        default=DEFAULT_SEED,
+        help=f"random seed of the draws (default: {DEFAULT_SEED}; 0-1000 and 424242 are tuning seeds, "
         "which need --tuning)",
     )
     closed.add_argument(
@@ -111,8 +111,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
 
     case = _closed_loop_case(args)
     if is_tuning_seed(args.seed) and not args.tuning:
-        raise InputError(f"--seed: {args.seed} is a tuning seed (0-999, 424242); label the study --tuning or draw "
-                         f"from a held-out seed (>= {FIRST_HELD_OUT_SEED})")  # fmt: skip
+        raise InputError(f"--seed: {args.seed} is a tuning seed (0-1000, 424242); label the study --tuning or draw "
+                         f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
     if not 0 <= args.show_run < args.runs:
         raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
     batch = {"workers": args.workers, "dask_address": args.dask, "resume": args.resume, "command": sys.argv}

@@ -35,10 +35,11 @@ from flipnlp.solvers.codegen import IN_VM, Evaluation
 METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
 REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that re-solve the NLP in flight
 MANIFEST = "closed_loop.json"
-TUNING_SEEDS = (range(1000), (424242,))
-"""Seeds the guidance's settings were chosen on (0-999; 424242, the latency measurement's): a study drawn
+TUNING_SEEDS = (range(1001), (424242,))
+"""Seeds the guidance's settings were chosen on (0-999; 1000, whose misses chose the upright stretch; 424242,
+the latency measurement's): a study drawn
 from them is a tuning study, reported only with that label (docs/results.md, "Held-out seeds")."""
-FIRST_HELD_OUT_SEED = 1000
+DEFAULT_SEED = 2000  # held out
 
 
 def is_tuning_seed(seed: int) -> bool:
