@@ -174,8 +174,8 @@ class Physics:
     misalignment_rad: float
 
     @classmethod
-    def of(cls, case: Case, problem: Problem, draw_scalars: dict) -> Physics:
-        """``case.truth`` for ``problem``'s scales, with the draw's ``wind_mps`` and ``gimbal_misalignment_deg``."""
+    def of(cls, case: Case, problem: Problem, wind_mps: float, misalignment_deg: float) -> Physics:
+        """``case.truth`` for ``problem``'s scales, with a draw's steady wind [m/s] and gimbal misalignment [deg]."""
         tr, s = case.truth, problem.scales
         return cls(
             throttle_time_constant=tr.throttle_time_constant_s / s.time_s,
@@ -183,11 +183,16 @@ class Physics:
             pad_y=problem.target[1],
             pad_altitude_m=tr.pad_altitude_m,
             density_scale_height_m=tr.density_scale_height_m,
-            wind_mps=draw_scalars["wind_mps"],
+            wind_mps=wind_mps,
             wind_reference_height_m=tr.wind_reference_height_m,
             wind_shear_exponent=tr.wind_shear_exponent,
-            misalignment_rad=math.radians(draw_scalars["gimbal_misalignment_deg"]),
+            misalignment_rad=math.radians(misalignment_deg),
         )
+
+    @property
+    def uniform_air(self) -> bool:
+        """Whether density and steady wind are the same at every height."""
+        return self.density_scale_height_m == 0.0 and self.wind_shear_exponent == 0.0
 
     def steady_wind_mps(self, height_m: float) -> float:
         """The steady wind at ``height_m`` above the pad [m/s]: power law, zero at the pad."""
@@ -213,15 +218,19 @@ def truth_rhs(problem: Problem, physics: Physics, segment: dict):
     gimbal = math.radians(segment["gimbal_cmd_deg"]) + physics.misalignment_rad
     tau, rate = physics.throttle_time_constant, physics.gimbal_rate_max
 
-    def rhs(_t, z):
-        x = z[:8].tolist()
-        height_m = (x[1] - physics.pad_y) * s.length_m
-        air = dataclasses.replace(
+    def air_at(height_m: float):  # the model's parameters in the air at ``height_m`` above the pad
+        return dataclasses.replace(
             params,
             aero=dataclasses.replace(aero, **{field: factor * physics.density_ratio(height_m)}),
             wind_x=(physics.steady_wind_mps(height_m) + gust_x) / s.velocity_mps,
             wind_y=gust_y / s.velocity_mps,
         )
+
+    uniform = air_at(0.0) if physics.uniform_air else None  # built once: the air does not change with height
+
+    def rhs(_t, z):
+        x = z[:8].tolist()
+        air = uniform if uniform is not None else air_at((x[1] - physics.pad_y) * s.length_m)
         dx = list(dynamics(x, [float(z[8]), gimbal], air, scalar_ops))
         if rate:
             dx[7] = min(max(dx[7], -rate), rate)
@@ -266,7 +275,7 @@ class Truth:
         self.draw = draw
         self.case = truth_case(case, draw)
         self.problem = truth_problem(self.case, draw.aero_factor)
-        self.physics = Physics.of(self.case, self.problem, dataclasses.asdict(draw))
+        self.physics = Physics.of(self.case, self.problem, draw.wind_mps, draw.gimbal_misalignment_deg)
         self._gusts = np.asarray(draw.gust_mps, float).reshape(-1, 2)
 
     @property
@@ -324,8 +333,9 @@ def refly(record: dict) -> np.ndarray:
     from flipnlp.case import parse_case
 
     case = parse_case(tomllib.loads(record["truth_case_toml"]), source="<saved run>")
-    problem = truth_problem(case, record["draw"]["aero_factor"])
-    physics = Physics.of(case, problem, record["draw"])
+    draw = record["draw"]
+    problem = truth_problem(case, draw["aero_factor"])
+    physics = Physics.of(case, problem, draw["wind_mps"], draw["gimbal_misalignment_deg"])
     segments = record["segments"]
     z = np.append(problem.x0, segments["throttle"][0])
     out = [z[:8]]
