@@ -213,8 +213,8 @@ class Replanner:
         self.planner, self.flight, self.estimator, self.record_plans = planner, flight, estimator, record_plans
         self.cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
         self.use_alternative = estimate and self.guidance.alternative_sigmas > 0
-        per_interval = self.guidance.solver_iterations_per_s * self.guidance.replan_every_s
-        self.per_interval = per_interval  # Ipopt iterations the flight computer runs per re-plan interval
+        # Ipopt iterations the flight computer runs per re-plan interval
+        self.per_interval = self.guidance.solver_iterations_per_s * self.guidance.replan_every_s
 
     @property
     def lead_s(self) -> float:
@@ -226,17 +226,21 @@ class Replanner:
         g, start = self.guidance, time.perf_counter()
         start_s = min(t_s + self.lead_s, plan.end_s)
         predicting = g.predict and start_s > t_s
+        pieces = plan.pieces(t_s, start_s, self.planner.problem.scales.time_s) if predicting else []
+        predicted: dict = {}  # per hypothesis: the attempts with the same factors share one prediction
 
         def initial(factors: np.ndarray) -> np.ndarray:  # where the plan starts, under these factors
             if not predicting:
                 return measured
-            pieces = plan.pieces(t_s, start_s, self.planner.problem.scales.time_s)
-            return propagate(self.planner.problem, factors, measured, pieces)
+            key = factors.tobytes()
+            if key not in predicted:
+                predicted[key] = propagate(self.planner.problem, factors, measured, pieces)
+            return predicted[key]
 
         alternative = self.estimator.alternative(measured, g.alternative_sigmas) if self.use_alternative else None
         new, record = self._attempts(plan, initial, start_s if predicting else t_s, alternative)
-        extra_s = g.replan_every_s * max(math.ceil(record["iterations"] / self.per_interval) - 1, 0)
-        extra_s = extra_s if self.per_interval else 0.0
+        intervals = math.ceil(record["iterations"] / self.per_interval) if self.per_interval else 1
+        extra_s = g.replan_every_s * max(intervals - 1, 0)
         latency_s = start_s - t_s + extra_s
         record.update(t_s=t_s, wall_s=time.perf_counter() - start, latency_s=latency_s, late=extra_s > 0)
         self.flight.resolves.append(record)
