@@ -184,29 +184,28 @@ def validate(case: Case) -> Case:
     return case
 
 
+def _check_non_negative(section, prefix: str, names) -> None:
+    for name in names:
+        value = getattr(section, name)
+        _check(value >= 0, f"{prefix}.{name}", f"must be >= 0, got {value}")
+
+
 def _validate_closed_loop(case: Case) -> None:
     d, g, v = case.disturbance, case.guidance, case.vehicle
-    for f in fields(d):
-        value = getattr(d, f.name)
-        if f.name != "truth_aero":
-            _check(value >= 0, f"disturbance.{f.name}", f"must be >= 0, got {value}")
+    _check_non_negative(d, "disturbance", [f.name for f in fields(d) if f.name != "truth_aero"])
     for name in ("gust_time_constant_s", "gust_step_s"):
         _check(getattr(d, name) > 0, f"disturbance.{name}", f"must be > 0, got {getattr(d, name)}")
     for name in ("thrust_bias", "gimbal_time_constant", "aero_factor", "isp"):
         _check(getattr(d, name) < 1, f"disturbance.{name}", f"a relative spread must be < 1, got {getattr(d, name)}")
-    for f in fields(case.truth):
-        value = getattr(case.truth, f.name)
-        _check(value >= 0, f"truth.{f.name}", f"must be >= 0, got {value}")
+    _check_non_negative(case.truth, "truth", [f.name for f in fields(case.truth)])
     _check(case.truth.wind_reference_height_m > 0, "truth.wind_reference_height_m", "must be > 0")
-    for name in ("upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps"):
-        _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
-    _check(g.latency_intervals >= 0, "guidance.latency_intervals", f"must be >= 0, got {g.latency_intervals}")
+    _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
+                                        "estimation_drift", "alternative_sigmas", "upright_final_s",
+                                        "upright_pitch_deg", "upright_pitch_rate_degps"))  # fmt: skip
     lead_s = g.latency_intervals * g.replan_every_s
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
-    for name in ("solver_iterations_per_s", "flyout_s", "retime_guess_s", "estimation_drift", "alternative_sigmas"):
-        _check(getattr(g, name) >= 0, f"guidance.{name}", f"must be >= 0, got {getattr(g, name)}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",
                  "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps"):  # fmt: skip
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
