@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from flipnlp import build_problem, load_case, with_overrides
-from flipnlp.io.run_dir import prepare_run_dir, save_run, write_manifest
+from flipnlp.io.run_dir import prepare_run_dir, save_run
 from flipnlp.methods import Method
 from flipnlp.report import ROWS, summary_rows
 from flipnlp.solvers.adam_settings import AdamSettings
@@ -50,8 +50,8 @@ def main() -> None:
         check = run_crosscheck(problem, adam=AdamSettings.from_case(problem), evaluation=Evaluation(compile=True))
         rows = summary_rows(check.solutions, check.comparison)
         out = prepare_run_dir(args.out / (f"{case.name}-cd{cd:g}" if cd is not None else case.name), case, True)
-        written = save_run(out, problem, check, transcription="multiple-shooting", free_time=False)
-        write_manifest(out, case, written, sys.argv)  # the same run directory as `flipnlp solve` writes
+        # the same run directory as `flipnlp solve` writes
+        save_run(out, problem, check, transcription="multiple-shooting", free_time=False, command=sys.argv)
         print(f"\n### {title}\n")
         print("| | " + " | ".join(COLUMNS) + " |")
         print("|---|" + "---:|" * len(COLUMNS))

@@ -16,7 +16,7 @@ from flipnlp.errors import InputError
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics
 from flipnlp.solvers.nlp import FlipNlp
-from flipnlp.studies.batch import read_rows
+from flipnlp.studies.batch import Batch, read_rows
 from flipnlp.studies.closed_loop.estimation import FactorEstimator
 from flipnlp.studies.closed_loop.guidance import fly_closed_loop
 from flipnlp.studies.closed_loop.study import (
@@ -505,17 +505,17 @@ def test_saved_run_reflies_from_the_file_alone(small_case, tmp_path):
 def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
     specs = [RunSpec(i, small_case, zero_draw(small_case), methods=QUICK) for i in range(2)]
     specs = [dataclasses.replace(s, draw=dataclasses.replace(s.draw, nav_seed=s.index)) for s in specs]
-    rows = run_batch(specs[:1], tmp_path, workers=1, progress=False)  # another batch: refused on resume
+    rows = run_batch(specs[:1], tmp_path, Batch(workers=1, progress=False))  # another batch: refused on resume
     with pytest.raises(InputError, match="another closed-loop batch"):
-        run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
+        run_batch(specs, tmp_path, Batch(workers=1, resume=True, progress=False))
     (tmp_path / "rows.jsonl").unlink()
-    rows = run_batch(specs, tmp_path, workers=1, progress=False)
+    rows = run_batch(specs, tmp_path, Batch(workers=1, progress=False))
     path = tmp_path / "rows.jsonl"
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[: len(QUICK) + 1]) + '\n{"id": "0001/closed_lo')  # killed inside run 1
     with pytest.raises(InputError, match="`resume`"):
-        run_batch(specs, tmp_path, workers=1, progress=False)
-    again = run_batch(specs, tmp_path, workers=1, resume=True, progress=False)
+        run_batch(specs, tmp_path, Batch(workers=1, progress=False))
+    again = run_batch(specs, tmp_path, Batch(workers=1, resume=True, progress=False))
     ids = [r["id"] for r in read_rows(path)]
     assert sorted(ids) == sorted(r["id"] for r in rows) and len(ids) == len(set(ids)) == 2 * len(QUICK)
     assert [r["id"] for r in again] == [r["id"] for r in rows]

@@ -111,9 +111,9 @@ def test_the_cli_starts_without_heavy_imports():
 
 
 def test_library_validates_adam_settings_and_the_cli_names_the_flag(problem1):
-    with pytest.raises(InputError, match=r"adam\.lr_max: must be a positive number"):
+    with pytest.raises(InputError, match=r"`lr_max`: must be a positive number"):
         AdamSettings.from_case(problem1, lr_max=-1.0)
-    with pytest.raises(InputError, match=r"adam\.grad: expected one of"):
+    with pytest.raises(InputError, match=r"`grad`: expected one of"):
         AdamSettings.from_case(problem1, grad="finite-differences")
     _one_line_error(run_cli("solve", "--lr-max", "nan", "--out", "unused"), "--lr-max: must be a positive number")
 
@@ -131,10 +131,10 @@ def test_solvers_and_verdict_need_no_case(problem1):
 
 def test_runs_sweeps_and_closed_loop_studies_share_one_manifest_writer(tmp_path, case1):
     from flipnlp.io.run_dir import write_manifest
-    from flipnlp.studies.batch import open_batch
+    from flipnlp.studies.batch import Batch, open_batch
 
     provenance = {"flipnlp", "git_commit", "command", "created_utc", "platform", "versions"}
-    open_batch(tmp_path / "b", "sweep.json", "abc", 3, False, "sweep", "its seed", command=["flipnlp", "sweep"])
+    open_batch(tmp_path / "b", "sweep.json", "abc", 3, "sweep", "its seed", Batch(command=["flipnlp", "sweep"]))
     batch = json.loads((tmp_path / "b" / "sweep.json").read_text())
     assert provenance <= set(batch) and batch["command"] == ["flipnlp", "sweep"]
     assert (batch["sha256"], batch["jobs"]) == ("abc", 3)  # what a resume checks

@@ -13,7 +13,7 @@ import pytest
 
 from flipnlp import build_problem, load_case, solve_ipopt
 from flipnlp.files import write_json
-from flipnlp.studies.batch import read_rows
+from flipnlp.studies.batch import Batch, read_rows
 from flipnlp.studies.dispersions import DISPERSIONS
 from flipnlp.studies.sweep import Sample, dispersed_case, draw_samples, run_sweep, summarize
 
@@ -160,7 +160,7 @@ def test_sweep_on_a_real_dask_cluster(tmp_path):
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
         samples = draw_samples(load_case(1), "1", [1.0], 2, seed=1, adam_iterations=20)
-        rows = run_sweep(samples, tmp_path / "dask", dask_address=cluster.scheduler_address, progress=False)
+        rows = run_sweep(samples, tmp_path / "dask", Batch(dask_address=cluster.scheduler_address, progress=False))
     assert [r["id"] for r in rows] == ["cd1-0000", "cd1-0001"]
     assert all(r["ipopt_cold_success"] for r in rows)
     assert summarize(rows)["1"]["ipopt_warm"]["samples"] == 2

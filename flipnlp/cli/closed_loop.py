@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from flipnlp.case import Case, load_case, with_overrides
+from flipnlp.case import Case, load_case
 from flipnlp.cli.common import (
     add_case_arguments,
     add_compile_arguments,
+    batch_of,
+    case_from_args,
     evaluation_of,
     headless,
     integer,
@@ -88,18 +89,18 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     closed.set_defaults(func=cmd_closed_loop)
 
 
+SHORTCUTS = {"truth_aero": "disturbance.truth_aero", "replan_every": "guidance.replan_every_s",
+             "reserve": "guidance.thrust_reserve"}  # fmt: skip
+"""Flags that are short for a ``--set`` key (``--no-estimation`` is ``guidance.estimate=false``)."""
+
+
 def _closed_loop_case(args: argparse.Namespace) -> Case:
     from flipnlp.case import with_settings
 
     settings = list(args.set or [])
-    for flag, key in (("truth_aero", "disturbance.truth_aero"), ("replan_every", "guidance.replan_every_s")):
-        if getattr(args, flag) is not None:
-            settings.append(f"{key}={getattr(args, flag)}")
-    if args.reserve is not None:
-        settings.append(f"guidance.thrust_reserve={args.reserve}")
-    if args.no_estimation:
-        settings.append("guidance.estimate=false")
-    case = with_settings(with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes), settings)
+    settings += [f"{key}={getattr(args, dest)}" for dest, key in SHORTCUTS.items() if getattr(args, dest) is not None]
+    settings += ["guidance.estimate=false"] if args.no_estimation else []
+    case = with_settings(case_from_args(args), settings)
     if case.disturbance.truth_aero:
         load_case(case.disturbance.truth_aero)  # a bad --truth-aero fails here, before any work
     return case
@@ -115,11 +116,9 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
                          f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
     if not 0 <= args.show_run < args.runs:
         raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
-    batch = {"workers": args.workers, "dask_address": args.dask, "resume": args.resume, "command": sys.argv}
     options = {"methods": args.methods, "evaluation": evaluation_of(args), "save_runs": args.save_runs}
     try:  # the planner's nominal optimum must verify before anything is flown
-        study = run_study(case, args.runs, args.seed, args.out, batch={**batch, "progress": not args.no_progress},
-                          **options)  # fmt: skip
+        study = run_study(case, args.runs, args.seed, args.out, batch=batch_of(args), **options)
     except RuntimeError as exc:
         warn(f"flipnlp: error: {exc}")
         return 1

@@ -7,10 +7,11 @@ import re
 import sys
 from pathlib import Path
 
-from flipnlp.case import load_case, with_overrides
+from flipnlp.case import Case, load_case, with_overrides
 from flipnlp.errors import InputError
 from flipnlp.problem import build_problem
 from flipnlp.solvers.codegen import Evaluation
+from flipnlp.studies.batch import Batch
 
 EXAMPLES = """\
 examples:
@@ -89,6 +90,12 @@ def evaluation_of(args: argparse.Namespace) -> Evaluation:
     return Evaluation(compile=not args.no_compile, cache_dir=args.cache_dir)
 
 
+def batch_of(args: argparse.Namespace) -> Batch:
+    """``--workers``, ``--dask``, ``--resume`` and ``--no-progress``, with this command line recorded."""
+    return Batch(workers=args.workers, dask_address=args.dask, resume=args.resume, progress=not args.no_progress,
+                 command=sys.argv)  # fmt: skip
+
+
 def notify_fallback(solutions) -> None:
     """One line on stderr when code generation was asked for but could not run."""
     notices = {s.build.get("notice") for s in solutions} - {None}
@@ -96,9 +103,14 @@ def notify_fallback(solutions) -> None:
         warn(f"flipnlp: notice: {notice}")
 
 
-def problem_from_args(args: argparse.Namespace):
+def case_from_args(args: argparse.Namespace) -> Case:
+    """``--case`` with ``--cd``, ``--nodes`` and (where the command has it) ``--max-flip-time``."""
     flip = getattr(args, "max_flip_time", None)
-    case = with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip)
+    return with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip)
+
+
+def problem_from_args(args: argparse.Namespace):
+    case = case_from_args(args)
     if case.flip.enforce and getattr(args, "free_time", False):
         raise InputError("--max-flip-time: needs a fixed t_f (the flip window is counted in nodes); drop --free-time")
     if case.flip.enforce and getattr(args, "sensitivities", False):
@@ -117,7 +129,12 @@ def headless() -> None:
     matplotlib.use("Agg")
 
 
-PARAMETER_FLAGS = {"drag_coefficient": "--cd", "fmt": "--format", "settings": "--set"}
+PARAMETER_FLAGS = {
+    "drag_coefficient": "--cd",
+    "fmt": "--format",
+    "settings": "--set",
+    "iterations": "--adam-iterations",
+}
 """Library parameters whose flag is not spelled like them (the others are: ``adam_iterations`` is
 ``--adam-iterations``)."""
 

@@ -64,26 +64,10 @@ def add_adam_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
-ADAM_FLAGS = {
-    "iterations": "--adam-iterations",
-    "lr_max": "--lr-max",
-    "lr_min": "--lr-min",
-    "terminal_weight": "--terminal-weight",
-    "path_weight": "--path-weight",
-    "grad": "--grad",
-}
-
-
 def adam_settings(args: argparse.Namespace, problem) -> AdamSettings:
-    """The case's [adam] table with the command line's overrides; the library validates, errors name the flag."""
-    overrides = {name: getattr(args, flag[2:].replace("-", "_")) for name, flag in ADAM_FLAGS.items()}
-    try:
-        return AdamSettings.from_case(problem, **overrides)
-    except InputError as exc:
-        message = str(exc)
-        for name, flag in ADAM_FLAGS.items():
-            message = message.replace(f"adam.{name}:", f"{flag}:")
-        raise InputError(message) from None
+    """The case's [adam] table with the command line's overrides (the library validates them)."""
+    names = ("lr_max", "lr_min", "terminal_weight", "path_weight", "grad")
+    return AdamSettings.from_case(problem, iterations=args.adam_iterations, **{n: getattr(args, n) for n in names})
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -153,7 +137,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from flipnlp.io.run_dir import prepare_run_dir, save_run, write_manifest
+    from flipnlp.io.run_dir import prepare_run_dir, save_run
     from flipnlp.io.warmstart import load_warm_start
     from flipnlp.report import comparison_rows, print_table, run_title, sensitivity_table, summary_table
     from flipnlp.studies.crosscheck import run_crosscheck
@@ -176,13 +160,14 @@ def cmd_solve(args: argparse.Namespace) -> int:
     )
     notify_fallback(check.solutions.values())
     reference = check.reference
-    written = save_run(out, problem, check, transcription=args.transcription, free_time=args.free_time)
+    written = save_run(
+        out, problem, check, transcription=args.transcription, free_time=args.free_time, command=sys.argv
+    )
     if not args.no_plots:
         headless()
         from flipnlp.plots.run_figures import plot_run
 
         written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
-    written.append(write_manifest(out, case, written, sys.argv))
     title = run_title(case, problem.nodes, args.transcription, args.free_time)
     print_table(summary_table(check.solutions, title=title, extra_rows=comparison_rows(check)))
     if reference.sensitivities:

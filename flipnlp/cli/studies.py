@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from flipnlp.case import load_case, resolve_case_path
 from flipnlp.cli.common import (
     add_case_arguments,
     add_compile_arguments,
+    batch_of,
     evaluation_of,
     headless,
     integer,
@@ -76,15 +76,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         args.adam_iterations,
         evaluation=evaluation_of(args),
     )
-    rows = run_sweep(
-        samples,
-        args.out,
-        workers=args.workers,
-        dask_address=args.dask,
-        resume=args.resume,
-        progress=not args.no_progress,
-        command=sys.argv,
-    )
+    rows = run_sweep(samples, args.out, batch_of(args))
     summary = summarize(rows)
     write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})
     headless()

@@ -125,9 +125,12 @@ def read_solution(path: Path) -> dict:
     return read_run_trajectory(path)["data"]
 
 
-def save_run(out: Path, problem, check, *, transcription: str, free_time: bool) -> list[Path]:
+def save_run(
+    out: Path, problem, check, *, transcription: str, free_time: bool, command: list[str] | None = None
+) -> list[Path]:
     """Write a cross-check's files into ``out``: ``solution_ipopt.json`` (the reference optimum),
-    ``solution_adam.json`` (when Adam ran) and ``report.json``; return their paths."""
+    ``solution_adam.json`` (when Adam ran), ``report.json`` and last the manifest ``run.json`` (recording
+    ``command``; figures drawn later add themselves); return their paths."""
     out = Path(out)
     written = [save_solution(check.reference, problem, out / "solution_ipopt.json")]
     if Method.ADAM in check.solutions:
@@ -140,4 +143,4 @@ def save_run(out: Path, problem, check, *, transcription: str, free_time: bool) 
         "solutions": summary_rows(check.solutions, check.comparison),
     }
     written.append(write_json(out / "report.json", report))
-    return written
+    return [*written, write_manifest(out, problem.case, written, command)]

@@ -24,12 +24,13 @@ class AdamSettings:
     grad: str = "casadi"
 
     def __post_init__(self):
-        """Refuse impossible settings with a one-line :class:`~flipnlp.case.InputError` naming the field."""
+        """Refuse impossible settings with a one-line :class:`~flipnlp.errors.InputError` naming the parameter (the
+        case file's ``[adam]`` table is checked when it loads, so a failure here is an argument's)."""
         b1, b2 = self.betas
         checks = (
             ("iterations", isinstance(self.iterations, int) and self.iterations >= 1, "must be an integer >= 1"),
             ("lr_max", 0 < self.lr_max < math.inf, "must be a positive number"),
-            ("lr_min", 0 < self.lr_min <= self.lr_max, "must be positive and <= lr_max"),
+            ("lr_min", 0 < self.lr_min <= self.lr_max, "must be positive and <= `lr_max`"),
             ("betas", 0 <= b1 < 1 and 0 <= b2 < 1, "must lie in [0, 1)"),
             ("terminal_weight", 0 < self.terminal_weight < math.inf, "must be a positive number"),
             ("path_weight", 0 <= self.path_weight < math.inf, "must be a non-negative number"),
@@ -37,7 +38,7 @@ class AdamSettings:
         )
         for name, ok, message in checks:
             if not ok:
-                raise InputError(f"adam.{name}: {message}")
+                raise InputError(f"`{name}`: {message}")
 
     @classmethod
     def from_case(cls, problem: Problem, **overrides) -> AdamSettings:

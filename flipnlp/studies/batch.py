@@ -15,12 +15,30 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
 from flipnlp.errors import InputError
 from flipnlp.files import json_safe, write_text_atomic
 from flipnlp.io.manifest import write_manifest
+
+
+@dataclass(frozen=True)
+class Batch:
+    """How a batch runs, whatever its jobs: on ``workers`` local processes (default: all cores) or the Dask
+    scheduler at ``dask_address``; continuing ``rows.jsonl`` with ``resume``; with a progress bar; and the
+    ``command`` recorded in its manifest."""
+
+    workers: int | None = None
+    dask_address: str | None = None
+    resume: bool = False
+    progress: bool = True
+    command: list[str] | None = None
+
+
+LOCAL_POOL = Batch()
+"""A fresh batch on all local cores, with a progress bar."""
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -56,21 +74,19 @@ def append_rows(path: Path, rows: list[dict]) -> None:
         os.fsync(fh.fileno())
 
 
-def open_batch(
-    out: Path, manifest: str, identity: str, jobs: int, resume: bool, kind: str, what: str, command=None
-) -> list[dict]:
+def open_batch(out: Path, manifest: str, identity: str, jobs: int, kind: str, what: str, batch: Batch) -> list[dict]:
     """The rows already in ``out/rows.jsonl``, after checking they belong to this batch; writes the manifest
-    (:func:`flipnlp.io.manifest.write_manifest`: provenance, ``command``, the batch's ``sha256`` and ``jobs``).
+    (:func:`flipnlp.io.manifest.write_manifest`: provenance, the batch's ``command``, ``sha256`` and ``jobs``).
 
     Raises
     ------
     InputError
-        Rows exist and ``resume`` is off, or they belong to another ``kind`` of batch (``what`` may differ).
+        Rows exist and ``batch.resume`` is off, or they belong to another ``kind`` of batch (``what`` may differ).
     """
     out.mkdir(parents=True, exist_ok=True)
     rows_path, manifest_path = out / "rows.jsonl", out / manifest
     done = read_rows(rows_path)
-    if done and not resume:
+    if done and not batch.resume:
         raise InputError(f"`out`: {rows_path} already holds {len(done)} rows; pass `resume` to continue it")
     if done:
         try:
@@ -82,7 +98,7 @@ def open_batch(
                 f"`resume`: {out} holds another {kind} ({what} differ, or it has no {manifest}); "
                 "continue it with the same arguments, or choose another `out`"
             )
-    write_manifest(manifest_path, command, sha256=identity, jobs=jobs)
+    write_manifest(manifest_path, batch.command, sha256=identity, jobs=jobs)
     return done
 
 
@@ -134,10 +150,8 @@ def collect(
     rows_path: Path,
     done: list[dict],
     total: int,
+    batch: Batch,
     *,
-    workers: int | None,
-    dask_address: str | None,
-    progress: bool,
     label: str,
     metric: str,
     tally: Callable[[list[dict]], float],
@@ -146,9 +160,9 @@ def collect(
     ``rows_path`` and to ``done``; the bar shows jobs done of ``total`` and ``tally(done)``."""
     from flipnlp.progress import steps_progress
 
-    with steps_progress(label, total, enabled=progress, metric=metric) as bar:
+    with steps_progress(label, total, enabled=batch.progress, metric=metric) as bar:
         count = total - len(todo)
-        for rows in execute(function, todo, workers, dask_address):
+        for rows in execute(function, todo, batch.workers, batch.dask_address):
             append_rows(rows_path, rows)
             done.extend(rows)
             count += 1

@@ -21,7 +21,7 @@ from flipnlp.case import Case, load_case, with_overrides
 from flipnlp.errors import InputError
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.solvers.codegen import IN_VM, Evaluation
-from flipnlp.studies.batch import collect, open_batch
+from flipnlp.studies.batch import LOCAL_POOL, Batch, collect, open_batch
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 
 
@@ -133,19 +133,14 @@ def sweep_identity(samples: list[Sample]) -> str:
 def run_sweep(
     samples: list[Sample],
     out: Path,
-    *,
-    workers: int | None = None,
-    dask_address: str | None = None,
-    resume: bool = False,
-    progress: bool = True,
-    command: list[str] | None = None,
+    batch: Batch = LOCAL_POOL,
 ) -> list[dict]:
-    """Solve ``samples`` (skipping those already in ``out/rows.jsonl`` with ``resume``); ``command`` is recorded
-    in ``sweep.json``."""
+    """Solve ``samples`` as ``batch`` says (skipping those already in ``out/rows.jsonl`` with ``batch.resume``);
+    its ``command`` is recorded in ``sweep.json``."""
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, C_D, seed, dispersions or Adam iterations"
-    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), resume, "sweep", what, command)
+    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), "sweep", what, batch)
     finished = {r["id"] for r in done}
     todo = [s for s in samples if s.id not in finished]
     collect(
@@ -154,9 +149,7 @@ def run_sweep(
         rows_path,
         done,
         len(samples),
-        workers=workers,
-        dask_address=dask_address,
-        progress=progress,
+        batch,
         label="sweep",
         metric="verified (ipopt warm)",
         tally=lambda rows: float(sum(bool(r.get(f"{Method.IPOPT_WARM.slug}_success")) for r in rows)),

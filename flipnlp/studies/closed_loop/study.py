@@ -31,6 +31,7 @@ from flipnlp.case import Case
 from flipnlp.errors import InputError
 from flipnlp.methods import GuidanceMethod
 from flipnlp.solvers.codegen import IN_VM, Evaluation
+from flipnlp.studies.batch import LOCAL_POOL, Batch
 
 METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
 REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that re-solve the NLP in flight
@@ -292,21 +293,16 @@ def fly_run(spec: RunSpec) -> list[dict]:
 def run_batch(
     specs: list[RunSpec],
     out: Path,
-    *,
-    workers: int | None = None,
-    dask_address: str | None = None,
-    resume: bool = False,
-    progress: bool = True,
-    command: list[str] | None = None,
+    batch: Batch = LOCAL_POOL,
 ) -> list[dict]:
-    """Fly ``specs`` (skipping runs already complete in ``out/rows.jsonl`` with ``resume``); ``command`` is
-    recorded in ``closed_loop.json``."""
+    """Fly ``specs`` as ``batch`` says (skipping runs already complete in ``out/rows.jsonl`` with
+    ``batch.resume``); its ``command`` is recorded in ``closed_loop.json``."""
     from flipnlp.studies.batch import collect, open_batch, write_rows
 
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, disturbances, guidance, methods, seed or number of runs"
-    done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), resume, "closed-loop batch", what, command)
+    done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), "closed-loop batch", what, batch)
     methods = specs[0].methods
     complete = {r["run"] for r in done if sum(d["run"] == r["run"] for d in done) == len(methods)}
     if len(done) != len(methods) * len(complete):  # a run cut short between its rows: fly it again
@@ -319,9 +315,7 @@ def run_batch(
         rows_path,
         done,
         len(specs),
-        workers=workers,
-        dask_address=dask_address,
-        progress=progress,
+        batch,
         label="closed loop",
         metric=f"landed ({methods[-1]})",
         tally=lambda rows: float(sum(bool(r.get("landed")) for r in rows if r["method"] == methods[-1])),
@@ -386,11 +380,11 @@ def run_study(
     methods: tuple[str, ...] = METHODS,
     evaluation: Evaluation = IN_VM,
     save_runs: bool = False,
-    batch: dict | None = None,
+    batch: Batch = LOCAL_POOL,
 ) -> Study:
     """Draw ``runs`` from ``seed``, check the nominal optimum verifies, fly them into ``out`` and write
-    ``out/summary.json`` (with ``tuning``: whether ``seed`` is a tuning seed). ``batch`` holds
-    :func:`run_batch`'s options (workers, dask_address, resume, progress, command).
+    ``out/summary.json`` (with ``tuning``: whether ``seed`` is a tuning seed). ``batch`` says
+    how (:class:`~flipnlp.studies.batch.Batch`).
 
     Raises
     ------
@@ -404,7 +398,7 @@ def run_study(
     save = Path(out) / "runs" if save_runs else None
     specs = draw_runs(case, runs, seed, save_dir=save, methods=methods, evaluation=evaluation)
     nominal_plan(case, evaluation)  # raises before anything is flown
-    rows = run_batch(specs, out, **(batch or {}))
+    rows = run_batch(specs, out, batch)
     summary = summarize(rows, case)
     write_json(
         Path(out) / "summary.json", {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary}
