@@ -115,11 +115,12 @@ def _short(value: float) -> str:
 def sweep_table(summary: dict, samples: int, seed: int) -> Table:
     """The sweep's verified counts, fuel percentiles, iterations and times per C_D and method."""
     table = Table(title=f"sweep: {samples} samples, seed {seed}", title_justify="left")
+    confidence = next(iter(next(iter(summary.values())).values()))["confidence"] if summary else 0.95
     for col in (
         "C_D",
         "method",
         "verified",
-        "rate [%]",
+        f"rate [%] ({100 * confidence:g} % CI)",
         "fuel p50 (p5–p95) [kg]",
         "median iterations",
         "median time [s]",
@@ -133,7 +134,7 @@ def sweep_table(summary: dict, samples: int, seed: int) -> Table:
                 cd,
                 method,
                 f"{s['verified']}/{s['samples']}",
-                f"{s['success_rate_pct']:.1f}",
+                _rate(s["success_rate_pct"] / 100, s["success_rate_ci"]),
                 fuel,
                 f"{s['median_iterations']:.0f}",
                 f"{s['median_time_s']:.2f}",
@@ -165,6 +166,12 @@ def pareto_tables(flips: list[dict], times: list[dict], optimum: dict, case) -> 
     return tables
 
 
+def _rate(rate: float, interval) -> str:
+    """A rate and its confidence interval in per cent: ``98.5 (95.7–99.7)``."""
+    lo, hi = interval
+    return f"{100 * rate:.1f} ({100 * lo:.1f}–{100 * hi:.1f})"
+
+
 def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = False) -> Table:
     """Per method flown: landings (of the landable draws), touchdown miss and speed, fuel, re-solve times."""
     g = case.guidance
@@ -175,8 +182,9 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
         f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
     )
     table = Table(title=title, title_justify="left")
-    columns = ("method", "landed", "rate [%]", "of landable", "miss p50/p95 [m]", "speed p50/p95 [m/s]",
-               "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
+    confidence = next(iter(summary.values()))["confidence"] if summary else 0.95
+    columns = ("method", "landed", f"rate [%] ({100 * confidence:g} % CI)", "of landable [%]", "miss p50/p95 [m]",
+               "speed p50/p95 [m/s]", "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
     for col in columns:
         table.add_column(escape(col), justify="right", no_wrap=col == "method")
     for method, s in summary.items():
@@ -185,8 +193,11 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
         table.add_row(
             method,
             f"{s['landed']}/{s['runs']}",
-            f"{100 * s['landing_rate']:.1f}",
-            "—" if s["landable"] is None else f"{s['landed_landable']}/{s['landable']}",
+            _rate(s["landing_rate"], s["landing_rate_ci"]),
+            "—"
+            if not s["landable"]
+            else f"{s['landed_landable']}/{s['landable']}: "
+            + _rate(s["landed_landable"] / s["landable"], s["landable_rate_ci"]),
             "—" if pos["p50"] is None else f"{_short(pos['p50'])}/{_short(pos['p95'])}",
             "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
             "—" if fuel is None else f"{fuel:.0f}",
@@ -194,6 +205,16 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
             "—" if times is None else f"{s['failed_resolves']}/{s['late_resolves']}",
         )
     return table
+
+
+def sequential_line(record: dict) -> str:
+    """A sequential study's verdict in one line, with the numbers it rests on."""
+    claim = f"{record['method']} landing rate >= {100 * record['target_rate']:g} %"
+    return (
+        f"claim '{claim}' at {100 * record['confidence']:g} % confidence: {record['verdict'].upper()} after "
+        f"{record['runs_used']} runs ({record['landed']} landed; looks at {record['looks']}, each at "
+        f"{100 * record['level_per_look']:.3g} %)"
+    )
 
 
 def compare_table(runs: dict[str, dict]) -> Table:

@@ -606,13 +606,18 @@ def test_closed_loop_figures_draw_every_row(small_case, calm):
     once = fly_run(spec)
     rows = [dict(r, run=i) for i in range(3) for r in once]
     fig = figure_closed_loop(rows, small_case)
-    points = {c.get_gid(): len(c.get_offsets()) for ax in fig.axes for c in ax.collections if c.get_gid()}
+    gids = [c.get_gid() or "" for ax in fig.axes for c in ax.collections]
+    scatters = [c for ax in fig.axes for c in ax.collections if (c.get_gid() or "").startswith("touchdown-")]
+    points = {c.get_gid(): len(c.get_offsets()) for c in scatters}
     assert points == {f"touchdown-{m}": 3 for m in METHODS}
     rates = {line.get_gid() for ax in fig.axes for line in ax.lines}
     assert {f"rate-{k}-closed_loop" for k in ("thrust_bias", "aero_factor", "wind_mps")} <= rates
+    assert {f"interval-{k}-closed_loop" for k in ("thrust_bias", "aero_factor", "wind_mps")} <= set(gids)
     still = figure_closed_loop(rows, with_settings(small_case, ["disturbance.wind_mps=0"]))
     rates = {line.get_gid() for ax in still.axes for line in ax.lines}  # a spread of 0 draws no panel
-    assert len(still.axes) == 3 and not any((gid or "").startswith("rate-wind_mps") for gid in rates)
+    assert len(still.axes) == 5 and not any((gid or "").startswith("rate-wind_mps") for gid in rates)
+    planes = {line.get_gid() for ax in fig.axes[1:3] for line in ax.lines}  # the full guidance's two planes
+    assert {"ellipse-touchdown_x_m", "ellipse-touchdown_vx_mps"} <= planes
     fig = figure_closed_loop_run(flights, small_case)
     plans = [line for line in fig.axes[0].lines if (line.get_gid() or "").startswith("plan-")]
     assert len(plans) == len(flights["closed_loop"].plans) >= 10

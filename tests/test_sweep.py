@@ -44,6 +44,8 @@ def test_local_sweep_writes_rows_summary_and_figure(tmp_path):
         assert r["ipopt_warm_fuel_kg"] == pytest.approx(own.verification.fuel_kg, abs=0.5)
     summary = json.loads((out / "summary.json").read_text())["summary"]["1"]
     assert summary["ipopt_cold"]["success_rate_pct"] == 100.0 and summary["ipopt_cold"]["samples"] == 2
+    # 2 of 2 verified: the two-sided 95 % interval's lower end is 0.025^(1/2) (every sample succeeded)
+    assert summary["ipopt_cold"]["success_rate_ci"] == pytest.approx([0.025**0.5, 1.0], rel=1e-12)
     assert (out / "sweep.png").stat().st_size > 10_000
     again = run_cli("sweep", *FAST, "--dispersions", "2", "--out", str(out))
     assert again.returncode == 2 and "--resume" in again.stderr and len(again.stderr.strip().splitlines()) == 1

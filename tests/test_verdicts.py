@@ -14,6 +14,7 @@ import pytest
 
 from flipnlp.studies.closed_loop.study import METHODS, summarize, touchdown
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
+from flipnlp.studies.confidence import clopper_pearson
 
 TARGET = np.array([-360.0, -1200.0, math.pi / 2, 0.0, -0.1, 0.0])  # SI, rad
 
@@ -160,6 +161,10 @@ def test_summary_counts_landings_landable_draws_and_errors_by_hand(case1):
     assert c["pitch_deg"]["p50"] == pytest.approx((0.5 + 1.0) / 2) and c["pitch_deg"]["max"] == 9.0
     assert c["fuel_kg"]["p50"] == pytest.approx(9150.0)
     assert s["open_loop"]["landed"] == 0 and s["open_loop"]["landing_rate"] == 0.0
+    # the intervals count the same rows: 2 of 5 runs, 1 of the 2 landable ones (tests/test_confidence.py)
+    assert c["landing_rate_ci"] == clopper_pearson(2, 5, 0.95) and c["confidence"] == 0.95
+    assert c["landable_rate_ci"] == clopper_pearson(1, 2, 0.95)
+    assert summarize(rows, case1, confidence=0.9)[m]["landing_rate_ci"] == clopper_pearson(2, 5, 0.9)
 
 
 def test_an_errored_or_failed_row_never_counts_as_landed(case1):
@@ -173,6 +178,7 @@ def test_an_errored_or_failed_row_never_counts_as_landed(case1):
 
 def test_without_oracle_verdicts_the_landable_counts_are_unknown(case1):
     s = summarize([row("lqr", 0, True, landable=None), row("lqr", 1, False, landable=None)], case1)
+    assert s["lqr"]["landable_rate_ci"] is None
     assert s["lqr"]["landable"] is None and s["lqr"]["landed_landable"] is None and s["lqr"]["landed"] == 1
 
 
@@ -190,3 +196,32 @@ def test_resolve_statistics_are_those_of_every_resolve_of_the_replanning_methods
     assert s["closed_loop"]["failed_resolves"] == 1 and s["closed_loop"]["late_resolves"] == 2
     assert s["closed_loop"]["replan_interval_s"] == case1.guidance.replan_every_s
     assert "resolve_time_s" not in s["lqr"]  # LQR never re-solves
+
+
+def test_landing_rate_per_bin_counts_its_rows_and_carries_their_interval():
+    from flipnlp.plots.closed_loop import landing_rates
+
+    values = [(-0.029, True), (-0.025, False), (0.015, True), (0.025, True), (0.028, True)]  # bins of 1 %
+    rows = [{"method": "closed_loop", "landed": landed, "thrust_bias": v} for v, landed in values]
+    rows.append({"method": "lqr", "landed": False, "thrust_bias": 0.015})  # another method's row: not counted
+    centres, rates, (lo, hi) = landing_rates(rows, "closed_loop", "thrust_bias", 0.03, bins=6, confidence=0.9)
+    assert centres == pytest.approx([-0.025, -0.015, -0.005, 0.005, 0.015, 0.025])
+    assert rates[[0, 4, 5]] == pytest.approx([0.5, 1.0, 1.0]) and np.isnan(rates[[1, 2, 3]]).all()
+    for i, (k, n) in {0: (1, 2), 4: (1, 1), 5: (2, 2)}.items():
+        assert (lo[i], hi[i]) == clopper_pearson(k, n, 0.9)
+    assert np.isnan(lo[1]) and np.isnan(hi[1])
+
+
+def test_the_summary_ellipses_are_those_of_the_rows_signed_touchdown_errors(case1):
+    from flipnlp.studies.closed_loop.study import TOUCHDOWN_COMPONENTS
+    from flipnlp.studies.ellipses import dispersion_ellipse
+
+    signed = [(0.1, 0.0, 0.02, -0.1), (-0.3, 0.0, 0.05, -0.2), (0.2, 0.1, -0.01, -0.05), (0.0, -0.2, 0.03, 0.0)]
+    named = [dict(zip(TOUCHDOWN_COMPONENTS, errors, strict=True)) for errors in signed]
+    rows = [row("closed_loop", i, True, **errors) for i, errors in enumerate(named)]
+    rows.append(errored("closed_loop", 9))  # no touchdown: not in the ellipse
+    ellipses = summarize(rows, case1)["closed_loop"]["touchdown_ellipses"]
+    points = np.array(signed)
+    assert ellipses["position_m"] == dispersion_ellipse(points[:, :2], 0.9973)
+    assert ellipses["velocity_mps"] == dispersion_ellipse(points[:, 2:], 0.9973)
+    assert ellipses["velocity_mps"]["samples"] == 4

@@ -18,6 +18,30 @@ from flipnlp.cli.common import (
 )
 from flipnlp.errors import InputError
 from flipnlp.studies.closed_loop.study import DEFAULT_SEED, METHODS, is_tuning_seed
+from flipnlp.studies.confidence import check_confidence
+
+
+def add_certification_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("certified rates (docs/results.md, 'Certified rates')")
+    group.add_argument(
+        "--confidence",
+        type=float,
+        default=0.95,
+        help="confidence of the exact (Clopper-Pearson) interval on every landing rate",
+    )
+    group.add_argument(
+        "--target-rate",
+        type=float,
+        metavar="RATE",
+        help="a sequential study: draw until 'landing rate >= RATE' (e.g. 0.9973) is shown or refuted at "
+        "--confidence, or --max-runs are flown (its looks planned before the first run)",
+    )
+    group.add_argument(
+        "--max-runs",
+        type=integer,
+        metavar="N",
+        help="the sequential study's most runs (default: 4x the failure-free runs that would show the claim)",
+    )
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +66,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "  flipnlp closed-loop --case 1 --runs 20 --seed 7 --tuning --out runs/cl-tune\n"
         "  flipnlp closed-loop --case 1 --truth-aero 2 --runs 200 --out runs/cl-mismatch\n"
         "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n"
-        "  flipnlp closed-loop --case 1 --runs 200 --methods open_loop,lqr --out runs/cl-lqr\n",
+        "  flipnlp closed-loop --case 1 --runs 200 --methods open_loop,lqr --out runs/cl-lqr\n"
+        "  flipnlp closed-loop --methods closed_loop --target-rate 0.97 --max-runs 600 --out runs/cl-97\n",
     )
     add_case_arguments(closed)
     closed.add_argument("--runs", type=integer, default=50, help="disturbed runs")
@@ -58,6 +83,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="label the study a tuning study (required for a tuning seed: the guidance was tuned on them)",
     )
+    add_certification_arguments(closed)
     closed.add_argument(
         "--methods",
         type=lambda text: tuple(m.strip() for m in text.split(",") if m.strip()),
@@ -106,19 +132,36 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     return case
 
 
+def _study(case: Case, args: argparse.Namespace):
+    """A fixed-size study of ``--runs``, or with ``--target-rate`` a sequential one of at most ``--max-runs``."""
+    from flipnlp.studies.closed_loop.sequential import run_sequential_study
+    from flipnlp.studies.closed_loop.study import run_study
+    from flipnlp.studies.confidence import runs_to_show, sequential_plan
+
+    options = {"methods": args.methods, "evaluation": evaluation_of(args), "save_runs": args.save_runs,
+               "batch": batch_of(args)}  # fmt: skip
+    if args.target_rate is None:
+        return run_study(case, args.runs, args.seed, args.out, confidence=args.confidence, **options)
+    check_confidence(args.confidence)
+    most = args.max_runs or 4 * runs_to_show(args.target_rate, args.confidence)
+    plan = sequential_plan(args.target_rate, args.confidence, most)
+    print(f"sequential study: looks after {', '.join(map(str, plan.looks))} runs, each at {100 * plan.level:.3g} %")
+    return run_sequential_study(case, plan, args.seed, args.out, **options)
+
+
 def cmd_closed_loop(args: argparse.Namespace) -> int:
-    from flipnlp.report import closed_loop_table, print_table
-    from flipnlp.studies.closed_loop.study import fly_methods, run_study
+    from flipnlp.report import closed_loop_table, print_table, sequential_line
+    from flipnlp.studies.closed_loop.study import fly_methods
 
     case = _closed_loop_case(args)
     if is_tuning_seed(args.seed) and not args.tuning:
         raise InputError(f"--seed: {args.seed} is a tuning seed (0-1000, 424242); label the study --tuning or draw "
                          f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
-    if not 0 <= args.show_run < args.runs:
-        raise InputError(f"--show-run: must be in 0..{args.runs - 1}, got {args.show_run}")
-    options = {"methods": args.methods, "evaluation": evaluation_of(args), "save_runs": args.save_runs}
+    fewest = args.runs if args.target_rate is None else 1
+    if not 0 <= args.show_run < fewest:
+        raise InputError(f"--show-run: must be in 0..{fewest - 1}, got {args.show_run}")
     try:  # the planner's nominal optimum must verify before anything is flown
-        study = run_study(case, args.runs, args.seed, args.out, batch=batch_of(args), **options)
+        study = _study(case, args)
     except RuntimeError as exc:
         warn(f"flipnlp: error: {exc}")
         return 1
@@ -126,9 +169,11 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     headless()
     from flipnlp.plots.closed_loop import plot_closed_loop, plot_closed_loop_run
 
-    figures = [*plot_closed_loop(rows, case, args.out / "closed_loop")]
+    figures = [*plot_closed_loop(rows, case, args.out / "closed_loop", args.confidence)]
     shown = fly_methods(study.specs[args.show_run], record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
-    print_table(closed_loop_table(summary, case, args.runs, args.seed, is_tuning_seed(args.seed)))
+    print_table(closed_loop_table(summary, case, len(study.specs), args.seed, is_tuning_seed(args.seed)))
+    if study.sequential:
+        print(sequential_line(study.sequential))
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))
     return 1 if any("error" in r for r in rows) else 0

@@ -33,6 +33,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--cd", type=number_list, help="comma-separated drag coefficients, e.g. 0.5,1.0,1.5 (case 1)")
     sweep.add_argument("--dispersions", type=integer, default=20, metavar="N", help="samples per C_D (default 20)")
     sweep.add_argument("--seed", type=int, default=0, help="random seed of the dispersions")
+    sweep.add_argument("--confidence", type=float, default=0.95,
+                       help="confidence of the exact (Clopper-Pearson) interval on every verified rate")  # fmt: skip
     sweep.add_argument("--adam-iterations", type=integer, metavar="N", help="Adam iterations (default: case file)")
     sweep.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
     sweep.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
@@ -63,8 +65,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from flipnlp.files import write_json
     from flipnlp.report import print_table, sweep_table
+    from flipnlp.studies.confidence import check_confidence
     from flipnlp.studies.sweep import draw_samples, run_sweep, summarize
 
+    check_confidence(args.confidence)
     case = load_case(args.case)
     case_ref = str(resolve_case_path(args.case).resolve())
     samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
@@ -77,7 +81,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         evaluation=evaluation_of(args),
     )
     rows = run_sweep(samples, args.out, batch_of(args))
-    summary = summarize(rows)
+    summary = summarize(rows, args.confidence)
     write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})
     headless()
     from flipnlp.plots.studies import plot_sweep

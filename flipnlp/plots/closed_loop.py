@@ -10,7 +10,10 @@ import numpy as np
 from flipnlp.case import Case
 from flipnlp.methods import GuidanceMethod
 from flipnlp.plots.style import save
-from flipnlp.studies.closed_loop.study import METHODS
+from flipnlp.studies.closed_loop.sequential import certified_method
+from flipnlp.studies.closed_loop.study import METHODS, TOUCHDOWN_COMPONENTS
+from flipnlp.studies.confidence import clopper_pearson
+from flipnlp.studies.ellipses import dispersion_ellipse, outline
 
 STYLE = {m: {"color": m.color, "ls": m.linestyle, "label": m.legend} for m in GuidanceMethod}
 DRIVERS = (
@@ -20,25 +23,53 @@ DRIVERS = (
 )
 
 
-def landing_rates(rows: list[dict], method: str, key: str, top: float, bins: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """Bin centres of ``row[key]`` on ``[-top, top]`` (top > 0) and ``method``'s landing rate per bin (NaN: empty)."""
+def landing_rates(
+    rows: list[dict], method: str, key: str, top: float, bins: int = 6, confidence: float = 0.95
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bin centres of ``row[key]`` on ``[-top, top]`` (top > 0), ``method``'s landing rate per bin and its exact
+    ``confidence`` interval, (2, bins) (NaN: an empty bin)."""
     mine = [r for r in rows if r["method"] == method and key in r]
     values = np.array([r[key] for r in mine], float)
     landed = np.array([bool(r["landed"]) for r in mine])
     edges = np.linspace(-top, top, bins + 1)
     index = np.clip(np.digitize(values, edges) - 1, 0, bins - 1)
-    rates = np.array([landed[index == i].mean() if np.any(index == i) else np.nan for i in range(bins)])
-    return 0.5 * (edges[1:] + edges[:-1]), rates
+    counts = [(int(landed[index == i].sum()), int(np.sum(index == i))) for i in range(bins)]
+    rates = np.array([k / n if n else np.nan for k, n in counts])
+    intervals = np.array([clopper_pearson(k, n, confidence) if n else (np.nan, np.nan) for k, n in counts]).T
+    return 0.5 * (edges[1:] + edges[:-1]), rates, intervals
 
 
-def figure_closed_loop(rows: list[dict], case: Case):
-    """Touchdown position against speed error per method (envelope drawn), and landing rate per disturbance
-    that the case varies (a spread of 0 draws no panel)."""
+def figure_closed_loop(rows: list[dict], case: Case, confidence: float = 0.95):
+    """Touchdown position against speed error per method (envelope drawn); the full guidance's touchdowns
+    in the position and velocity planes with their 99.73 % ellipses and the envelope's circles; and the
+    landing rate per disturbance that the case varies (a spread of 0 draws no panel), each bin's exact
+    ``confidence`` interval as a bar."""
     drivers = [d for d in DRIVERS if getattr(case.disturbance, d[0]) > 0]
-    fig, axes = plt.subplots(1, 1 + len(drivers), figsize=(4.5 * (1 + len(drivers)), 4.4), squeeze=False)
+    fig, axes = plt.subplots(1, 3 + len(drivers), figsize=(4.5 * (3 + len(drivers)), 4.4), squeeze=False)
     axes = axes[0]
-    ax, env = axes[0], case.touchdown
     flown = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    _touchdown_errors(axes[0], rows, flown, case.touchdown)
+    mine = [r for r in rows if r["method"] == certified_method(tuple(flown)) and TOUCHDOWN_COMPONENTS[0] in r]
+    env = case.touchdown
+    _touchdown_plane(axes[1], mine, TOUCHDOWN_COMPONENTS[:2], env.position_m, ("x", "height"), "m")
+    _touchdown_plane(axes[2], mine, TOUCHDOWN_COMPONENTS[2:], env.velocity_mps, ("v_x", "v_y"), "m/s")
+    for ax, (key, label, factor) in zip(axes[3:], drivers, strict=True):
+        for method in flown:
+            centres, rates, (lo, hi) = landing_rates(rows, method, key, getattr(case.disturbance, key), 6, confidence)
+            style, shift = STYLE[method], 0.02 * (flown.index(method) - (len(flown) - 1) / 2)  # bars side by side
+            x = (centres + shift * getattr(case.disturbance, key)) * factor
+            line, _, (bars,) = ax.errorbar(x, 100 * rates, yerr=100 * np.array([rates - lo, hi - rates]), marker="o",
+                                           ms=4, capsize=2, lw=1, color=style["color"], ls=style["ls"])  # fmt: skip
+            line.set_gid(f"rate-{key}-{method}")
+            bars.set_gid(f"interval-{key}-{method}")
+        ax.set(xlabel=label, ylabel=f"landing rate [%] ({100 * confidence:g} % interval)", ylim=(-3, 103))
+        ax.set_title(f"landing rate per {label.split(' [')[0]}", fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _touchdown_errors(ax, rows: list[dict], flown: list[str], env) -> None:
     for method in flown:
         mine = [r for r in rows if r["method"] == method and "position_m" in r]
         pos = np.maximum([r["position_m"] for r in mine], 1e-4)
@@ -54,21 +85,35 @@ def figure_closed_loop(rows: list[dict], case: Case):
     ax.set_title("touchdown errors (landed: inside the envelope)", fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3, which="both")
-    for ax, (key, label, factor) in zip(axes[1:], drivers, strict=True):
-        for method in flown:
-            centres, rates = landing_rates(rows, method, key, getattr(case.disturbance, key))
-            style = STYLE[method]
-            ax.plot(centres * factor, 100 * rates, marker="o", color=style["color"], ls=style["ls"],
-                    gid=f"rate-{key}-{method}")  # fmt: skip
-        ax.set(xlabel=label, ylabel="landing rate [%]", ylim=(-3, 103))
-        ax.set_title(f"landing rate per {label.split(' [')[0]}", fontsize=9)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return fig
 
 
-def plot_closed_loop(rows: list[dict], case: Case, path: Path) -> list[Path]:
-    return save(figure_closed_loop(rows, case), path, ("png",))
+def _touchdown_plane(ax, rows: list[dict], keys: tuple, radius: float, names: tuple, unit: str) -> None:
+    """One method's signed touchdown errors in a plane: landed dots, missed crosses, the envelope's circle of
+    ``radius`` and the 99.73 % ellipse; the frame is three envelopes wide (how many fall outside is said)."""
+    points = np.array([[r[k] for k in keys] for r in rows], float).reshape(-1, 2)
+    landed = np.array([bool(r["landed"]) for r in rows], bool)
+    method = rows[0]["method"] if rows else "closed_loop"
+    color = STYLE[method]["color"]
+    ax.scatter(*points[landed].T, s=10, color=color, alpha=0.6, label="landed", gid=f"plane-{keys[0]}-landed")
+    ax.scatter(*points[~landed].T, s=24, marker="x", color="#c0392b", label="missed", gid=f"plane-{keys[0]}-missed")
+    t = np.linspace(0.0, 2.0 * np.pi, 200)
+    ax.plot(radius * np.cos(t), radius * np.sin(t), color="0.3", lw=0.9, ls=":", label="envelope")
+    ellipse = dispersion_ellipse(points)
+    if ellipse is not None:
+        ax.plot(*outline(ellipse), color=color, lw=1.2, gid=f"ellipse-{keys[0]}",
+                label=f"99.73 % ellipse ({100 * ellipse['inside']:.1f} % inside)")  # fmt: skip
+    frame = 3.0 * radius
+    outside = int(np.sum(np.any(np.abs(points) > frame, axis=1)))
+    ax.set(xlim=(-frame, frame), ylim=(-frame, frame), aspect="equal",
+           xlabel=f"touchdown {names[0]} error [{unit}]", ylabel=f"touchdown {names[1]} error [{unit}]")  # fmt: skip
+    ax.set_title(f"{STYLE[method]['label'].split(' (')[0]}: {len(points)} touchdowns"
+                 + (f", {outside} outside the frame" if outside else ""), fontsize=9)  # fmt: skip
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+
+
+def plot_closed_loop(rows: list[dict], case: Case, path: Path, confidence: float = 0.95) -> list[Path]:
+    return save(figure_closed_loop(rows, case, confidence), path, ("png",))
 
 
 def _flown(flights: dict) -> list[str]:

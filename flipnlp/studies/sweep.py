@@ -22,6 +22,7 @@ from flipnlp.errors import InputError
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.studies.batch import LOCAL_POOL, Batch, collect, open_batch
+from flipnlp.studies.confidence import clopper_pearson
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 
 
@@ -158,8 +159,9 @@ def run_sweep(
     return sorted((r for r in done if r["id"] in order), key=lambda r: order[r["id"]])
 
 
-def summarize(rows: list[dict]) -> dict:
-    """Success rate, fuel percentiles, iterations and time per C_D and method."""
+def summarize(rows: list[dict], confidence: float = 0.95) -> dict:
+    """Per C_D and method: the verified rate with its exact ``confidence`` interval (``success_rate_ci``,
+    fractions), fuel percentiles, iterations and time."""
     out = {}
     for cd in sorted({r["cd"] for r in rows}, key=lambda c: -1 if c is None else c):
         group = [r for r in rows if r["cd"] == cd]
@@ -171,6 +173,8 @@ def summarize(rows: list[dict]) -> dict:
                 "samples": len(group),
                 "verified": len(ok),
                 "success_rate_pct": 100.0 * len(ok) / len(group),
+                "success_rate_ci": clopper_pearson(len(ok), len(group), confidence),
+                "confidence": confidence,
                 "fuel_kg_p5_p50_p95": np.percentile(fuel, [5, 50, 95]).tolist() if fuel else None,
                 "median_iterations": float(np.median([r.get(f"{m}_iterations", np.nan) for r in group])),
                 "median_time_s": float(np.median([r.get(f"{m}_time_s", np.nan) for r in group])),

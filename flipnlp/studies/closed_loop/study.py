@@ -32,6 +32,8 @@ from flipnlp.errors import InputError
 from flipnlp.methods import GuidanceMethod
 from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.studies.batch import LOCAL_POOL, Batch
+from flipnlp.studies.confidence import check_confidence, clopper_pearson
+from flipnlp.studies.ellipses import dispersion_ellipse
 
 METHODS = tuple(GuidanceMethod)  # open_loop, lqr, closed_loop_naive, closed_loop: the table's order
 REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that re-solve the NLP in flight
@@ -180,6 +182,10 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     return {"truth": truth, **{method: flights[method]() for method in spec.methods}}
 
 
+TOUCHDOWN_COMPONENTS = ("touchdown_x_m", "touchdown_y_m", "touchdown_vx_mps", "touchdown_vy_mps")
+"""The signed touchdown errors in each row (end minus target, SI), from which the ellipses are drawn."""
+
+
 def touchdown(truth, flight, case: Case) -> dict:
     """Touchdown errors at the flight's end [SI, deg], fuel, depth below the pad, and the verdict.
 
@@ -203,8 +209,10 @@ def touchdown(truth, flight, case: Case) -> dict:
         and below <= env.position_m
         and float(np.min(states[6])) >= dry
     )
+    signed = end[[0, 1, 3, 4]] - target[[0, 1, 3, 4]]
     return {
         **errors,
+        **dict(zip(TOUCHDOWN_COMPONENTS, signed.tolist(), strict=True)),
         "landed": bool(landed),
         "contact": flight.contact_s is not None,
         "fuel_kg": float(states[6, 0] - end[6]),
@@ -294,15 +302,18 @@ def run_batch(
     specs: list[RunSpec],
     out: Path,
     batch: Batch = LOCAL_POOL,
+    study: list[RunSpec] | None = None,
 ) -> list[dict]:
     """Fly ``specs`` as ``batch`` says (skipping runs already complete in ``out/rows.jsonl`` with
-    ``batch.resume``); its ``command`` is recorded in ``closed_loop.json``."""
+    ``batch.resume``); its ``command`` is recorded in ``closed_loop.json``. ``specs`` may be the first
+    runs of a larger ``study`` (a sequential one), whose runs identify the directory."""
     from flipnlp.studies.batch import collect, open_batch, write_rows
 
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, disturbances, guidance, methods, seed or number of runs"
-    done = open_batch(out, MANIFEST, batch_identity(specs), len(specs), "closed-loop batch", what, batch)
+    study = study or specs
+    done = open_batch(out, MANIFEST, batch_identity(study), len(study), "closed-loop batch", what, batch)
     methods = specs[0].methods
     complete = {r["run"] for r in done if sum(d["run"] == r["run"] for d in done) == len(methods)}
     if len(done) != len(methods) * len(complete):  # a run cut short between its rows: fly it again
@@ -331,8 +342,20 @@ def _percentiles(values: list[float]) -> dict:
     return {"p50": float(np.percentile(finite, 50)), "p95": float(np.percentile(finite, 95)), "max": max(finite)}
 
 
-def summarize(rows: list[dict], case: Case) -> dict:
-    """``summary.json``: per method, runs, landings, touchdown error and fuel percentiles, re-solve times."""
+def _ellipses(group: list[dict], probability: float = 0.9973) -> dict:
+    """The 99.73 % ellipses (:mod:`flipnlp.studies.ellipses`) of the touchdown position and velocity errors."""
+    mine = [r for r in group if all(k in r for k in TOUCHDOWN_COMPONENTS)]
+    x, y, vx, vy = (np.array([r[k] for r in mine], float) for k in TOUCHDOWN_COMPONENTS)
+    return {
+        "position_m": dispersion_ellipse(np.column_stack([x, y]), probability),
+        "velocity_mps": dispersion_ellipse(np.column_stack([vx, vy]), probability),
+    }
+
+
+def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
+    """``summary.json``: per method, runs, landings with their exact ``confidence`` interval (of all draws,
+    ``landing_rate_ci``, and of those the oracle judged landable, ``landable_rate_ci``), touchdown error and
+    fuel percentiles, the touchdowns' 99.73 % ellipses (position and velocity), re-solve times."""
     out = {}
     for method in METHODS:
         group = [r for r in rows if r["method"] == method]
@@ -340,12 +363,18 @@ def summarize(rows: list[dict], case: Case) -> dict:
             continue
         landed = sum(bool(r.get("landed")) for r in group)
         judged = [r for r in group if r.get("landable") is not None]
+        landable = sum(r["landable"] for r in judged) if judged else None
+        landed_landable = sum(bool(r.get("landed")) and r["landable"] for r in judged) if judged else None
         entry = {
             "runs": len(group),
             "landed": landed,
             "landing_rate": landed / len(group),
-            "landable": sum(r["landable"] for r in judged) if judged else None,
-            "landed_landable": sum(bool(r.get("landed")) and r["landable"] for r in judged) if judged else None,
+            "landing_rate_ci": clopper_pearson(landed, len(group), confidence),
+            "landable": landable,
+            "landed_landable": landed_landable,
+            "landable_rate_ci": clopper_pearson(landed_landable, landable, confidence) if landable else None,
+            "confidence": confidence,
+            "touchdown_ellipses": _ellipses(group),
             **{k: _percentiles([r.get(k) for r in group]) for k in ("position_m", "velocity_mps", "pitch_deg")},
             "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
             "errors": sum("error" in r for r in group),
@@ -369,6 +398,7 @@ class Study:
     specs: list
     rows: list
     summary: dict
+    sequential: dict | None = None  # a sequential study's plan and verdict (:mod:`.sequential`)
 
 
 def run_study(
@@ -381,25 +411,27 @@ def run_study(
     evaluation: Evaluation = IN_VM,
     save_runs: bool = False,
     batch: Batch = LOCAL_POOL,
+    confidence: float = 0.95,
 ) -> Study:
     """Draw ``runs`` from ``seed``, check the nominal optimum verifies, fly them into ``out`` and write
-    ``out/summary.json`` (with ``tuning``: whether ``seed`` is a tuning seed). ``batch`` says
-    how (:class:`~flipnlp.studies.batch.Batch`).
+    ``out/summary.json`` (with ``tuning``: whether ``seed`` is a tuning seed; rates with their exact
+    ``confidence`` intervals). ``batch`` says how (:class:`~flipnlp.studies.batch.Batch`).
 
     Raises
     ------
     InputError
-        A bad number of runs or method (:func:`draw_runs`).
+        A bad number of runs, method (:func:`draw_runs`) or confidence.
     RuntimeError
         The planner's nominal optimum does not verify: nothing is flown.
     """
     from flipnlp.files import write_json
 
+    check_confidence(confidence)
     save = Path(out) / "runs" if save_runs else None
     specs = draw_runs(case, runs, seed, save_dir=save, methods=methods, evaluation=evaluation)
     nominal_plan(case, evaluation)  # raises before anything is flown
     rows = run_batch(specs, out, batch)
-    summary = summarize(rows, case)
+    summary = summarize(rows, case, confidence)
     write_json(
         Path(out) / "summary.json", {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary}
     )

@@ -1,0 +1,81 @@
+"""A closed-loop study that draws until its claim "landing rate >= target" is shown, refuted or out of runs.
+
+The plan (:func:`~flipnlp.studies.confidence.sequential_plan`) is fixed before the first run: the looks and
+each look's confidence level. The draws are those of a fixed-size study of ``max_runs`` from the same seed
+(its first runs), so a sequential study's rows are a prefix of the full study's, and it resumes like one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from flipnlp.case import Case
+from flipnlp.solvers.codegen import IN_VM, Evaluation
+from flipnlp.studies.batch import LOCAL_POOL, Batch
+from flipnlp.studies.closed_loop.study import (
+    METHODS,
+    Study,
+    draw_runs,
+    is_tuning_seed,
+    nominal_plan,
+    run_batch,
+    summarize,
+)
+from flipnlp.studies.confidence import SequentialPlan
+
+
+def certified_method(methods: tuple[str, ...]) -> str:
+    """The method whose landing rate a sequential study certifies: the full guidance when flown, else the last."""
+    return "closed_loop" if "closed_loop" in methods else [m for m in METHODS if m in methods][-1]
+
+
+def run_sequential_study(
+    case: Case,
+    plan: SequentialPlan,
+    seed: int,
+    out: Path,
+    *,
+    methods: tuple[str, ...] = METHODS,
+    evaluation: Evaluation = IN_VM,
+    save_runs: bool = False,
+    batch: Batch = LOCAL_POOL,
+) -> Study:
+    """Fly the runs of ``plan``'s looks in turn until one decides the claim for :func:`certified_method`;
+    write ``out/summary.json`` with the summary of the runs flown and its ``sequential`` record (target,
+    confidence, looks, the per-look level, the verdict and the runs used).
+
+    Raises
+    ------
+    InputError, RuntimeError
+        As :func:`~flipnlp.studies.closed_loop.study.run_study`.
+    """
+    from flipnlp.files import write_json
+
+    save = Path(out) / "runs" if save_runs else None
+    study = draw_runs(case, plan.looks[-1], seed, save_dir=save, methods=methods, evaluation=evaluation)
+    nominal_plan(case, evaluation)  # raises before anything is flown
+    method, verdict, rows = certified_method(study[0].methods), "undecided", []
+    for look, runs in enumerate(plan.looks):
+        stage = batch if look == 0 else dataclasses.replace(batch, resume=True)
+        rows = run_batch(study[:runs], out, stage, study=study)
+        landed = sum(bool(r.get("landed")) for r in rows if r["method"] == method)
+        verdict = plan.verdict(landed, runs)
+        if verdict != "undecided":
+            break
+    summary = summarize(rows, case, plan.confidence)
+    record = {
+        "method": method,
+        "target_rate": plan.target_rate,
+        "confidence": plan.confidence,
+        "looks": list(plan.looks),
+        "level_per_look": plan.level,
+        "verdict": verdict,
+        "runs_used": runs,
+        "landed": landed,
+    }
+    write_json(
+        Path(out) / "summary.json",
+        {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary, "sequential": record},
+    )
+    return Study(study[:runs], rows, summary, record)
