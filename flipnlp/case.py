@@ -143,7 +143,7 @@ def validate(case: Case) -> Case:
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
-            if not isinstance(value, bool):
+            if not isinstance(value, bool) and f"{prefix}.{f.name}" != "lqr.throttle_reserve":
                 _check(value > 0, f"{prefix}.{f.name}", f"must be > 0, got {value}")
     for key, value in (
         ("objective.smoothness_weight_s", case.objective.smoothness_weight_s),
@@ -209,11 +209,12 @@ def _validate_closed_loop(case: Case) -> None:
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",
                  "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps"):  # fmt: skip
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
-    _check(
-        0 <= g.thrust_reserve < v.throttle_max - v.throttle_min,
-        "guidance.thrust_reserve",
-        f"must be in [0, throttle_max - throttle_min), got {g.thrust_reserve}",
-    )
+    for key, reserve in (
+        ("guidance.thrust_reserve", g.thrust_reserve),
+        ("lqr.throttle_reserve", case.lqr.throttle_reserve),
+    ):
+        _check(0 <= reserve < v.throttle_max - v.throttle_min, key,
+               f"must be in [0, throttle_max - throttle_min), got {reserve}")  # fmt: skip
 
 
 def parse_case(data: dict, source: str = "<dict>") -> Case:

@@ -200,6 +200,7 @@ class Lqr:
     throttle: float
     gimbal_deg: float
     terminal_weight: float
+    throttle_reserve: float  # the tracked nominal keeps the throttle this far below its maximum [-]
 
 
 @dataclass(frozen=True)

@@ -88,6 +88,7 @@ class Verification:
     bound_violations: dict
     below_pad_m: float
     below_pad_time_s: float
+    climb_mps: float  # the largest v_y above the sink bound at a node after the first (0: always sinking)
     fuel_kg: float
     final_mass_kg: float
     flip_time_s: float
@@ -119,6 +120,18 @@ def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray)
         "gimbal": excess(states[7], lo[1], hi[1], span[1]),
         "mass": excess(states[6], m_lo, np.inf, m_hi - m_lo),
     }
+
+
+def sink_excess(problem: Problem, nodes: np.ndarray) -> float:
+    """How far v_y rises above ``path.max_vertical_speed_mps`` at the nodes after the first [m/s] (0: never;
+    ``inf``: not finite). The nodes, as the NLP bounds them: between nodes the path may differ by its
+    integration error."""
+    vy = nodes[4, 1:]
+    if not np.all(np.isfinite(vy)):
+        return math.inf
+    if not math.isfinite(problem.vertical_speed_max):
+        return 0.0
+    return float(max(0.0, np.max(vy - problem.vertical_speed_max)) * problem.scales.velocity_mps)
 
 
 def below_pad(problem: Problem, t: np.ndarray, states: np.ndarray) -> tuple[float, float]:
@@ -194,11 +207,14 @@ def verify(
     violations = bound_violations(problem, path, controls)
     worst = max(violations.values())
     depth_m, depth_time_s = below_pad(problem, t_path, path)
+    climb_mps = sink_excess(problem, sim)
     failures = [f"{k} {v:.3g} > {limits[k]:g}" for k, v in errors.items() if not v <= limits[k]]
     if not worst <= tol.bound_relative:
         failures.append(f"bound violation {worst:.3g} > {tol.bound_relative:g}")
     if not depth_m <= tol.position_m:  # the path may graze the pad limit by the touchdown tolerance, no more
         failures.append(f"path {depth_m:.3g} m below the pad limit at t = {depth_time_s:.3g} s")
+    if not climb_mps <= tol.velocity_mps:  # the nodes may exceed the sink bound by the velocity tolerance
+        failures.append(f"v_y {climb_mps:.3g} m/s above the sink bound")
     t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
     start_deg, end_deg = np.degrees(problem.x0[2]), np.degrees(problem.target[2])
     flip_s = flip_time(t_s, sim[2], start_deg, end_deg, problem.flip_band_deg)
@@ -214,6 +230,7 @@ def verify(
         bound_violations=violations,
         below_pad_m=depth_m,
         below_pad_time_s=depth_time_s,
+        climb_mps=climb_mps,
         fuel_kg=float(sim_si[6, 0] - end[6]),
         final_mass_kg=float(end[6]),
         flip_time_s=flip_s,

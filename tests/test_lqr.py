@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from flipnlp.case import with_settings
 from flipnlp.errors import InputError
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, rk4_step
@@ -68,31 +69,42 @@ def test_bryson_weights_cost_one_unit_at_the_stated_deviation(small_case):
     assert du @ R @ du == pytest.approx(2.0, rel=1e-12)
 
 
-def test_without_disturbances_lqr_flies_the_nominal_commands(small_case):
-    spec = RunSpec(0, small_case, zero_draw(small_case), methods=("open_loop", "lqr"))
+def test_without_disturbances_lqr_flies_the_plan_it_tracks(small_case):
+    plain = with_settings(small_case, ["lqr.throttle_reserve=0"])  # it tracks the nominal optimum itself
+    spec = RunSpec(0, plain, zero_draw(plain), methods=("open_loop", "lqr"))
     flights = fly_methods(spec)
     assert set(flights) == {"truth", "open_loop", "lqr"}
     lqr, played = (np.array(flights[m].segments["throttle"]) for m in ("lqr", "open_loop"))
     # the truth (DOP853) leaves the planner's RK4 nodes by at most the verification tolerances: tiny feedback
     np.testing.assert_allclose(lqr, played, atol=1e-4)  # measured 3e-5
-    td = touchdown(flights["truth"], flights["lqr"], small_case)
+    td = touchdown(flights["truth"], flights["lqr"], plain)
     tol = small_case.tolerance
     assert td["landed"] and td["position_m"] <= tol.position_m and td["velocity_mps"] <= tol.velocity_mps
-
-
-def test_lqr_corrects_what_open_loop_cannot(small_case):
-    draw = dataclasses.replace(zero_draw(small_case), aero_factor=0.1, wind_mps=-2.0)
-    spec = RunSpec(0, small_case, draw, methods=("open_loop", "lqr"))
-    flights = fly_methods(spec)
-    played, tracked = (touchdown(flights["truth"], flights[m], small_case) for m in ("open_loop", "lqr"))
-    assert played["position_m"] > 20.0 and not played["landed"]  # m: 10 % more drag and a headwind
-    # the tracked flight ends 3 s early, at ground contact (16.9 s, 12.9 m/s, 4.4 m off); played back: 155 m off
-    # at 25 m/s at t_f. LQR does not land it, but it brings the vehicle to the pad
-    assert tracked["position_m"] < 0.1 * played["position_m"] and tracked["contact"]
-    assert tracked["velocity_mps"] < 0.6 * played["velocity_mps"]
-    lo, hi = small_case.vehicle.throttle_min, small_case.vehicle.throttle_max
+    # with the reserve it tracks the optimum that keeps the throttle 5 % below the maximum, and lands it
+    flights = fly_methods(RunSpec(0, small_case, zero_draw(small_case), methods=("lqr",)))
+    ceiling = small_case.vehicle.throttle_max - small_case.lqr.throttle_reserve
     throttle = np.array(flights["lqr"].segments["throttle"])
-    assert np.all((throttle >= lo) & (throttle <= hi))  # clipped to the hard bounds
+    assert ceiling - 1e-3 < throttle.max() <= ceiling + 1e-4  # its full-throttle burn is at the ceiling
+    assert touchdown(flights["truth"], flights["lqr"], small_case)["landed"]
+
+
+def test_lqr_with_a_reserve_lands_what_open_loop_and_the_plain_tracking_cannot(small_case):
+    draw = dataclasses.replace(zero_draw(small_case), aero_factor=0.1, wind_mps=-2.0)  # 10 % more drag, a headwind
+    plain = with_settings(small_case, ["lqr.throttle_reserve=0"])
+    flights = {case.lqr.throttle_reserve: fly_methods(RunSpec(0, case, draw, methods=("open_loop", "lqr")))
+               for case in (plain, small_case)}  # fmt: skip
+    played = touchdown(flights[0.0]["truth"], flights[0.0]["open_loop"], small_case)
+    assert played["position_m"] > 100.0 and not played["landed"]  # measured 155 m off at 25 m/s at t_f
+    # tracking the fuel optimum, whose burns sit on the throttle's bounds, the feedback saturates: the path
+    # reaches the pad 3 s early (measured 16.9 s, 12.9 m/s, 4.4 m off)
+    tracked = touchdown(flights[0.0]["truth"], flights[0.0]["lqr"], small_case)
+    assert tracked["contact"] and not tracked["landed"] and tracked["velocity_mps"] > 5.0
+    # tracking the optimum that keeps 5 % of throttle back, it lands (measured 0.10 m, 0.008 m/s)
+    reserved = touchdown(flights[0.05]["truth"], flights[0.05]["lqr"], small_case)
+    assert reserved["landed"] and reserved["position_m"] < 0.5 and reserved["velocity_mps"] < 0.1
+    lo, hi = small_case.vehicle.throttle_min, small_case.vehicle.throttle_max
+    throttle = np.array(flights[0.05]["lqr"].segments["throttle"])
+    assert np.all((throttle >= lo) & (throttle <= hi)) and throttle.max() > hi - 0.05  # it used the reserve
 
 
 def test_methods_choose_the_flights_not_the_draws(small_case, tmp_path):

@@ -15,6 +15,7 @@ from flipnlp.verification import (
     flip_time,
     resimulate,
     resimulate_path,
+    sink_excess,
     terminal_errors,
     verify,
 )
@@ -114,6 +115,8 @@ def test_a_path_that_dips_below_the_pad_between_nodes_is_caught(problem1):
     assert v.below_pad_m == pytest.approx(26.7, abs=1.5)  # 20²/(2·7.2) − 1 m, less a little drag
     assert v.below_pad_time_s == pytest.approx(2.8, abs=0.3)
     assert not v.passed and any("below the pad limit" in f for f in v.failures)
+    # and it climbs: at the 12 s node v_y is at most -20 + 7.2 * 12 = +66 m/s (drag takes some: measured 61.9)
+    assert 55.0 < v.climb_mps < 66.1 and any("above the sink bound" in f for f in v.failures)
 
 
 def test_the_optimum_stays_above_the_pad_between_nodes(optimum):
@@ -269,6 +272,18 @@ def test_the_depth_below_the_pad_tolerance_is_inclusive(problem1):
     assert below_pad(problem1, t, states) == (pytest.approx(0.5, rel=1e-9), pytest.approx(1.0, rel=1e-12))
     states[1, 0] = np.nan  # any non-finite height is infinitely deep
     assert below_pad(problem1, t, states)[0] == math.inf
+
+
+def test_the_sink_bound_is_judged_at_the_nodes_after_the_first(problem1):
+    s = problem1.scales
+    nodes = np.zeros((8, 4))
+    nodes[4] = np.array([5.0, -0.3, -0.05, -0.2]) / s.velocity_mps  # m/s: node 0 may rise, node 2 by 0.05
+    assert sink_excess(problem1, nodes) == pytest.approx(0.05, rel=1e-9)  # -0.05 against the bound -0.1
+    nodes[4, 2] = -0.1 / s.velocity_mps
+    assert sink_excess(problem1, nodes) == 0.0
+    nodes[4, 3] = np.nan
+    assert sink_excess(problem1, nodes) == math.inf
+    assert sink_excess(dataclasses.replace(problem1, vertical_speed_max=math.inf), nodes[:, :3]) == 0.0
 
 
 def test_terminal_errors_by_hand():

@@ -148,15 +148,33 @@ def nominal_plan(case: Case, evaluation: Evaluation = IN_VM):
     return _NOMINAL[key]
 
 
-def nominal_gains(case: Case, evaluation: Evaluation = IN_VM) -> np.ndarray:
-    """The LQR gains tracking :func:`nominal_plan` (:func:`flipnlp.studies.closed_loop.lqr.tracking_gains`), once
-    per process and case."""
+def lqr_tracking(case: Case, evaluation: Evaluation = IN_VM) -> tuple:
+    """The plan LQR tracks and its gains (:func:`flipnlp.studies.closed_loop.lqr.tracking_gains`), once per
+    process and case: the planner's optimum with the throttle kept ``lqr.throttle_reserve`` below its maximum
+    (verified), so that the feedback can add thrust; the optimum itself with a reserve of 0.
+
+    Raises
+    ------
+    RuntimeError
+        The reserved optimum does not verify.
+    """
     key = _nominal_key(case, evaluation)
     if key not in _GAINS:
+        from flipnlp.studies.closed_loop.guidance import Plan
         from flipnlp.studies.closed_loop.lqr import tracking_gains
+        from flipnlp.verification import verify
 
         plan, planner = nominal_plan(case, evaluation)
-        _GAINS[key] = tracking_gains(planner.problem, plan, case.lqr)
+        p, reserve = planner.problem, case.lqr.throttle_reserve
+        if reserve > 0:
+            result = planner.nlp.solve(problem=p, throttle_cap=p.throttle_bounds[1] - reserve)
+            check = verify(p, result.controls, result.final_time, result.states)
+            if not (result.converged and check.passed):
+                raise RuntimeError(
+                    f"LQR's reserved nominal did not verify ({result.status}; {', '.join(check.failures)})"
+                )
+            plan = Plan(0.0, result.final_time * p.scales.time_s, result.states, result.controls, result.multipliers)
+        _GAINS[key] = plan, tracking_gains(p, plan, case.lqr)
     return _GAINS[key]
 
 
@@ -171,7 +189,7 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     g = spec.case.guidance
     flights = {
         "open_loop": lambda: fly_open_loop(truth, plan, plan.duration_s),
-        "lqr": lambda: fly_lqr(truth, planner.problem, plan, nominal_gains(spec.case, spec.evaluation)),
+        "lqr": lambda: fly_lqr(truth, planner.problem, *lqr_tracking(spec.case, spec.evaluation)),
         "closed_loop_naive": lambda: fly_closed_loop(
             truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
         ),
