@@ -9,6 +9,8 @@ from flipnlp.studies.batch import Batch, read_rows
 from flipnlp.studies.closed_loop.sequential import certified_method, run_sequential_study
 from flipnlp.studies.confidence import lower_bound, runs_to_show, sequential_plan, upper_bound
 
+from helpers import run_cli, small_case_file
+
 
 def test_the_plan_looks_first_when_the_claim_could_be_shown_then_doubling():
     plan = sequential_plan(0.9973, 0.95, 5000)
@@ -57,3 +59,26 @@ def test_a_study_stops_at_the_first_look_that_decides_and_resumes_to_the_same_ve
     record = refuted.sequential
     assert record["looks"] == [6] and record["runs_used"] == 6 and record["verdict"] == "refuted"
     assert upper_bound(record["landed"], 6, 0.8) < 0.9
+
+
+def test_the_command_line_runs_a_sequential_study_and_says_its_verdict(tmp_path):
+    case = small_case_file(tmp_path)
+    common = (
+        "closed-loop",
+        "--case",
+        str(case),
+        "--methods",
+        "open_loop",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--no-compile",
+    )
+    out = tmp_path / "seq"
+    result = run_cli(*common, "--target-rate", "0.9", "--confidence", "0.8", "--max-runs", "6", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "looks after 6 runs, each at 80 %" in result.stdout
+    assert "claim 'open_loop landing rate >= 90 %' at 80 % confidence: REFUTED after 6 runs" in result.stdout
+    assert json.loads((out / "summary.json").read_text())["sequential"]["verdict"] == "refuted"
+    bad = run_cli(*common, "--target-rate", "1.5", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and bad.stderr.strip() == "flipnlp: error: --target-rate: must lie in (0, 1), got 1.5"

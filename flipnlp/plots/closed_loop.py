@@ -106,8 +106,8 @@ def _touchdown_plane(ax, rows: list[dict], keys: tuple, radius: float, names: tu
     outside = int(np.sum(np.any(np.abs(points) > frame, axis=1)))
     ax.set(xlim=(-frame, frame), ylim=(-frame, frame), aspect="equal",
            xlabel=f"touchdown {names[0]} error [{unit}]", ylabel=f"touchdown {names[1]} error [{unit}]")  # fmt: skip
-    ax.set_title(f"{STYLE[method]['label'].split(' (')[0]}: {len(points)} touchdowns"
-                 + (f", {outside} outside the frame" if outside else ""), fontsize=9)  # fmt: skip
+    beyond = f", {outside} beyond the frame" if outside else ""
+    ax.set_title(f"{method}: {len(points)} touchdowns{beyond}", fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)
 
