@@ -132,19 +132,26 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     return case
 
 
-def _study(case: Case, args: argparse.Namespace):
-    """A fixed-size study of ``--runs``, or with ``--target-rate`` a sequential one of at most ``--max-runs``."""
+def _plan(args: argparse.Namespace):
+    """With ``--target-rate``, the sequential study's plan (at most ``--max-runs``); else None."""
+    from flipnlp.studies.confidence import runs_to_show, sequential_plan
+
+    check_confidence(args.confidence)
+    if args.target_rate is None:
+        return None
+    most = args.max_runs or 4 * runs_to_show(args.target_rate, args.confidence)
+    return sequential_plan(args.target_rate, args.confidence, most)
+
+
+def _study(case: Case, args: argparse.Namespace, plan):
+    """A fixed-size study of ``--runs``, or the sequential one of ``plan``."""
     from flipnlp.studies.closed_loop.sequential import run_sequential_study
     from flipnlp.studies.closed_loop.study import run_study
-    from flipnlp.studies.confidence import runs_to_show, sequential_plan
 
     options = {"methods": args.methods, "evaluation": evaluation_of(args), "save_runs": args.save_runs,
                "batch": batch_of(args)}  # fmt: skip
-    if args.target_rate is None:
+    if plan is None:
         return run_study(case, args.runs, args.seed, args.out, confidence=args.confidence, **options)
-    check_confidence(args.confidence)
-    most = args.max_runs or 4 * runs_to_show(args.target_rate, args.confidence)
-    plan = sequential_plan(args.target_rate, args.confidence, most)
     print(f"sequential study: looks after {', '.join(map(str, plan.looks))} runs, each at {100 * plan.level:.3g} %")
     return run_sequential_study(case, plan, args.seed, args.out, **options)
 
@@ -157,11 +164,12 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     if is_tuning_seed(args.seed) and not args.tuning:
         raise InputError(f"--seed: {args.seed} is a tuning seed (0-1000, 424242); label the study --tuning or draw "
                          f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
-    fewest = args.runs if args.target_rate is None else 1
+    plan = _plan(args)
+    fewest = args.runs if plan is None else plan.looks[0]  # a sequential study flies at least its first look
     if not 0 <= args.show_run < fewest:
         raise InputError(f"--show-run: must be in 0..{fewest - 1}, got {args.show_run}")
     try:  # the planner's nominal optimum must verify before anything is flown
-        study = _study(case, args)
+        study = _study(case, args, plan)
     except RuntimeError as exc:
         warn(f"flipnlp: error: {exc}")
         return 1
