@@ -207,12 +207,18 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
     return table
 
 
-def sequential_line(record: dict) -> str:
-    """A sequential study's verdict in one line, with the numbers it rests on."""
-    claim = f"{record['method']} landing rate >= {100 * record['target_rate']:g} %"
+def plan_line(plan, unit: str = "runs") -> str:
+    """A sequential study's plan in one line, printed before its first run."""
+    return f"sequential study: looks after {', '.join(map(str, plan.looks))} {unit}, each at {100 * plan.level:.3g} %"
+
+
+def sequential_line(record: dict, rate: str = "landing rate", success: str = "landed") -> str:
+    """A sequential study's verdict in one line, with the numbers it rests on (``rate``: what is certified,
+    ``success``: what one success is called)."""
+    claim = f"{record['method']} {rate} >= {100 * record['target_rate']:g} %"
     return (
         f"claim '{claim}' at {100 * record['confidence']:g} % confidence: {record['verdict'].upper()} after "
-        f"{record['runs_used']} runs ({record['landed']} landed; looks at {record['looks']}, each at "
+        f"{record['runs_used']} runs ({record['successes']} {success}; looks at {record['looks']}, each at "
         f"{100 * record['level_per_look']:.3g} %)"
     )
 

@@ -58,7 +58,7 @@ def test_a_study_stops_at_the_first_look_that_decides_and_resumes_to_the_same_ve
     refuted = run_sequential_study(small_case, sequential_plan(0.9, 0.8, 6), 2000, tmp_path / "disturbed", **options)
     record = refuted.sequential
     assert record["looks"] == [6] and record["runs_used"] == 6 and record["verdict"] == "refuted"
-    assert upper_bound(record["landed"], 6, 0.8) < 0.9
+    assert upper_bound(record["successes"], 6, 0.8) < 0.9
 
 
 def test_the_command_line_runs_a_sequential_study_and_says_its_verdict(tmp_path):
@@ -82,3 +82,17 @@ def test_the_command_line_runs_a_sequential_study_and_says_its_verdict(tmp_path)
     assert json.loads((out / "summary.json").read_text())["sequential"]["verdict"] == "refuted"
     bad = run_cli(*common, "--target-rate", "1.5", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and bad.stderr.strip() == "flipnlp: error: --target-rate: must lie in (0, 1), got 1.5"
+
+
+def test_a_sequential_sweep_certifies_ipopt_warms_verified_rate(tmp_path):
+    out = tmp_path / "sweep"
+    common = ("sweep", "--cd", "1.0", "--adam-iterations", "20", "--workers", "1", "--no-progress", "--no-compile")
+    result = run_cli(*common, "--target-rate", "0.5", "--confidence", "0.8", "--max-runs", "6", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "looks after 4, 6 samples, each at 90 %" in result.stdout  # 0.1^(1/4) = 0.56 >= 0.5
+    assert "claim 'ipopt_warm verified rate >= 50 %' at 80 % confidence: SHOWN after 4 runs" in result.stdout
+    written = json.loads((out / "summary.json").read_text())
+    assert written["sequential"]["successes"] == 4 and written["dispersions"] == 4
+    assert len(read_rows(out / "rows.jsonl")) == 4  # the last two samples were never solved
+    two = run_cli(*common, "--cd", "0.5,1.0", "--target-rate", "0.5", "--out", str(tmp_path / "two"))
+    assert two.returncode == 2 and "--target-rate: certifies one rate, so one C_D at a time" in two.stderr

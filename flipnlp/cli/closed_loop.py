@@ -8,40 +8,18 @@ from pathlib import Path
 from flipnlp.case import Case, load_case
 from flipnlp.cli.common import (
     add_case_arguments,
+    add_certification_arguments,
     add_compile_arguments,
     batch_of,
     case_from_args,
     evaluation_of,
     headless,
     integer,
+    plan_of,
     warn,
 )
 from flipnlp.errors import InputError
 from flipnlp.studies.closed_loop.study import DEFAULT_SEED, METHODS, is_tuning_seed
-from flipnlp.studies.confidence import check_confidence
-
-
-def add_certification_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("certified rates (docs/results.md, 'Certified rates')")
-    group.add_argument(
-        "--confidence",
-        type=float,
-        default=0.95,
-        help="confidence of the exact (Clopper-Pearson) interval on every landing rate",
-    )
-    group.add_argument(
-        "--target-rate",
-        type=float,
-        metavar="RATE",
-        help="a sequential study: draw until 'landing rate >= RATE' (e.g. 0.9973) is shown or refuted at "
-        "--confidence, or --max-runs are flown (its looks planned before the first run)",
-    )
-    group.add_argument(
-        "--max-runs",
-        type=integer,
-        metavar="N",
-        help="the sequential study's most runs (default: 4x the failure-free runs that would show the claim)",
-    )
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -132,19 +110,9 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     return case
 
 
-def _plan(args: argparse.Namespace):
-    """With ``--target-rate``, the sequential study's plan (at most ``--max-runs``); else None."""
-    from flipnlp.studies.confidence import runs_to_show, sequential_plan
-
-    check_confidence(args.confidence)
-    if args.target_rate is None:
-        return None
-    most = args.max_runs or 4 * runs_to_show(args.target_rate, args.confidence)
-    return sequential_plan(args.target_rate, args.confidence, most)
-
-
 def _study(case: Case, args: argparse.Namespace, plan):
     """A fixed-size study of ``--runs``, or the sequential one of ``plan``."""
+    from flipnlp.report import plan_line
     from flipnlp.studies.closed_loop.sequential import run_sequential_study
     from flipnlp.studies.closed_loop.study import run_study
 
@@ -152,7 +120,7 @@ def _study(case: Case, args: argparse.Namespace, plan):
                "batch": batch_of(args)}  # fmt: skip
     if plan is None:
         return run_study(case, args.runs, args.seed, args.out, confidence=args.confidence, **options)
-    print(f"sequential study: looks after {', '.join(map(str, plan.looks))} runs, each at {100 * plan.level:.3g} %")
+    print(plan_line(plan))
     return run_sequential_study(case, plan, args.seed, args.out, **options)
 
 
@@ -164,7 +132,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     if is_tuning_seed(args.seed) and not args.tuning:
         raise InputError(f"--seed: {args.seed} is a tuning seed (0-1000, 424242); label the study --tuning or draw "
                          f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
-    plan = _plan(args)
+    plan = plan_of(args)
     fewest = args.runs if plan is None else plan.looks[0]  # a sequential study flies at least its first look
     if not 0 <= args.show_run < fewest:
         raise InputError(f"--show-run: must be in 0..{fewest - 1}, got {args.show_run}")

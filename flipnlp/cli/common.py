@@ -85,6 +85,44 @@ def add_compile_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_certification_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--confidence`` of every interval, and a sequential study's ``--target-rate`` and ``--max-runs``."""
+    group = parser.add_argument_group("certified rates (docs/results.md, 'Certified rates')")
+    group.add_argument(
+        "--confidence",
+        type=float,
+        default=0.95,
+        help="confidence of the exact (Clopper-Pearson) interval on every rate",
+    )
+    group.add_argument(
+        "--target-rate",
+        type=float,
+        metavar="RATE",
+        help="a sequential study: draw until 'rate >= RATE' (e.g. 0.9973; closed-loop: the full guidance's "
+        "landing rate, sweep: Ipopt warm's verified rate) is shown or refuted at --confidence, or --max-runs "
+        "are drawn (its looks planned before the first run)",
+    )
+    group.add_argument(
+        "--max-runs",
+        type=integer,
+        metavar="N",
+        help="the sequential study's most runs or samples (default: 4x the failure-free count that would show "
+        "the claim)",
+    )
+
+
+def plan_of(args: argparse.Namespace):
+    """With ``--target-rate``, the sequential study's plan (at most ``--max-runs``); else None. Checks
+    ``--confidence`` either way, before any work."""
+    from flipnlp.studies.confidence import check_confidence, runs_to_show, sequential_plan
+
+    check_confidence(args.confidence)
+    if args.target_rate is None:
+        return None
+    most = args.max_runs or 4 * runs_to_show(args.target_rate, args.confidence)
+    return sequential_plan(args.target_rate, args.confidence, most)
+
+
 def evaluation_of(args: argparse.Namespace) -> Evaluation:
     """Generated C unless ``--no-compile``, cached in ``--cache-dir`` (the library's default is the VM)."""
     return Evaluation(compile=not args.no_compile, cache_dir=args.cache_dir)

@@ -8,12 +8,14 @@ from pathlib import Path
 from flipnlp.case import load_case, resolve_case_path
 from flipnlp.cli.common import (
     add_case_arguments,
+    add_certification_arguments,
     add_compile_arguments,
     batch_of,
     evaluation_of,
     headless,
     integer,
     number_list,
+    plan_of,
     problem_from_args,
 )
 from flipnlp.errors import InputError
@@ -33,12 +35,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--cd", type=number_list, help="comma-separated drag coefficients, e.g. 0.5,1.0,1.5 (case 1)")
     sweep.add_argument("--dispersions", type=integer, default=20, metavar="N", help="samples per C_D (default 20)")
     sweep.add_argument("--seed", type=int, default=0, help="random seed of the dispersions")
-    sweep.add_argument("--confidence", type=float, default=0.95,
-                       help="confidence of the exact (Clopper-Pearson) interval on every verified rate")  # fmt: skip
     sweep.add_argument("--adam-iterations", type=integer, metavar="N", help="Adam iterations (default: case file)")
     sweep.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
     sweep.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
     sweep.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished samples")
+    add_certification_arguments(sweep)
     add_compile_arguments(sweep)
     sweep.add_argument("--out", type=Path, required=True, help="sweep directory")
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -64,30 +65,37 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from flipnlp.files import write_json
-    from flipnlp.report import print_table, sweep_table
-    from flipnlp.studies.confidence import check_confidence
-    from flipnlp.studies.sweep import draw_samples, run_sweep, summarize
+    from flipnlp.report import print_table, sequential_line, sweep_table
+    from flipnlp.studies.sweep import draw_samples, run_sequential_sweep, run_sweep, summarize
 
-    check_confidence(args.confidence)
+    plan = plan_of(args)
+    cds = args.cd or [None]
+    if plan is not None and len(cds) > 1:
+        raise InputError(f"--target-rate: certifies one rate, so one C_D at a time, got --cd {args.cd}")
     case = load_case(args.case)
     case_ref = str(resolve_case_path(args.case).resolve())
+    count = args.dispersions if plan is None else plan.looks[-1]
     samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
-        case,
-        case_ref,
-        args.cd or [None],
-        args.dispersions,
-        args.seed,
-        args.adam_iterations,
-        evaluation=evaluation_of(args),
+        case, case_ref, cds, count, args.seed, args.adam_iterations, evaluation=evaluation_of(args)
     )
-    rows = run_sweep(samples, args.out, batch_of(args))
+    record = None
+    if plan is None:
+        rows = run_sweep(samples, args.out, batch_of(args))
+    else:
+        print(
+            f"sequential sweep: looks after {', '.join(map(str, plan.looks))} samples, each at {100 * plan.level:.3g} %"
+        )
+        rows, record = run_sequential_sweep(samples, plan, args.out, batch_of(args))
     summary = summarize(rows, args.confidence)
-    write_json(args.out / "summary.json", {"seed": args.seed, "dispersions": args.dispersions, "summary": summary})
+    written = {"seed": args.seed, "dispersions": len(rows), "summary": summary}
+    write_json(args.out / "summary.json", written | ({"sequential": record} if record else {}))
     headless()
     from flipnlp.plots.studies import plot_sweep
 
     plot_sweep(rows, args.out / "sweep")
     print_table(sweep_table(summary, len(rows), args.seed))
+    if record:
+        print(sequential_line(record, "verified rate", "verified"))
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, {args.out / 'sweep.png'}")
     return 0
 

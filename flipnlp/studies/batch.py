@@ -168,3 +168,23 @@ def collect(
             count += 1
             bar.update(count, tally(done))
     return done
+
+
+def run_in_looks(plan, jobs: list, run: Callable, successes: Callable, batch: Batch) -> tuple[list[dict], dict]:
+    """Run the first ``plan.looks[i]`` of ``jobs`` in turn (``run(first_jobs, batch)`` → rows, continuing the
+    same rows after the first look) until ``plan.verdict`` decides on ``successes(rows)`` successes;
+    ``(the rows, the record: target, confidence, looks, level per look, verdict, jobs used, successes)``.
+
+    ``plan`` is a :class:`~flipnlp.studies.confidence.SequentialPlan`, fixed before the first job.
+    """
+    import dataclasses
+
+    for look, used in enumerate(plan.looks):
+        rows = run(jobs[:used], batch if look == 0 else dataclasses.replace(batch, resume=True))
+        count = successes(rows)
+        verdict = plan.verdict(count, used)
+        if verdict != "undecided":
+            break
+    record = {"target_rate": plan.target_rate, "confidence": plan.confidence, "looks": list(plan.looks),
+              "level_per_look": plan.level, "verdict": verdict, "runs_used": used, "successes": count}  # fmt: skip
+    return rows, record

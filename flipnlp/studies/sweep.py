@@ -21,7 +21,7 @@ from flipnlp.case import Case, load_case, with_overrides
 from flipnlp.errors import InputError
 from flipnlp.methods import SWEEP_ORDER, Method
 from flipnlp.solvers.codegen import IN_VM, Evaluation
-from flipnlp.studies.batch import LOCAL_POOL, Batch, collect, open_batch
+from flipnlp.studies.batch import LOCAL_POOL, Batch, collect, open_batch, run_in_looks
 from flipnlp.studies.confidence import clopper_pearson
 from flipnlp.studies.dispersions import DISPERSIONS, initial_half_widths, offset_initial
 
@@ -135,13 +135,16 @@ def run_sweep(
     samples: list[Sample],
     out: Path,
     batch: Batch = LOCAL_POOL,
+    study: list[Sample] | None = None,
 ) -> list[dict]:
     """Solve ``samples`` as ``batch`` says (skipping those already in ``out/rows.jsonl`` with ``batch.resume``);
-    its ``command`` is recorded in ``sweep.json``."""
+    its ``command`` is recorded in ``sweep.json``. ``samples`` may be the first of a larger ``study`` (a
+    sequential one), whose samples identify the directory."""
     out = Path(out)
     rows_path = out / "rows.jsonl"
     what = "its case, C_D, seed, dispersions or Adam iterations"
-    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(samples), len(samples), "sweep", what, batch)
+    study = study or samples
+    done = open_batch(out, SWEEP_MANIFEST, sweep_identity(study), len(study), "sweep", what, batch)
     finished = {r["id"] for r in done}
     todo = [s for s in samples if s.id not in finished]
     collect(
@@ -157,6 +160,27 @@ def run_sweep(
     )
     order = {s.id: i for i, s in enumerate(samples)}
     return sorted((r for r in done if r["id"] in order), key=lambda r: order[r["id"]])
+
+
+CERTIFIED = Method.IPOPT_WARM
+"""The method whose verified rate a sequential sweep certifies: Ipopt warm-started from Adam, the cross-check's
+reference."""
+
+
+def run_sequential_sweep(samples: list[Sample], plan, out: Path, batch: Batch = LOCAL_POOL) -> tuple[list, dict]:
+    """Solve the samples of ``plan``'s looks (a :class:`~flipnlp.studies.confidence.SequentialPlan`; ``samples``
+    has at least its last look's) in turn until one decides "the :data:`CERTIFIED` method's verified rate >=
+    the target": ``(the rows solved, the record: method, target, confidence, looks, verdict, runs used,
+    successes)``."""
+    slug = CERTIFIED.slug
+    rows, record = run_in_looks(
+        plan,
+        samples[: plan.looks[-1]],
+        lambda first, stage: run_sweep(first, out, stage, study=samples[: plan.looks[-1]]),
+        lambda rows: sum(bool(r.get(f"{slug}_success")) for r in rows),
+        batch,
+    )
+    return rows, {"method": slug, **record}
 
 
 def summarize(rows: list[dict], confidence: float = 0.95) -> dict:

@@ -7,12 +7,11 @@ each look's confidence level. The draws are those of a fixed-size study of ``max
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from flipnlp.case import Case
 from flipnlp.solvers.codegen import IN_VM, Evaluation
-from flipnlp.studies.batch import LOCAL_POOL, Batch
+from flipnlp.studies.batch import LOCAL_POOL, Batch, run_in_looks
 from flipnlp.studies.closed_loop.study import (
     METHODS,
     Study,
@@ -55,25 +54,17 @@ def run_sequential_study(
     save = Path(out) / "runs" if save_runs else None
     study = draw_runs(case, plan.looks[-1], seed, save_dir=save, methods=methods, evaluation=evaluation)
     nominal_plan(case, evaluation)  # raises before anything is flown
-    method, verdict, rows = certified_method(study[0].methods), "undecided", []
-    for look, runs in enumerate(plan.looks):
-        stage = batch if look == 0 else dataclasses.replace(batch, resume=True)
-        rows = run_batch(study[:runs], out, stage, study=study)
-        landed = sum(bool(r.get("landed")) for r in rows if r["method"] == method)
-        verdict = plan.verdict(landed, runs)
-        if verdict != "undecided":
-            break
+    method = certified_method(study[0].methods)
+    rows, record = run_in_looks(
+        plan,
+        study,
+        lambda specs, stage: run_batch(specs, out, stage, study=study),
+        lambda rows: sum(bool(r.get("landed")) for r in rows if r["method"] == method),
+        batch,
+    )
+    record = {"method": method, **record}
+    runs = record["runs_used"]
     summary = summarize(rows, case, plan.confidence)
-    record = {
-        "method": method,
-        "target_rate": plan.target_rate,
-        "confidence": plan.confidence,
-        "looks": list(plan.looks),
-        "level_per_look": plan.level,
-        "verdict": verdict,
-        "runs_used": runs,
-        "landed": landed,
-    }
     write_json(
         Path(out) / "summary.json",
         {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary, "sequential": record},
