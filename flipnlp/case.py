@@ -131,6 +131,10 @@ def _section(cls, table, prefix: str):
     return cls(**values)
 
 
+SCALE_RANGE = (1e-6, 1e12)
+"""Reference values (``[scaling]``, SI) the non-dimensionalisation can take: 1e154 m would overflow its cube."""
+
+
 def _check(condition: bool, key: str, message: str) -> None:
     if not condition:
         raise InputError(f"{key}: {message}")
@@ -145,6 +149,9 @@ def validate(case: Case) -> Case:
             value = getattr(section, f.name)
             if not isinstance(value, bool) and f"{prefix}.{f.name}" != "lqr.throttle_reserve":
                 _check(value > 0, f"{prefix}.{f.name}", f"must be > 0, got {value}")
+    for name in ("length_m", "velocity_mps", "mass_kg"):  # their squares and cubes must stay floating-point numbers
+        value = getattr(case.scaling, name)
+        _check(SCALE_RANGE[0] <= value <= SCALE_RANGE[1], f"scaling.{name}", f"must lie in [1e-6, 1e12], got {value}")
     for key, value in (
         ("objective.smoothness_weight_s", case.objective.smoothness_weight_s),
         ("path.max_below_target_m", case.path.max_below_target_m),

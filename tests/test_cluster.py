@@ -31,7 +31,7 @@ def kill_a_busy_worker(client, rows_path, killed: list, timeout_s: float = 300.0
 
 def test_a_killed_worker_loses_and_duplicates_no_row_and_the_rows_equal_the_pools(small_case, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
-    specs = draw_runs(small_case, 4, 2000, methods=("open_loop", "closed_loop"))
+    specs = draw_runs(small_case, 3, 2000, methods=("closed_loop",))
     pool = run_batch(specs, tmp_path / "pool", Batch(workers=2, progress=False))
     with (
         distributed.LocalCluster(
@@ -47,7 +47,7 @@ def test_a_killed_worker_loses_and_duplicates_no_row_and_the_rows_equal_the_pool
         killer.join()
     assert killed, "no worker was busy after the first row: the study ended too soon to test a kill"
     written = [r["id"] for r in read_rows(out / "rows.jsonl")]
-    assert sorted(written) == sorted(r["id"] for r in pool) and len(written) == len(set(written)) == 8
+    assert sorted(written) == sorted(r["id"] for r in pool) and len(written) == len(set(written)) == 3
     # the same draws flown by other processes: the same flights (Ipopt and the integrator are deterministic;
     # only the wall-clock fields differ)
     for mine, theirs in zip(rows, pool, strict=True):

@@ -4,7 +4,7 @@ import json
 import tomllib
 
 import tomli_w
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from flipnlp import InputError, build_problem
@@ -62,6 +62,7 @@ def _cheap(flag: str, value: str) -> bool:
 
 @settings(max_examples=400, deadline=None)
 @given(st.lists(MUTATIONS, min_size=1, max_size=3))
+@example([("set", ("scaling", "length_m"), 1.3407807929942597e154)])  # found by hypothesis: L**3 overflowed
 def test_any_mutated_case_parses_or_names_its_field(mutations):
     table = case1_table()
     for m in mutations:
