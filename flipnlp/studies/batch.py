@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -177,10 +177,8 @@ def run_in_looks(plan, jobs: list, run: Callable, successes: Callable, batch: Ba
 
     ``plan`` is a :class:`~flipnlp.studies.confidence.SequentialPlan`, fixed before the first job.
     """
-    import dataclasses
-
     for look, used in enumerate(plan.looks):
-        rows = run(jobs[:used], batch if look == 0 else dataclasses.replace(batch, resume=True))
+        rows = run(jobs[:used], batch if look == 0 else replace(batch, resume=True))
         count = successes(rows)
         verdict = plan.verdict(count, used)
         if verdict != "undecided":
