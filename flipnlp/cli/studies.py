@@ -65,7 +65,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from flipnlp.files import write_json
-    from flipnlp.report import print_table, sequential_line, sweep_table
+    from flipnlp.report import plan_line, print_table, sequential_line, sweep_table
     from flipnlp.studies.sweep import draw_samples, run_sequential_sweep, run_sweep, summarize
 
     plan = plan_of(args)
@@ -82,9 +82,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if plan is None:
         rows = run_sweep(samples, args.out, batch_of(args))
     else:
-        print(
-            f"sequential sweep: looks after {', '.join(map(str, plan.looks))} samples, each at {100 * plan.level:.3g} %"
-        )
+        print(plan_line(plan, "samples"))
         rows, record = run_sequential_sweep(samples, plan, args.out, batch_of(args))
     summary = summarize(rows, args.confidence)
     written = {"seed": args.seed, "dispersions": len(rows), "summary": summary}

@@ -172,11 +172,11 @@ def run_sequential_sweep(samples: list[Sample], plan, out: Path, batch: Batch = 
     has at least its last look's) in turn until one decides "the :data:`CERTIFIED` method's verified rate >=
     the target": ``(the rows solved, the record: method, target, confidence, looks, verdict, runs used,
     successes)``."""
-    slug = CERTIFIED.slug
+    slug, study = CERTIFIED.slug, samples[: plan.looks[-1]]
     rows, record = run_in_looks(
         plan,
-        samples[: plan.looks[-1]],
-        lambda first, stage: run_sweep(first, out, stage, study=samples[: plan.looks[-1]]),
+        study,
+        lambda first, stage: run_sweep(first, out, stage, study=study),
         lambda rows: sum(bool(r.get(f"{slug}_success")) for r in rows),
         batch,
     )

@@ -12,15 +12,7 @@ from pathlib import Path
 from flipnlp.case import Case
 from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.studies.batch import LOCAL_POOL, Batch, run_in_looks
-from flipnlp.studies.closed_loop.study import (
-    METHODS,
-    Study,
-    draw_runs,
-    is_tuning_seed,
-    nominal_plan,
-    run_batch,
-    summarize,
-)
+from flipnlp.studies.closed_loop.study import METHODS, Study, draw_checked_runs, run_batch, summarize, write_study
 from flipnlp.studies.confidence import SequentialPlan
 
 
@@ -49,11 +41,8 @@ def run_sequential_study(
     InputError, RuntimeError
         As :func:`~flipnlp.studies.closed_loop.study.run_study`.
     """
-    from flipnlp.files import write_json
-
-    save = Path(out) / "runs" if save_runs else None
-    study = draw_runs(case, plan.looks[-1], seed, save_dir=save, methods=methods, evaluation=evaluation)
-    nominal_plan(case, evaluation)  # raises before anything is flown
+    study = draw_checked_runs(case, plan.looks[-1], seed, out, methods=methods, evaluation=evaluation,
+                              save_runs=save_runs)  # fmt: skip
     method = certified_method(study[0].methods)
     rows, record = run_in_looks(
         plan,
@@ -62,11 +51,5 @@ def run_sequential_study(
         lambda rows: sum(bool(r.get("landed")) for r in rows if r["method"] == method),
         batch,
     )
-    record = {"method": method, **record}
-    runs = record["runs_used"]
-    summary = summarize(rows, case, plan.confidence)
-    write_json(
-        Path(out) / "summary.json",
-        {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary, "sequential": record},
-    )
-    return Study(study[:runs], rows, summary, record)
+    flown = study[: record["runs_used"]]
+    return write_study(out, seed, flown, rows, summarize(rows, case, plan.confidence), {"method": method, **record})

@@ -127,22 +127,34 @@ def planner_problem(case: Case):
     return dataclasses.replace(problem, upright=upright)
 
 
+def verified_plan(nlp, problem, what: str, throttle_cap: float | None = None):
+    """``problem``'s optimum from ``nlp`` (cold, optionally with a ``throttle_cap``) as a plan from t = 0.
+
+    Raises
+    ------
+    RuntimeError
+        It does not converge or does not verify (the message starts with ``what``).
+    """
+    from flipnlp.studies.closed_loop.guidance import Plan
+    from flipnlp.verification import verify
+
+    result = nlp.solve(problem=problem, throttle_cap=throttle_cap)
+    check = verify(problem, result.controls, result.final_time, result.states)
+    if not (result.converged and check.passed):
+        raise RuntimeError(f"{what} did not verify ({result.status}; {', '.join(check.failures)})")
+    return Plan(0.0, result.final_time * problem.scales.time_s, result.states, result.controls, result.multipliers)
+
+
 def nominal_plan(case: Case, evaluation: Evaluation = IN_VM):
     """The planner's nominal optimum (verified) and its planner, built once per process and case."""
     key = _nominal_key(case, evaluation)
     if key not in _NOMINAL:
         from flipnlp.solvers.nlp import shared_nlp
-        from flipnlp.studies.closed_loop.guidance import Plan, Planner
-        from flipnlp.verification import verify
+        from flipnlp.studies.closed_loop.guidance import Planner
 
         problem = planner_problem(case)
         nlp = shared_nlp(problem, evaluation=evaluation)
-        result = nlp.solve()
-        check = verify(problem, result.controls, result.final_time, result.states)
-        if not (result.converged and check.passed):
-            raise RuntimeError(f"the nominal optimum did not verify ({result.status}; {', '.join(check.failures)})")
-        tf = result.final_time * problem.scales.time_s
-        plan = Plan(0.0, tf, result.states, result.controls, result.multipliers)
+        plan = verified_plan(nlp, problem, "the nominal optimum")
         planner = Planner(nlp, problem, case.guidance, shared_nlp(problem, free_time=True, evaluation=evaluation))
         _NOMINAL[key] = plan, planner
     return _NOMINAL[key]
@@ -160,20 +172,12 @@ def lqr_tracking(case: Case, evaluation: Evaluation = IN_VM) -> tuple:
     """
     key = _nominal_key(case, evaluation)
     if key not in _GAINS:
-        from flipnlp.studies.closed_loop.guidance import Plan
         from flipnlp.studies.closed_loop.lqr import tracking_gains
-        from flipnlp.verification import verify
 
         plan, planner = nominal_plan(case, evaluation)
         p, reserve = planner.problem, case.lqr.throttle_reserve
         if reserve > 0:
-            result = planner.nlp.solve(problem=p, throttle_cap=p.throttle_bounds[1] - reserve)
-            check = verify(p, result.controls, result.final_time, result.states)
-            if not (result.converged and check.passed):
-                raise RuntimeError(
-                    f"LQR's reserved nominal did not verify ({result.status}; {', '.join(check.failures)})"
-                )
-            plan = Plan(0.0, result.final_time * p.scales.time_s, result.states, result.controls, result.multipliers)
+            plan = verified_plan(planner.nlp, p, "LQR's reserved nominal", p.throttle_bounds[1] - reserve)
         _GAINS[key] = plan, tracking_gains(p, plan, case.lqr)
     return _GAINS[key]
 
@@ -442,15 +446,28 @@ def run_study(
     RuntimeError
         The planner's nominal optimum does not verify: nothing is flown.
     """
-    from flipnlp.files import write_json
-
     check_confidence(confidence)
+    specs = draw_checked_runs(case, runs, seed, out, methods=methods, evaluation=evaluation, save_runs=save_runs)
+    rows = run_batch(specs, out, batch)
+    return write_study(out, seed, specs, rows, summarize(rows, case, confidence))
+
+
+def draw_checked_runs(
+    case: Case, runs: int, seed: int, out: Path, *, methods: tuple, evaluation: Evaluation, save_runs: bool
+) -> list[RunSpec]:
+    """:func:`draw_runs` (saved under ``out/runs`` with ``save_runs``), after the planner's nominal optimum has
+    verified (:func:`nominal_plan` raises otherwise, before anything is flown)."""
     save = Path(out) / "runs" if save_runs else None
     specs = draw_runs(case, runs, seed, save_dir=save, methods=methods, evaluation=evaluation)
-    nominal_plan(case, evaluation)  # raises before anything is flown
-    rows = run_batch(specs, out, batch)
-    summary = summarize(rows, case, confidence)
-    write_json(
-        Path(out) / "summary.json", {"seed": seed, "tuning": is_tuning_seed(seed), "runs": runs, "summary": summary}
-    )
-    return Study(specs, rows, summary)
+    nominal_plan(case, evaluation)
+    return specs
+
+
+def write_study(out: Path, seed: int, specs: list, rows: list, summary: dict, sequential: dict | None = None) -> Study:
+    """Write ``out/summary.json`` (the seed, whether it is a tuning seed, the runs flown, the summary and a
+    sequential study's record) and return the :class:`Study`."""
+    from flipnlp.files import write_json
+
+    data = {"seed": seed, "tuning": is_tuning_seed(seed), "runs": len(specs), "summary": summary}
+    write_json(Path(out) / "summary.json", data | ({"sequential": sequential} if sequential else {}))
+    return Study(specs, rows, summary, sequential)
