@@ -33,6 +33,8 @@ from flipnlp.sections import (
     Numerics,
     Objective,
     PathConstraint,
+    Phase,
+    Refine,
     Scaling,
     SurrogateAero,
     Sweep,
@@ -60,6 +62,7 @@ class Case:
     target: Target
     path: PathConstraint
     time: Time
+    refine: Refine
     objective: Objective
     adam: Adam
     sweep: Sweep
@@ -72,6 +75,7 @@ class Case:
     flip: Flip
     scaling: Scaling
     numerics: Numerics
+    phase: tuple[Phase, ...] = ()  # the [[phase]] tables; none: one phase from [time] and [vehicle]
     source: str = ""
 
     def to_dict(self) -> dict:
@@ -83,7 +87,7 @@ class Case:
 
 AERO_MODELS = {"constant-drag": ConstantDragAero, "surrogate": SurrogateAero}
 _CASE_HINTS = typing.get_type_hints(Case)
-SECTIONS = {f.name: _CASE_HINTS[f.name] for f in fields(Case) if f.name not in ("name", "aero", "source")}
+SECTIONS = {f.name: _CASE_HINTS[f.name] for f in fields(Case) if f.name not in ("name", "aero", "phase", "source")}
 
 
 def _number(value, key: str, kind: type) -> float | int:
@@ -143,7 +147,8 @@ def _check(condition: bool, key: str, message: str) -> None:
 def validate(case: Case) -> Case:
     """Refuse physically impossible values; return ``case`` unchanged otherwise."""
     v, t = case.vehicle, case.time
-    for prefix in ("vehicle", "environment", "adam", "tolerance", "touchdown", "lqr", "flip", "scaling", "numerics"):
+    sections = ("vehicle", "environment", "adam", "tolerance", "touchdown", "lqr", "flip", "scaling", "numerics")
+    for prefix in (*sections, "refine"):
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
@@ -154,9 +159,15 @@ def validate(case: Case) -> Case:
         _check(SCALE_RANGE[0] <= value <= SCALE_RANGE[1], f"scaling.{name}", f"must lie in [1e-6, 1e12], got {value}")
     for key, value in (
         ("objective.smoothness_weight_s", case.objective.smoothness_weight_s),
+        ("objective.switch_altitude_weight", case.objective.switch_altitude_weight),
         ("path.max_below_target_m", case.path.max_below_target_m),
     ):
         _check(value >= 0, key, f"must be >= 0, got {value}")
+    for key, value in (
+        ("objective.fuel_reference_kg", case.objective.fuel_reference_kg),
+        ("objective.switch_altitude_reference_m", case.objective.switch_altitude_reference_m),
+    ):
+        _check(value > 0, key, f"must be > 0, got {value}")
     sink, landing = case.path.max_vertical_speed_mps, case.target.velocity_mps[1]
     _check(sink >= landing, "path.max_vertical_speed_mps", f"must be >= target.velocity_mps[1] ({landing}), got {sink}")
     _check(v.mass_dry_kg < v.mass_wet_kg, "vehicle.mass_dry_kg", "must be below vehicle.mass_wet_kg")
@@ -183,12 +194,55 @@ def validate(case: Case) -> Case:
     _check(t.nodes >= 2, "time.nodes", f"must be >= 2, got {t.nodes}")
     _check(t.rk4_substeps >= 1, "time.rk4_substeps", f"must be >= 1, got {t.rk4_substeps}")
     _check(1 <= t.collocation_degree <= 9, "time.collocation_degree", "must be in 1..9")
+    interval_s = t.final_time_s / t.nodes  # a node window spans whole intervals (transcription.flip_window)
+    if case.flip.enforce:
+        limit = case.flip.max_time_s
+        message = f"must be >= one control interval ({interval_s:.3g} s), got {limit}"
+        _check(limit >= interval_s, "flip.max_time_s", message)
     _validate_closed_loop(case)
+    _validate_phases(case)
     ad = case.adam
     _check(ad.lr_min <= ad.lr_max, "adam.lr_min", "must not exceed adam.lr_max")
     for name in ("beta1", "beta2"):
         _check(getattr(ad, name) < 1.0, f"adam.{name}", "must be < 1")
     return case
+
+
+def _validate_phases(case: Case) -> None:
+    """The ``[[phase]]`` tables: each one's numbers, and together the case's grid and time bounds."""
+    if not case.phase:
+        return
+    t = case.time
+    for i, ph in enumerate(case.phase, start=1):
+        key = f"phase[{i}]"
+        _check(ph.intervals >= 1, f"{key}.intervals", f"must be >= 1, got {ph.intervals}")
+        _check(ph.duration_min_s > 0, f"{key}.duration_min_s", f"must be > 0, got {ph.duration_min_s}")
+        _check(ph.duration_min_s <= ph.duration_s <= ph.duration_max_s, f"{key}.duration_s",
+               f"need duration_min_s <= duration_s <= duration_max_s, got {ph.duration_min_s}, {ph.duration_s}, "
+               f"{ph.duration_max_s}")  # fmt: skip
+        _check(ph.engines > 0, f"{key}.engines", f"must be > 0, got {ph.engines}")
+        _check(ph.isp_s > 0, f"{key}.isp_s", f"must be > 0, got {ph.isp_s}")
+        _check(0 < ph.gimbal_max_deg < 90, f"{key}.gimbal_max_deg", f"must lie in (0, 90), got {ph.gimbal_max_deg}")
+        _check_non_negative(ph, key, ("gimbal_rate_max_degps", "tilt_max_deg", "glide_slope_deg"))
+        _check(ph.glide_slope_deg < 90, f"{key}.glide_slope_deg", f"must be below 90, got {ph.glide_slope_deg}")
+    names = [ph.name for ph in case.phase]
+    _check(len(set(names)) == len(names), "phase.name", f"must differ between phases, got {names}")
+    intervals = sum(ph.intervals for ph in case.phase)
+    _check(t.nodes == intervals, "time.nodes", f"must equal the phases' intervals ({intervals}), got {t.nodes}")
+    total = sum(ph.duration_s for ph in case.phase)
+    _check(math.isclose(t.final_time_s, total, rel_tol=1e-9), "time.final_time_s",
+           f"must equal the phases' durations ({total:g} s), got {t.final_time_s:g}")  # fmt: skip
+    low, high = sum(ph.duration_min_s for ph in case.phase), sum(ph.duration_max_s for ph in case.phase)
+    _check(low <= t.final_time_max_s and high >= t.final_time_min_s, "phase.duration_min_s",
+           f"the phases' durations [{low:g}, {high:g}] s miss time's bounds "
+           f"[{t.final_time_min_s:g}, {t.final_time_max_s:g}] s")  # fmt: skip
+    first = case.phase[0]
+    _check(
+        abs(case.initial.gimbal_deg) <= first.gimbal_max_deg, "initial.gimbal_deg", "exceeds phase[1].gimbal_max_deg"
+    )
+    tilt = abs(case.initial.pitch_deg - first.tilt_about_deg)
+    _check(first.tilt_max_deg == 0 or tilt <= first.tilt_max_deg, "phase[1].tilt_max_deg",
+           f"the initial pitch is {tilt:g} deg from tilt_about_deg, outside the tilt limit")  # fmt: skip
 
 
 def _check_non_negative(section, prefix: str, names) -> None:
@@ -228,11 +282,15 @@ def parse_case(data: dict, source: str = "<dict>") -> Case:
     """Build and validate a :class:`Case` from a parsed TOML table."""
     known = set(SECTIONS) | {"name", "aero"}
     for key in data:
-        if key not in known:
+        if key not in known | {"phase"}:
             raise InputError(f"{key}: unknown key")
     for key in sorted(known):
         if key not in data:
             raise InputError(f"{key}: missing key")
+    tables = data.get("phase", [])
+    if not isinstance(tables, list):
+        raise InputError("phase: expected an array of tables [[phase]]")
+    phases = tuple(_section(Phase, table, f"phase[{i + 1}]") for i, table in enumerate(tables))
     name = _convert(data["name"], "name", str)
     aero_table = data["aero"]
     if not isinstance(aero_table, dict):
@@ -242,10 +300,10 @@ def parse_case(data: dict, source: str = "<dict>") -> Case:
         raise InputError(f"aero.model: expected one of {sorted(AERO_MODELS)}, got {model!r}")
     sections = {key: _section(cls, data[key], key) for key, cls in SECTIONS.items()}
     aero = _section(AERO_MODELS[model], aero_table, "aero")
-    return validate(Case(name=name, aero=aero, source=source, **sections))
+    return validate(Case(name=name, aero=aero, phase=phases, source=source, **sections))
 
 
-SHIPPED_CASES = ("1", "2")
+SHIPPED_CASES = ("1", "2", "3")
 
 
 def resolve_case_path(case: str | Path) -> Path:
@@ -260,7 +318,8 @@ def resolve_case_path(case: str | Path) -> Path:
     if text in SHIPPED_CASES:
         return CASES_DIR / f"case{text}.toml"
     if text.isdigit():
-        raise InputError(f"`case`: {text} is not a shipped case: use {' or '.join(SHIPPED_CASES)}, or a TOML path")
+        shipped = f"{', '.join(SHIPPED_CASES[:-1])} or {SHIPPED_CASES[-1]}"
+        raise InputError(f"`case`: {text} is not a shipped case: use {shipped}, or a TOML path")
     return Path(text)
 
 
@@ -323,17 +382,29 @@ def with_overrides(
     drag_coefficient: float | None = None,
     nodes: int | None = None,
     max_flip_time: float | None = None,
+    final_time: float | None = None,
 ) -> Case:
-    """Return a copy with these overrides applied and validated (``max_flip_time`` [s] also enforces it); an
-    error names the override (```nodes`: must be >= 2``), not the case-file key it sets."""
+    """Return a copy with these overrides applied and validated (``max_flip_time`` [s] also enforces it,
+    ``final_time`` [s] is the fixed t_f); an error names the override (```nodes`: must be >= 2``), not the
+    case-file key it sets."""
     if drag_coefficient is not None:
         if not isinstance(case.aero, ConstantDragAero):
             raise InputError("`drag_coefficient`: only constant-drag cases have a drag coefficient")
         value = _number(drag_coefficient, "`drag_coefficient`", float)
         case = dataclasses.replace(case, aero=dataclasses.replace(case.aero, drag_coefficient=value))
     if nodes is not None:
+        if case.phase:
+            raise InputError("`nodes`: a phased case sets its intervals per [[phase]]")
         value = _number(nodes, "`nodes`", int)
         case = dataclasses.replace(case, time=dataclasses.replace(case.time, nodes=value))
+    if final_time is not None:
+        if case.phase:
+            raise InputError("`final_time`: a phased case sets its durations per [[phase]]")
+        value = _number(final_time, "`final_time`", float)
+        low, high = case.time.final_time_min_s, case.time.final_time_max_s
+        bounds = f"must lie in the case's bounds [{low:g}, {high:g}] s, got {value:g}"
+        _check(low <= value <= high, "`final_time`", bounds)
+        case = dataclasses.replace(case, time=dataclasses.replace(case.time, final_time_s=value))
     if max_flip_time is not None:
         value = _number(max_flip_time, "`max_flip_time`", float)
         case = dataclasses.replace(case, flip=dataclasses.replace(case.flip, max_time_s=value, enforce=True))

@@ -18,6 +18,7 @@ class Method(StrEnum):
     ADAM = ("adam", "adam", "#d9641c", "--", "Adam (paper's method)")
     IPOPT_WARM = ("ipopt (warm)", "ipopt_warm", "#1f5fa8", "-", "Ipopt optimum (warm-started from Adam)")
     IPOPT_COLD = ("ipopt (cold)", "ipopt_cold", "#1f5fa8", "-", "Ipopt optimum (cold start)")
+    IPOPT_REFINED = ("ipopt (refined)", "ipopt_refined", "#2e7d4f", "-", "Ipopt optimum on the refined grid")
 
     def __new__(cls, label: str, slug: str, color: str, linestyle: str, legend: str):
         member = str.__new__(cls, label)

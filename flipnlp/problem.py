@@ -24,6 +24,7 @@ from flipnlp.model.dynamics import (
     model_parameter_values,
     with_model_parameters,
 )
+from flipnlp.phases import PhaseSpec, engines_max, phase_grid, phase_specs
 from flipnlp.sections import ConstantDragAero, Tolerance
 
 TERMINAL_STATES = slice(0, 6)  # x, y, theta, vx, vy, omega are fixed at t_f
@@ -84,7 +85,7 @@ class Problem:
     params: ModelParams
     x0: np.ndarray
     target: np.ndarray
-    nodes: int
+    grid: np.ndarray  # (K,) each control interval's share of t_f (sum 1): uniform, refined (solvers.refine) or phased
     substeps: int
     final_time: float
     final_time_bounds: tuple[float, float]
@@ -101,6 +102,23 @@ class Problem:
     flip_limit: float | None = None  # non-dimensional maximum flip duration Ipopt enforces (None: free)
     upright: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Ipopt's last stretch before t_f: duration and the
     # largest pitch error [rad] and rate there (non-dimensional); a closed-loop planner's choice, 0 s = off
+    phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
+    fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
+    switch_weight: float = 0.0  # J subtracts this x the height at the end of the first phase (non-dimensional)
+
+    @property
+    def nodes(self) -> int:
+        """K, the number of control intervals."""
+        return int(self.grid.size)
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every interval lasts t_f / K (the paper's grid, the one Adam and the closed loop use)."""
+        return bool(np.all(self.grid == self.grid[0]))
+
+    def node_times(self, final_time: float | None = None) -> np.ndarray:
+        """The K+1 node times over ``[0, final_time]`` (non-dimensional; default the problem's t_f)."""
+        return node_times(self.grid, self.final_time if final_time is None else final_time)
 
     @property
     def control_range(self) -> np.ndarray:
@@ -114,6 +132,23 @@ class Problem:
     @property
     def control_upper(self) -> np.ndarray:
         return np.array([self.throttle_bounds[1], self.gimbal_max])
+
+
+def uniform_grid(nodes: int) -> np.ndarray:
+    """``nodes`` equal interval shares of t_f."""
+    return np.full(nodes, 1.0 / nodes)
+
+
+def node_times(grid: np.ndarray, final_time: float) -> np.ndarray:
+    """Node times (K+1,) of interval shares ``grid`` (K,) over ``[0, final_time]``; the last is ``final_time``."""
+    t = np.concatenate([[0.0], np.cumsum(grid)]) * final_time
+    t[-1] = final_time
+    return t
+
+
+def control_spacing(grid: np.ndarray) -> np.ndarray:
+    """Time between consecutive intervals' midpoints (K−1,), as shares of t_f: the smoothness term's Δt."""
+    return 0.5 * (grid[:-1] + grid[1:])
 
 
 def parameter_vector(problem: Problem) -> np.ndarray:
@@ -167,7 +202,7 @@ def build_problem(case: Case) -> Problem:
     scales = Scales(s.length_m, s.velocity_mps, s.mass_kg)
     v, env, L, V = case.vehicle, case.environment, s.length_m, s.velocity_mps
     params = ModelParams(
-        thrust_max=v.thrust_max_n / scales.force_n,
+        thrust_max=v.thrust_max_n * engines_max(case) / scales.force_n,
         exhaust_velocity=v.isp_s * env.gravity_mps2 / V,
         gravity=env.gravity_mps2 / scales.acceleration_mps2,
         inertia=v.inertia_kgm2 / (s.mass_kg * L**2),
@@ -189,19 +224,25 @@ def build_problem(case: Case) -> Problem:
     target_si = np.array(
         [*tgt.position_m, np.radians(tgt.pitch_deg), *tgt.velocity_mps, np.radians(tgt.pitch_rate_degps)]
     )
-    t = case.time
+    t, phases = case.time, phase_specs(case, scales.time_s)
+    grid = phase_grid(phases, [ph.duration for ph in phases]) if phases else uniform_grid(t.nodes)
+    throttle = (v.throttle_min, v.throttle_max)
+    if phases:  # the vehicle's range: the union of the phases'
+        throttle = (min(ph.throttle_bounds[0] for ph in phases), max(ph.throttle_bounds[1] for ph in phases))
+    gimbal = max([ph.gimbal_max for ph in phases], default=math.radians(v.gimbal_max_deg))
+    objective_table = case.objective
     return Problem(
         case=case,
         scales=scales,
         params=params,
         x0=x0_si / scales.state_si,
         target=target_si / scales.state_si[TERMINAL_STATES],
-        nodes=t.nodes,
+        grid=grid,
         substeps=t.rk4_substeps,
         final_time=t.final_time_s / scales.time_s,
         final_time_bounds=(t.final_time_min_s / scales.time_s, t.final_time_max_s / scales.time_s),
-        throttle_bounds=(v.throttle_min, v.throttle_max),
-        gimbal_max=float(np.radians(v.gimbal_max_deg)),
+        throttle_bounds=throttle,
+        gimbal_max=float(gimbal),
         mass_bounds=(v.mass_dry_kg / s.mass_kg, v.mass_wet_kg / s.mass_kg),
         height_min=(tgt.position_m[1] - case.path.max_below_target_m) / L,
         vertical_speed_max=case.path.max_vertical_speed_mps / scales.velocity_mps,
@@ -211,6 +252,9 @@ def build_problem(case: Case) -> Problem:
         tolerance=case.tolerance,
         flip_band_deg=case.flip.pitch_band_deg,
         flip_limit=case.flip.max_time_s / scales.time_s if case.flip.enforce else None,
+        phases=phases,
+        fuel_weight=s.mass_kg / objective_table.fuel_reference_kg,
+        switch_weight=objective_table.switch_altitude_weight * L / objective_table.switch_altitude_reference_m,
     )
 
 
@@ -222,18 +266,46 @@ def _terminal_scale(case: Case, scales: Scales) -> np.ndarray:
     return si / scales.state_si[TERMINAL_STATES]
 
 
-def objective(mass_initial, mass_final, controls, dt, problem: Problem, ops=None):
-    """Fuel used plus control smoothness, the one objective every solver minimises.
+def objective(mass_initial, mass_final, controls, final_time, problem: Problem, ops=None, durations=None):
+    """Fuel used plus control smoothness, the objective every solver minimises (phases add a switch term in
+    :mod:`flipnlp.solvers.nlp`).
 
-    ``J = (m_0 - m_K) + w Σ_k Σ_i ((u_i,k+1 - u_i,k) / range_i)² / Δt``,
-    all non-dimensional; ``w`` is ``objective.smoothness_weight_s`` over the
-    time reference, so the sum approximates ``w ∫ (du/dt / range)² dt``.
+    ``J = c (m_0 - m_K) + w Σ_k Σ_i ((u_i,k+1 - u_i,k) / range_i)² / h_k``, all
+    non-dimensional, with ``c`` the problem's ``fuel_weight`` (1: fuel over
+    M_ref) and ``h_k`` the time between the midpoints of intervals ``k`` and
+    ``k+1`` (``t_f / K`` on a uniform grid); ``w`` is
+    ``objective.smoothness_weight_s`` over the time reference, so the sum
+    approximates ``w ∫ (du/dt / range)² dt``. ``final_time`` may be a symbol;
+    ``durations`` is the intervals' Δt as a CasADi row when phase durations are
+    decision variables.
     """
     ops = ops or ops_for(controls)
+    fuel = problem.fuel_weight * (mass_initial - mass_final)
     rough = 0.0
+    if durations is not None:
+        spacing = 0.5 * (durations[:, :-1] + durations[:, 1:])
+        for i, span in enumerate(problem.control_range):
+            rough = rough + ops.sumsqr((controls[i, 1:] - controls[i, :-1]) / ops.sqrt(spacing)) / span**2
+        return fuel + problem.smoothness_weight * rough
+    if problem.uniform:
+        for i, span in enumerate(problem.control_range):
+            rough = rough + ops.sumsqr(controls[i, 1:] - controls[i, :-1]) / span**2
+        return fuel + problem.smoothness_weight * rough / (final_time / problem.nodes)
+    weighted_steps = difference_matrix(problem.grid)
     for i, span in enumerate(problem.control_range):
-        rough = rough + ops.sumsqr(controls[i, 1:] - controls[i, :-1]) / span**2
-    return (mass_initial - mass_final) + problem.smoothness_weight * rough / dt
+        rough = rough + ops.sumsqr(controls[i, :] @ weighted_steps) / span**2
+    return fuel + problem.smoothness_weight * rough / final_time
+
+
+def difference_matrix(grid: np.ndarray) -> np.ndarray:
+    """``D`` (K, K−1) with ``(u D)_k = (u_k+1 − u_k) / √h_k`` for a row ``u`` (K,), ``h`` the
+    :func:`control_spacing` of ``grid``: ``Σ (u D)²`` is the smoothness sum over t_f = 1."""
+    K = grid.size
+    scale = 1.0 / np.sqrt(control_spacing(grid))
+    D = np.zeros((K, K - 1))
+    D[np.arange(K - 1), np.arange(K - 1)] = -scale
+    D[np.arange(1, K), np.arange(K - 1)] = scale
+    return D
 
 
 def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -263,4 +335,76 @@ def upright_nodes(problem: Problem, skip: int = 2) -> int:
     duration = problem.upright[0]
     if duration <= 0.0:
         return problem.nodes + 1
-    return max(skip, math.ceil(problem.nodes * (1.0 - duration / problem.final_time) - 1e-9))
+    start = problem.final_time - duration
+    first = int(np.searchsorted(problem.node_times(), start - 1e-9 * problem.final_time))
+    return max(skip, first)
+
+
+def phase_of(problem: Problem) -> np.ndarray:
+    """Each interval's phase index (K,): all 0 without phases (:mod:`flipnlp.phases`)."""
+    if not problem.phases:
+        return np.zeros(problem.nodes, int)
+    return np.repeat(np.arange(len(problem.phases)), [ph.intervals for ph in problem.phases])
+
+
+def phase_nodes(problem: Problem) -> list[np.ndarray]:
+    """The node indices of each phase, its first interval's start to its last one's end."""
+    edges = np.concatenate([[0], np.cumsum([ph.intervals for ph in problem.phases])])
+    return [np.arange(edges[p], edges[p + 1] + 1) for p in range(len(problem.phases))]
+
+
+def interval_params(problem: Problem, k: int) -> ModelParams:
+    """The model parameters interval ``k`` flies with: its phase's I_sp (the problem's without phases)."""
+    if not problem.phases:
+        return problem.params
+    factor = problem.phases[int(phase_of(problem)[k])].exhaust_factor
+    return dataclasses.replace(problem.params, exhaust_velocity=problem.params.exhaust_velocity * factor)
+
+
+def exhaust_factors(problem: Problem) -> np.ndarray:
+    """Each interval's I_sp over the vehicle's (K,): ones without phases."""
+    if not problem.phases:
+        return np.ones(problem.nodes)
+    return np.array([ph.exhaust_factor for ph in problem.phases])[phase_of(problem)]
+
+
+def solved_grid(problem: Problem, durations) -> np.ndarray:
+    """The intervals' shares of the total time (K,) for phase ``durations``: each phase's duration divided
+    among its intervals in the proportions of ``problem.grid`` (equal, or refined)."""
+    durations = np.asarray(durations, float)
+    index = phase_of(problem)
+    within = problem.grid / np.bincount(index, weights=problem.grid)[index]
+    return within * durations[index] / durations.sum()
+
+
+def switch_node(problem: Problem) -> int:
+    """The node where the first phase ends (K without phases)."""
+    return problem.phases[0].intervals if problem.phases else problem.nodes
+
+
+def interval_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (2, K) of throttle and gimbal command in each interval."""
+    K = problem.nodes
+    if not problem.phases:
+        return np.repeat(problem.control_lower[:, None], K, 1), np.repeat(problem.control_upper[:, None], K, 1)
+    index = phase_of(problem)
+    lower = np.array([[ph.throttle_bounds[0], -ph.gimbal_max] for ph in problem.phases])[index].T
+    upper = np.array([[ph.throttle_bounds[1], ph.gimbal_max] for ph in problem.phases])[index].T
+    return lower, upper
+
+
+def solved_durations(problem: Problem, grid: np.ndarray, final_time: float) -> tuple[PhaseSpec, ...]:
+    """The phases with their durations read from a solved ``grid`` (shares of ``final_time``)."""
+    edges = np.concatenate([[0], np.cumsum([ph.intervals for ph in problem.phases])])
+    return tuple(
+        dataclasses.replace(ph, duration=float(grid[edges[p] : edges[p + 1]].sum() * final_time))
+        for p, ph in enumerate(problem.phases)
+    )
+
+
+def split_phases(problem: Problem, counts: np.ndarray) -> tuple[PhaseSpec, ...]:
+    """The phases after their intervals are cut into ``counts`` (K,) pieces each."""
+    index = phase_of(problem)
+    return tuple(
+        dataclasses.replace(ph, intervals=int(counts[index == p].sum())) for p, ph in enumerate(problem.phases)
+    )

@@ -76,7 +76,22 @@ def run_title(case, nodes: int, transcription: str, free_time: bool) -> str:
     """The main job's table title: case, C_D (or the surrogate), intervals, transcription, t_f."""
     drag = f"C_D {case.aero.drag_coefficient:g}, " if isinstance(case.aero, ConstantDragAero) else "surrogate aero, "
     horizon = "t_f free" if free_time else f"t_f {case.time.final_time_s:g} s"
+    if case.phase:
+        horizon = " + ".join(f"{ph.name} ({ph.intervals})" for ph in case.phase) + " phases, durations free"
     return f"{case.name}: {drag}{nodes} intervals, {transcription}, {horizon}"
+
+
+def phase_table(solution: Solution, label: str) -> Table:
+    """The phases of ``solution`` (a phased case's): when each starts and ends, and the height and fuel there."""
+    table = Table(title=f"phases of the {label} optimum", title_justify="left")
+    for col in ("phase", "intervals", "start [s]", "duration [s]", "height at its end [m]", "fuel by its end [kg]"):
+        table.add_column(escape(col), justify="left" if col == "phase" else "right")
+    mass = solution.states[6]
+    for ph in solution.phases:
+        last = ph["last_node"]
+        table.add_row(ph["name"], str(last - ph["first_node"]), f"{ph['start_s']:.2f}", f"{ph['duration_s']:.2f}",
+                      f"{solution.states[1, last]:.1f}", f"{mass[0] - mass[last]:.1f}")  # fmt: skip
+    return table
 
 
 def comparison_rows(check) -> dict:
@@ -95,6 +110,19 @@ def sensitivity_table(sensitivities: dict, label: str) -> Table:
         table.add_column(escape(col), justify="right" if "[" in col else "left")
     for name, s in sensitivities.items():
         table.add_row(name, escape(s["per"]), f"{s['d_fuel_kg']:+.4g}", f"{s['d_objective']:+.4g}")
+    return table
+
+
+def refinement_table(passes) -> Table:
+    """One row per refinement pass (:class:`~flipnlp.solvers.refine.RefinementPass`): the grid, its largest
+    local error, the intervals it split, Ipopt's iterations and time, the verdict."""
+    table = Table(title=escape("mesh refinement (local error in units of [tolerance])"), title_justify="left")
+    for col in ("pass", "intervals", "largest local error", "split", "iterations", "time [s]", "verdict"):
+        table.add_column(escape(col), justify="right" if col != "verdict" else "left")
+    for i, p in enumerate(passes):
+        verdict = "verified" if p.verified else "; ".join(p.failures) or p.status
+        table.add_row(str(i), str(p.nodes), f"{p.largest_error:.3g}", str(p.split), str(p.iterations),
+                      f"{p.time_s:.2f}", escape(verdict))  # fmt: skip
     return table
 
 
@@ -147,23 +175,33 @@ def pareto_tables(flips: list[dict], times: list[dict], optimum: dict, case) -> 
     tables = []
     table = Table(title=f"fuel against the flip limit ({case.name}, t_f {case.time.final_time_s:g} s)",
                   title_justify="left")  # fmt: skip
-    for col in ("flip limit [s]", "status", "verified", "flip time [s]", "fuel [kg]", "solve [s]"):
+    columns = ("flip limit [s]", "status", "verified", "intervals", "flip time [s]", "fuel [kg]", "solve [s]",
+               "flip phase: flip [s]", "fuel [kg]")  # fmt: skip
+    for col in columns:
         table.add_column(escape(col), justify="right")
     for p in flips:
         limit = "none" if p["limit_s"] is None else f"{p['limit_s']:g}"
         flip = f"{p['flip_time_s']:.2f}" if p["verified"] else "—"
-        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", flip,
-                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}")  # fmt: skip
+        phase = p.get("phase", {})
+        phased = (f"{phase['flip_time_s']:.2f}", f"{phase['fuel_kg']:.1f}") if phase.get("verified") else ("—", "—")
+        table.add_row(limit, p["status"], "yes" if p["verified"] else "no", _intervals(p), flip,
+                      f"{p['fuel_kg']:.1f}" if p["verified"] else "—", f"{p['solve_time_s']:.1f}", *phased)  # fmt: skip
     tables.append(table)
     table = Table(title="fuel against the final time (flip free)", title_justify="left")
-    for col in ("t_f [s]", "status", "verified", "fuel [kg]"):
+    for col in ("t_f [s]", "status", "verified", "intervals", "fuel [kg]"):
         table.add_column(escape(col), justify="right")
     for p in [*times, optimum]:
         label = f"{p['final_time_s']:.2f}" + (" (free-time optimum)" if p is optimum else "")
-        table.add_row(label, p["status"], "yes" if p["verified"] else "no",
+        table.add_row(label, p["status"], "yes" if p["verified"] else "no", _intervals(p),
                       f"{p['fuel_kg']:.1f}" if p["verified"] else "—")  # fmt: skip
     tables.append(table)
     return tables
+
+
+def _intervals(point: dict) -> str:
+    """A Pareto point's K, and how many refinement passes it took (``116 (1 pass)``)."""
+    passes = point["refinement_passes"]
+    return f"{point['nodes']}" + (f" ({passes} pass{'es' * (passes != 1)})" if passes else "")
 
 
 def _rate(rate: float, interval) -> str:

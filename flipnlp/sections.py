@@ -84,8 +84,36 @@ class Time:
 
 
 @dataclass(frozen=True)
+class Refine:
+    local_error: float  # an interval's largest one-step error, as a fraction of [tolerance], before it is split
+    max_passes: int
+    max_split: int  # pieces an interval may be split into in one pass
+
+
+@dataclass(frozen=True)
 class Objective:
     smoothness_weight_s: float
+    fuel_reference_kg: float  # J counts fuel / this
+    switch_altitude_weight: float  # J subtracts this x (altitude at the end of the first phase / reference)
+    switch_altitude_reference_m: float
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One ``[[phase]]`` table: a stretch of the flight with its own grid, duration and limits (0 = off)."""
+
+    name: str
+    intervals: int
+    duration_s: float  # the initial guess, and the duration when min = max
+    duration_min_s: float
+    duration_max_s: float
+    engines: float  # thrust between engines x vehicle.throttle_min and engines x throttle_max of thrust_max_n
+    isp_s: float  # the phase's specific impulse (its engines')
+    gimbal_max_deg: float
+    gimbal_rate_max_degps: float  # |d delta / dt| of the actual gimbal (0: off)
+    tilt_max_deg: float  # |theta - tilt_about_deg| at the phase's nodes (0: off)
+    tilt_about_deg: float  # the pitch the tilt is measured from (the target's for a landing phase)
+    glide_slope_deg: float  # |x - x_pad| <= tan(this) (y - y_pad) at the phase's nodes (0: off)
 
 
 @dataclass(frozen=True)
@@ -210,6 +238,7 @@ class Tolerance:
     pitch_deg: float
     pitch_rate_degps: float
     bound_relative: float
+    gimbal_rate_degps: float  # a phase's gimbal-rate limit may be exceeded by this at a re-simulated node
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,8 +12,8 @@ import numpy as np
 from flipnlp.errors import InputError
 from flipnlp.files import write_json
 from flipnlp.model.dynamics import STATE_NAMES
-from flipnlp.problem import Problem
-from flipnlp.verification import Verification, verify
+from flipnlp.problem import Problem, node_times, phase_nodes, solved_durations
+from flipnlp.verification import Verification, control_grid, verify
 
 UNITS = {
     "t": "s",
@@ -52,6 +53,7 @@ class Solution:
     build: dict = field(default_factory=dict)
     sensitivities: dict = field(default_factory=dict)  # {parameter: {"d_fuel_kg", "per", "d_objective"}}
     active_bounds: dict = field(default_factory=dict)  # Ipopt's active set from its multipliers (nlp.active_set)
+    phases: list = field(default_factory=list)  # with [[phase]] tables: each phase's name, nodes and times
 
     @classmethod
     def from_result(
@@ -68,12 +70,13 @@ class Solution:
 
         ``result`` has ``states`` (8, K+1), ``controls`` (2, K), ``final_time``, ``status``, ``objective``,
         ``iterations``, ``solve_time_s`` and ``build`` (a :class:`~flipnlp.solvers.codegen.BuildInfo`), and
-        ``converged`` and ``history`` unless they are given.
+        ``converged`` and ``history`` unless they are given; a phased ``result`` carries its solved ``grid``.
         """
+        problem = solved_problem(problem, result)
         K = result.controls.shape[1]
         return cls(
             method=method,
-            t=np.linspace(0.0, result.final_time * problem.scales.time_s, K + 1),
+            t=node_times(control_grid(problem, K), result.final_time * problem.scales.time_s),
             states=result.states * problem.scales.state_si[:, None],
             controls=controls_to_si(problem, result.controls),
             status=result.status,
@@ -85,6 +88,7 @@ class Solution:
             history=(result.history if history is None else history) or {},
             build=result.build.to_dict(),
             active_bounds=active_bounds or {},
+            phases=phase_records(problem, result.final_time),
         )
 
     @property
@@ -117,7 +121,29 @@ class Solution:
             out["sensitivities"] = self.sensitivities
         if self.active_bounds:
             out["active_bounds"] = self.active_bounds
+        if self.phases:
+            out["phases"] = self.phases
         return out
+
+
+def solved_problem(problem: Problem, result) -> Problem:
+    """``problem`` on the grid ``result`` was solved on: a phased solve sets its own durations."""
+    grid = getattr(result, "grid", None)
+    if grid is None:
+        return problem
+    phases = solved_durations(problem, grid, result.final_time)
+    return dataclasses.replace(problem, grid=grid, final_time=result.final_time, phases=phases)
+
+
+def phase_records(problem: Problem, final_time: float) -> list[dict]:
+    """Each phase's name, first and last node and their times [s] (``[]`` without phases)."""
+    t = problem.node_times(final_time) * problem.scales.time_s
+    records = []
+    for ph, nodes in zip(problem.phases, phase_nodes(problem), strict=True):
+        first, last = int(nodes[0]), int(nodes[-1])
+        records.append({"name": ph.name, "first_node": first, "last_node": last, "start_s": float(t[first]),
+                        "end_s": float(t[last]), "duration_s": float(t[last] - t[first])})  # fmt: skip
+    return records
 
 
 def controls_to_si(problem: Problem, controls: np.ndarray) -> np.ndarray:
@@ -140,9 +166,14 @@ def save_solution(solution: Solution, problem: Problem, path: Path) -> Path:
     return write_json(path, solution.to_dict(problem))
 
 
+TRAJECTORY_FORMAT = 2
+"""The trajectory files' ``format_version``: 2 may have unequal steps in ``t`` (a refined or phased grid) and
+``phases``; files without the key are version 1 (equal steps, the same keys) and are read as they are."""
+
+
 def trajectory_dict(t: np.ndarray, states: np.ndarray, controls: np.ndarray) -> dict:
     """The trajectory keys of every flipnlp file (SI): ``t``, the eight states, ``thrust``, ``gimbal_cmd``."""
-    out = {"t": np.asarray(t).tolist()}
+    out = {"format_version": TRAJECTORY_FORMAT, "t": np.asarray(t).tolist()}
     out.update({name: np.asarray(states[i]).tolist() for i, name in enumerate(STATE_NAMES)})
     out.update(thrust=np.asarray(controls[0]).tolist(), gimbal_cmd=np.asarray(controls[1]).tolist(), units=UNITS)
     return out
@@ -171,6 +202,9 @@ def read_trajectory(path: Path, what: str = "solution", finite: bool = False) ->
         raise InputError(f"{what} {path}: invalid JSON (truncated?): {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("t"), list):
         raise InputError(f"{what} {path}: missing key 't' (a list of times)")
+    version = data.get("format_version", 1)
+    if version not in range(1, TRAJECTORY_FORMAT + 1):
+        raise InputError(f"{what} {path}: format_version {version!r}: this flipnlp reads 1 to {TRAJECTORY_FORMAT}")
     n = len(data["t"])
     if n < 3:
         raise InputError(f"{what} {path}: 't' needs at least 3 samples, got {n}")

@@ -12,14 +12,14 @@ from the integrator's dense output.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from flipnlp.model.backends import scalar_ops
 from flipnlp.model.dynamics import STATE_NAMES, ModelParams, dynamics
-from flipnlp.problem import Problem
+from flipnlp.problem import Problem, interval_bounds, interval_params, node_times, phase_nodes, uniform_grid
 
 RTOL, ATOL = 1e-10, 1e-12
 PATH_SAMPLES = 16  # dense-output samples per control interval for the path checks
@@ -31,29 +31,37 @@ def held_rhs(params: ModelParams, u: list[float]):
 
 
 def resimulate_path(
-    problem: Problem, controls: np.ndarray, final_time: float, samples: int = PATH_SAMPLES
+    problem: Problem,
+    controls: np.ndarray,
+    final_time: float,
+    samples: int = PATH_SAMPLES,
+    grid: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Integrate non-dimensional ``controls`` (2, K) over ``[0, final_time]``, densely.
 
-    Returns times (K·samples+1,) and states (8, K·samples+1), non-dimensional:
-    ``samples`` points per interval from the integrator's dense output, the
-    nodes (every ``samples``-th column) from its step endpoints. After a
-    non-finite control or an integrator failure the rest is NaN.
+    ``grid`` (K,) gives each interval's share of ``final_time``: the problem's
+    grid by default, or uniform when the controls have another K. Returns times
+    (K·samples+1,) and states (8, K·samples+1), non-dimensional: ``samples``
+    points per interval from the integrator's dense output, the nodes (every
+    ``samples``-th column) from its step endpoints. After a non-finite control
+    or an integrator failure the rest is NaN.
     """
     K = controls.shape[1]
-    dt = final_time / K
+    grid = control_grid(problem, K) if grid is None else grid
+    nodes_t = node_times(grid, final_time)
     p = problem.params
-    t = np.linspace(0.0, final_time, K * samples + 1)
+    fraction = np.arange(samples) / samples
+    t = np.append((nodes_t[:-1, None] + np.diff(nodes_t)[:, None] * fraction).ravel(), final_time)
     states = np.full((problem.x0.size, K * samples + 1), np.nan)
     states[:, 0] = problem.x0
-    local = np.linspace(0.0, dt, samples + 1)[1:-1]
     for k in range(K):
         u = controls[:, k].tolist()
         if not all(map(math.isfinite, u)):
             break
+        dt = nodes_t[k + 1] - nodes_t[k]
         start = states[:, k * samples]
         sol = solve_ivp(
-            held_rhs(p, u),
+            held_rhs(interval_params(problem, k) if K == problem.nodes else p, u),
             (0.0, dt),
             start,
             method="DOP853",
@@ -63,9 +71,14 @@ def resimulate_path(
         )
         if not sol.success:
             break
-        states[:, k * samples + 1 : (k + 1) * samples] = sol.sol(local)
+        states[:, k * samples + 1 : (k + 1) * samples] = sol.sol(dt * fraction[1:])
         states[:, (k + 1) * samples] = sol.y[:, -1]
     return t, states
+
+
+def control_grid(problem: Problem, nodes: int) -> np.ndarray:
+    """The interval shares of a control sequence with ``nodes`` intervals: the problem's grid, else uniform."""
+    return problem.grid if nodes == problem.nodes else uniform_grid(nodes)
 
 
 def resimulate(problem: Problem, controls: np.ndarray, final_time: float) -> np.ndarray:
@@ -95,6 +108,7 @@ class Verification:
     max_state_gap: dict
     passed: bool
     failures: list
+    phase_limits: dict = field(default_factory=dict)  # with phases: phase_excess of the re-simulated nodes
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -108,6 +122,7 @@ def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray)
     lo, hi = problem.control_lower, problem.control_upper
     span = problem.control_range
     m_lo, m_hi = problem.mass_bounds
+    lo_k, hi_k = interval_bounds(problem) if controls.shape[1] == problem.nodes else (lo[:, None], hi[:, None])
 
     def excess(values, lower, upper, width):
         if not np.all(np.isfinite(values)):
@@ -115,11 +130,33 @@ def bound_violations(problem: Problem, states: np.ndarray, controls: np.ndarray)
         return float(max(0.0, np.max(lower - values), np.max(values - upper)) / width)
 
     return {
-        "throttle": excess(controls[0], lo[0], hi[0], span[0]),
-        "gimbal_cmd": excess(controls[1], lo[1], hi[1], span[1]),
+        "throttle": excess(controls[0], lo_k[0], hi_k[0], span[0]),
+        "gimbal_cmd": excess(controls[1], lo_k[1], hi_k[1], span[1]),
         "gimbal": excess(states[7], lo[1], hi[1], span[1]),
         "mass": excess(states[6], m_lo, np.inf, m_hi - m_lo),
     }
+
+
+def phase_excess(problem: Problem, nodes: np.ndarray, controls: np.ndarray) -> dict:
+    """How far the re-simulated nodes exceed each phase's path limits, SI (``{}`` without phases; 0: within;
+    ``inf``: not finite): the actual gimbal's rate at each interval's start [deg/s] (its fastest), the pitch's
+    distance from the target's beyond the tilt limit [deg] and the distance outside the glide-slope cone [m],
+    at the nodes, as the NLP bounds them."""
+    if not problem.phases:
+        return {}
+    if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(controls))):
+        return dict.fromkeys(("gimbal_rate_degps", "tilt_deg", "glide_slope_m"), math.inf)
+    rate = tilt = cone = 0.0
+    rates = np.abs(controls[1] - nodes[7, :-1]) / problem.params.gimbal_time_constant
+    for ph, index in zip(problem.phases, phase_nodes(problem), strict=True):
+        rate = max(rate, float(np.max(rates[index[:-1]] - ph.gimbal_rate_max, initial=0.0)))
+        tilt = max(tilt, float(np.max(np.abs(nodes[2, index] - ph.tilt_about) - ph.tilt_max, initial=0.0)))
+        if math.isfinite(ph.glide_slope):
+            across, height = np.abs(nodes[0, index] - problem.target[0]), nodes[1, index] - problem.target[1]
+            cone = max(cone, float(np.max(across - ph.glide_slope * height, initial=0.0)))
+    s = problem.scales
+    return {"gimbal_rate_degps": math.degrees(rate / s.time_s), "tilt_deg": math.degrees(tilt),
+            "glide_slope_m": cone * s.length_m}  # fmt: skip
 
 
 def sink_excess(problem: Problem, nodes: np.ndarray) -> float:
@@ -162,9 +199,33 @@ def flip_nodes(pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg
 
 
 def flip_time(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float) -> float:
-    """Time from leaving ``start ± band`` to first entering ``end ± band`` [s] (``nan`` if it never does)."""
-    nodes = flip_nodes(pitch_rad, start_deg, end_deg, band_deg)
-    return float("nan") if nodes is None else float(t_s[nodes[1]] - t_s[nodes[0]])
+    """Time from leaving ``start ± band`` to first entering ``end ± band`` [s] (``nan`` if it never does).
+
+    Each crossing of a band's edge is placed by linear interpolation between the two samples around it,
+    so on a densely sampled path (:func:`resimulate_path`) the measure is the continuous flip's.
+    """
+    span = flip_span(t_s, pitch_rad, start_deg, end_deg, band_deg)
+    return float("nan") if span is None else span[1] - span[0]
+
+
+def flip_span(t_s: np.ndarray, pitch_rad: np.ndarray, start_deg: float, end_deg: float, band_deg: float):
+    """When the flip of :func:`flip_time` starts and ends [s] (``None`` if it never does)."""
+    samples = flip_nodes(pitch_rad, start_deg, end_deg, band_deg)
+    if samples is None:
+        return None
+    pitch = np.degrees(pitch_rad)
+    leave, arrive = samples
+    left = _crossing(t_s, np.abs(pitch - start_deg) - band_deg, leave)
+    return left, _crossing(t_s, band_deg - np.abs(pitch - end_deg), arrive)
+
+
+def _crossing(t: np.ndarray, margin: np.ndarray, index: int) -> float:
+    """When ``margin`` (≤ 0 before ``index``, > 0 at it) crosses zero, linear between samples ``index − 1`` and
+    ``index``; the sample's own time when it is the first."""
+    if index == 0:
+        return float(t[0])
+    before, after = margin[index - 1], margin[index]
+    return float(t[index - 1] + (t[index] - t[index - 1]) * (-before) / (after - before))
 
 
 def terminal_errors(end_si: np.ndarray, target_si: np.ndarray) -> dict:
@@ -215,9 +276,13 @@ def verify(
         failures.append(f"path {depth_m:.3g} m below the pad limit at t = {depth_time_s:.3g} s")
     if not climb_mps <= tol.velocity_mps:  # the nodes may exceed the sink bound by the velocity tolerance
         failures.append(f"v_y {climb_mps:.3g} m/s above the sink bound")
-    t_s = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
+    limits = phase_excess(problem, sim, controls) if controls.shape[1] == problem.nodes else {}
+    allowed = {"gimbal_rate_degps": tol.gimbal_rate_degps, "tilt_deg": tol.pitch_deg, "glide_slope_m": tol.position_m}
+    failures += [
+        f"{key} {value:.3g} over its phase limit" for key, value in limits.items() if not value <= allowed[key]
+    ]
     start_deg, end_deg = np.degrees(problem.x0[2]), np.degrees(problem.target[2])
-    flip_s = flip_time(t_s, sim[2], start_deg, end_deg, problem.flip_band_deg)
+    flip_s = flip_time(t_path * problem.scales.time_s, path[2], start_deg, end_deg, problem.flip_band_deg)
     if problem.flip_limit is not None and not flip_s <= problem.flip_limit * problem.scales.time_s + 1e-9:
         failures.append(f"flip time {flip_s:.3g} s > the enforced {problem.flip_limit * problem.scales.time_s:g} s")
     gaps = {}
@@ -237,4 +302,5 @@ def verify(
         max_state_gap=gaps,
         passed=not failures,
         failures=failures,
+        phase_limits=limits,
     )

@@ -24,14 +24,21 @@ def small_problem(cd: float = 1.0, nodes: int = 30, substeps: int = 6):
     return build_problem(case)
 
 
-def block_and_generic(case_number: int, free_time: bool, name: str, option: str) -> tuple:
-    """A K = 6 NLP of the case, its block-assembled ``option`` function and CasADi's generic ``name`` one:
-    ``(problem, nlp, blocks, generic)``."""
+REFINED_GRID = (0.1, 0.25, 0.1, 0.3, 0.15, 0.1)
+"""Shares of t_f of a K = 6 grid as refinement makes them: short intervals beside long ones."""
+
+
+def block_and_generic(case_number: int, free_time: bool, name: str, option: str, grid=None) -> tuple:
+    """A K = 6 NLP of the case (on ``grid``, shares of t_f; default uniform), its block-assembled ``option``
+    function and CasADi's generic ``name`` one: ``(problem, nlp, blocks, generic)``."""
     import casadi as ca
+    import numpy as np
 
     from flipnlp import FlipNlp
 
     problem = build_problem(with_overrides(load_case(case_number), nodes=6))
+    if grid is not None:
+        problem = dataclasses.replace(problem, grid=np.array(grid))
     nlp = FlipNlp(problem, free_time=free_time)
     options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
     generic = ca.nlpsol("generic", "ipopt", nlp._nlp, options).get_function(name)

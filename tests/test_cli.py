@@ -121,7 +121,7 @@ def test_bad_case_file_is_refused_in_one_line(tmp_path, label, edit, message):
         (["--nodes", "1"], "--nodes: must be >= 2"),
         (["--transcription", "euler"], "argument --transcription"),
         (["--case", "does-not-exist.toml"], "does-not-exist.toml"),
-        (["--case", "3"], "--case: 3 is not a shipped case: use 1 or 2, or a TOML path"),
+        (["--case", "4"], "--case: 4 is not a shipped case: use 1, 2 or 3, or a TOML path"),
     ],
 )
 def test_bad_arguments_are_refused_in_one_line(tmp_path, args, message):

@@ -8,13 +8,14 @@ from flipnlp import FlipNlp, build_problem, load_case
 from flipnlp.problem import parameter_vector
 from flipnlp.transcription.hessian import interval_hessian
 
-from helpers import block_and_generic, small_problem
+from helpers import REFINED_GRID, block_and_generic, small_problem
 
 
+@pytest.mark.parametrize("grid", [None, REFINED_GRID], ids=["uniform", "refined"])
 @pytest.mark.parametrize("free_time", [False, True])
 @pytest.mark.parametrize("case_number", [1, 2])
-def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time):
-    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_hess_l", "hess_lag")
+def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time, grid):
+    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_hess_l", "hess_lag", grid)
     pattern = blocks.sparsity_out(0)
     assert pattern.is_triu() and pattern.nnz() == generic.sparsity_out(0).nnz()
     rng = np.random.default_rng(case_number)

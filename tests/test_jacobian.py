@@ -6,13 +6,14 @@ import pytest
 
 from flipnlp.problem import parameter_vector, simple_initial_guess
 
-from helpers import block_and_generic
+from helpers import REFINED_GRID, block_and_generic
 
 
+@pytest.mark.parametrize("grid", [None, REFINED_GRID], ids=["uniform", "refined"])
 @pytest.mark.parametrize("free_time", [False, True])
 @pytest.mark.parametrize("case_number", [1, 2])
-def test_block_jacobian_equals_casadis_generic_jacobian(case_number, free_time):
-    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_jac_g", "jac_g")
+def test_block_jacobian_equals_casadis_generic_jacobian(case_number, free_time, grid):
+    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_jac_g", "jac_g", grid)
     assert blocks.name_out() == generic.name_out() == ["g", "jac_g_x"]
     assert blocks.sparsity_out(1) == generic.sparsity_out(1)
     states, controls = simple_initial_guess(problem)

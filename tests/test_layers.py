@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "flipnlp"
 LAYERS = [
     ("progress", "methods", "errors", "files", "sections", "case"),  # vocabulary, user errors, files, the case file
     ("model",),  # backends, dynamics, aerodynamics, the MLP
-    ("problem",),  # the scaled problem
+    ("phases", "problem"),  # the scaled problem and its phases
     ("transcription",),  # shooting, collocation, their derivative blocks, the flip window
     ("verification",),  # the independent re-simulation and the verdict
     ("solution",),  # solutions in SI, their files

@@ -110,8 +110,9 @@ def test_trajectory_marks_start_pad_and_flip(run_dir):
     assert set(pad.get_ydata()) == {ipopt["case"]["target"]["position_m"][1]}
     k0, k1 = flip_interval(ipopt)
     np.testing.assert_allclose(_line(fig, "flip-ipopt_warm").get_xdata(), ipopt["x"][k0 : k1 + 1])
-    flip_s = ipopt["t"][k1] - ipopt["t"][k0]
-    assert flip_s == pytest.approx(ipopt["verification"]["flip_time_s"])  # the report's measurement
+    flip_s, dt_s = ipopt["t"][k1] - ipopt["t"][k0], ipopt["t"][1] - ipopt["t"][0]
+    # the drawn nodes bracket the report's dense measurement to within one interval at each end
+    assert abs(flip_s - ipopt["verification"]["flip_time_s"]) < dt_s
     assert len(fig.axes) == 1  # no secondary L_ref axes
 
 

@@ -95,7 +95,8 @@ def test_resimulation_holds_control_constant_per_interval(problem1):
 def test_flip_time_reads_the_rotation_phase():
     t = np.linspace(0, 10, 11)
     pitch = np.radians([170, 170, 160, 140, 120, 100, 94, 91, 90, 90, 90])
-    assert flip_time(t, pitch, 170, 90, 5) == pytest.approx(4.0)  # leaves 170±5 at 2 s, enters 90±5 at 6 s
+    # the crossings, linear between samples: 165° at 1.5 s (170 → 160), 95° at 5 + 5/6 s (100 → 94)
+    assert flip_time(t, pitch, 170, 90, 5) == pytest.approx(5.0 + 5.0 / 6.0 - 1.5, rel=1e-12)
     assert np.isnan(flip_time(t, np.radians(np.full(11, 170.0)), 170, 90, 5))
 
 
@@ -295,15 +296,39 @@ def test_terminal_errors_by_hand():
     assert errors["pitch_rate_error_degps"] == pytest.approx(2.0, rel=1e-12)
 
 
-def test_the_reported_flip_is_the_pitch_path_measured_on_the_time_grid(optimum):
+def test_the_reported_flip_is_the_dense_pitch_path_not_the_nodes(optimum):
     problem, raw = optimum
     v = verify(problem, raw.controls, raw.final_time)
-    pitch = resimulate(problem, raw.controls, raw.final_time)[2]
-    start, end = flip_nodes(pitch, 170.0, 90.0, 5.0)  # case 1: from 170° to 90°, a 5° band
+    t, path = resimulate_path(problem, raw.controls, raw.final_time)
+    t_s = t * problem.scales.time_s
+    assert v.flip_time_s == flip_time(t_s, path[2], 170.0, 90.0, 5.0) and v.flip_time_s > 4.0  # case 1's band
+    start, end = flip_nodes(path[2, ::16], 170.0, 90.0, 5.0)  # the nodes' measure: whole intervals
     dt_s = problem.case.time.final_time_s / problem.nodes
-    assert v.flip_time_s == pytest.approx((end - start) * dt_s, rel=1e-12) and v.flip_time_s > 4.0
-    half_step = dataclasses.replace(problem, flip_limit=(v.flip_time_s - 0.5 * dt_s) / problem.scales.time_s)
-    assert not verify(half_step, raw.controls, raw.final_time).passed  # half an interval over the limit fails
+    assert abs(v.flip_time_s - (end - start) * dt_s) < dt_s  # within an interval of it, and not a multiple of Δt
+    assert min(abs(v.flip_time_s / dt_s - round(v.flip_time_s / dt_s)), 0.5) > 1e-3
+    tight = dataclasses.replace(problem, flip_limit=(v.flip_time_s - 0.01) / problem.scales.time_s)
+    assert not verify(tight, raw.controls, raw.final_time).passed  # 10 ms over the limit fails
+
+
+def test_the_dense_flip_of_a_constant_torque_rotation_by_hand(problem1):
+    # No aerodynamics, full thrust, the gimbal held at -10° from t = 0: a constant torque from rest,
+    # θ(t) = 170° − ½ α t² with α = 20 m × 2.3 MN × sin 10° / 1.25e7 kg m² = 0.639 rad/s². The flip leaves
+    # 170 ± 5° at √(2 · 5° / α) = 0.523 s and enters 90 ± 5° at √(2 · 75° / α) = 2.024 s: 1.501 s.
+    s = problem1.scales
+    params = dataclasses.replace(problem1.params, aero=dataclasses.replace(problem1.params.aero, drag_factor=0.0))
+    x0 = problem1.x0.copy()
+    x0[7] = -math.radians(10.0)
+    held = dataclasses.replace(problem1, params=params, x0=x0)
+    controls = np.array([[1.0] * 3, [-math.radians(10.0)] * 3])  # three 1 s intervals
+    alpha = 20.0 * 2.3e6 * math.sin(math.radians(10.0)) / 1.25e7
+    by_hand = math.sqrt(2 * math.radians(75.0) / alpha) - math.sqrt(2 * math.radians(5.0) / alpha)
+    v = verify(held, controls, 3.0 / s.time_s)
+    # linear interpolation between 16 samples a second places each crossing within h² α / (8 θ') < 1e-3 s
+    assert v.flip_time_s == pytest.approx(by_hand, abs=2e-3) and by_hand == pytest.approx(1.501, abs=1e-3)
+    pitch = resimulate(held, controls, 3.0 / s.time_s)[2]
+    # the nodes, 1 s apart, read 151.7°, 96.8° and 5.2°: never inside 90 ± 5°, so a node measure finds no flip
+    np.testing.assert_allclose(np.degrees(pitch[1:]), 170.0 - np.degrees(0.5 * alpha * np.arange(1, 4) ** 2), atol=1e-6)
+    assert math.isnan(flip_time(np.arange(4.0), pitch, 170.0, 90.0, 5.0))
 
 
 def test_solver_state_gaps_are_reported_in_si_per_state(optimum):

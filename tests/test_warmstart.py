@@ -126,3 +126,17 @@ def test_cli_gradient_routes_give_the_same_adam_iterates(tmp_path):
     # the adjoint integrates with torchdiffeq's 3/8-rule RK4: another integrator, so only close (paper: < 0.5 %)
     span = 0.75 * 2.3e6
     assert np.mean(np.abs(thrust["adjoint"] - thrust["casadi"])) < 5e-3 * span
+
+
+def test_format_versions_one_and_two_are_read_and_a_newer_one_refused(tmp_path, optimum):
+    problem, raw = optimum
+    path = save_warm_start(tmp_path / "ws.json", problem, raw.states, raw.controls, raw.final_time, "ipopt")
+    data = json.loads(path.read_text())
+    assert data["format_version"] == 2
+    del data["format_version"]  # as files written before refined grids: version 1, read as before
+    (tmp_path / "v1.json").write_text(json.dumps(data))
+    # the controls come back through N and the full thrust (SI): equal to rounding
+    np.testing.assert_allclose(load_warm_start(tmp_path / "v1.json", problem).controls, raw.controls, rtol=1e-14)
+    (tmp_path / "v3.json").write_text(json.dumps({**data, "format_version": 3}))
+    with pytest.raises(InputError, match=r"v3.json: format_version 3: this flipnlp reads 1 to 2"):
+        load_warm_start(tmp_path / "v3.json", problem)

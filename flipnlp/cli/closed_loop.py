@@ -15,6 +15,7 @@ from flipnlp.cli.common import (
     evaluation_of,
     headless,
     integer,
+    one_phase,
     plan_of,
     warn,
 )
@@ -104,7 +105,7 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     settings = list(args.set or [])
     settings += [f"{key}={getattr(args, dest)}" for dest, key in SHORTCUTS.items() if getattr(args, dest) is not None]
     settings += ["guidance.estimate=false"] if args.no_estimation else []
-    case = with_settings(case_from_args(args), settings)
+    case = with_settings(one_phase(case_from_args(args), "closed-loop"), settings)
     if case.disturbance.truth_aero:
         load_case(case.disturbance.truth_aero)  # a bad --truth-aero fails here, before any work
     return case

@@ -142,13 +142,24 @@ def notify_fallback(solutions) -> None:
 
 
 def case_from_args(args: argparse.Namespace) -> Case:
-    """``--case`` with ``--cd``, ``--nodes`` and (where the command has it) ``--max-flip-time``."""
-    flip = getattr(args, "max_flip_time", None)
-    return with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip)
+    """``--case`` with ``--cd``, ``--nodes`` and (where the command has them) ``--max-flip-time`` and
+    ``--final-time``."""
+    flip, final = getattr(args, "max_flip_time", None), getattr(args, "final_time", None)
+    return with_overrides(load_case(args.case), drag_coefficient=args.cd, nodes=args.nodes, max_flip_time=flip,
+                          final_time=final)  # fmt: skip
+
+
+def one_phase(case: Case, command: str) -> Case:
+    """``case``, refused with a one-line error when it has ``[[phase]]`` tables: ``command`` flies one phase."""
+    if case.phase:
+        raise InputError(f"--case: {case.name} has {len(case.phase)} phases; {command} takes one-phase cases only")
+    return case
 
 
 def problem_from_args(args: argparse.Namespace):
     case = case_from_args(args)
+    if case.phase and case.flip.enforce:
+        raise InputError("--max-flip-time: the flip window needs one phase; a phased case bounds its phases' durations")
     if case.flip.enforce and getattr(args, "free_time", False):
         raise InputError("--max-flip-time: needs a fixed t_f (the flip window is counted in nodes); drop --free-time")
     if case.flip.enforce and getattr(args, "sensitivities", False):

@@ -15,6 +15,7 @@ from flipnlp.cli.common import (
     headless,
     integer,
     notify_fallback,
+    one_phase,
     problem_from_args,
     warn,
 )
@@ -35,6 +36,10 @@ def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
     parts += [args.transcription.replace("multiple-", ""), f"K{case.time.nodes}"]
     if args.free_time:
         parts.append("free")
+    elif args.final_time is not None:
+        parts.append(f"tf{args.final_time:g}")
+    if args.refine:
+        parts.append("refine")
     if case.flip.enforce:
         parts.append(f"flip{case.flip.max_time_s:g}")
     if args.warm_start:
@@ -91,6 +96,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="multiple-shooting (on the simulator's RK4 map, default) or collocation (Legendre)",
     )
     nlp.add_argument("--free-time", action="store_true", help="optimise t_f within the case-file bounds")
+    nlp.add_argument("--final-time", type=float, metavar="S", help="the fixed t_f [s] (default: the case file's)")
+    nlp.add_argument(
+        "--refine",
+        action="store_true",
+        help="mesh refinement: split the intervals whose one-step error exceeds the case's [refine] tolerance "
+        "and re-solve until the re-simulation verifies (writes the refined optimum as solution_ipopt.json)",
+    )
     nlp.add_argument(
         "--max-flip-time",
         type=float,
@@ -139,13 +151,23 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 def cmd_solve(args: argparse.Namespace) -> int:
     from flipnlp.io.run_dir import prepare_run_dir, save_run
     from flipnlp.io.warmstart import load_warm_start
-    from flipnlp.report import comparison_rows, print_table, run_title, sensitivity_table, summary_table
+    from flipnlp.report import (
+        comparison_rows,
+        phase_table,
+        print_table,
+        refinement_table,
+        run_title,
+        sensitivity_table,
+        summary_table,
+    )
     from flipnlp.studies.crosscheck import run_crosscheck
 
     case, problem = problem_from_args(args)
     out = args.out or default_out_dir(case, args)
     warm = load_warm_start(args.warm_start, problem, args.free_time, warn=warn) if args.warm_start else None
-    adam = None if (args.no_adam or warm is not None) else adam_settings(args, problem)
+    if case.phase and not (args.no_adam or warm is not None):
+        warn(f"flipnlp: notice: {case.name} has {len(case.phase)} phases: Adam (the paper's one-phase method) skipped")
+    adam = None if (args.no_adam or warm is not None or case.phase) else adam_settings(args, problem)
     prepare_run_dir(out, case, args.overwrite, sys.argv)  # refuse a file or another run's directory before any work
     check = run_crosscheck(
         problem,
@@ -157,6 +179,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         evaluation=evaluation_of(args),
         sensitivities=args.sensitivities,
+        refine=args.refine,
     )
     notify_fallback(check.solutions.values())
     reference = check.reference
@@ -170,6 +193,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
         written += plot_run(out, formats=("png",))  # 'flipnlp plot' adds SVG
     title = run_title(case, problem.nodes, args.transcription, args.free_time)
     print_table(summary_table(check.solutions, title=title, extra_rows=comparison_rows(check)))
+    if check.refined is not None:
+        print_table(refinement_table(check.refined.passes))
+    if reference.phases:
+        print_table(phase_table(reference, check.reference_label))
     if reference.sensitivities:
         print_table(sensitivity_table(reference.sensitivities, check.reference_label))
     if not reference.success:
@@ -185,7 +212,8 @@ def cmd_warmstart(args: argparse.Namespace) -> int:
     from flipnlp.solvers.adam import run_adam
     from flipnlp.studies.crosscheck import adam_solution
 
-    _, problem = problem_from_args(args)
+    case, problem = problem_from_args(args)
+    one_phase(case, "warmstart (Adam, the paper's one-phase method)")
     settings = adam_settings(args, problem)
     if args.out.is_dir():
         raise InputError(f"--out: {args.out} is a directory; give a file name such as ws.json")

@@ -15,6 +15,7 @@ from flipnlp.cli.common import (
     headless,
     integer,
     number_list,
+    one_phase,
     plan_of,
     problem_from_args,
 )
@@ -58,6 +59,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                         help="flip-time limits [s]")  # fmt: skip
     pareto.add_argument("--final-times", type=number_list, default=[14, 15, 16, 18, 20, 22, 25, 30], metavar="S,S,...",
                         help="fixed final times [s]")  # fmt: skip
+    pareto.add_argument("--no-flip-phase", action="store_true",
+                        help="skip the flip limit as a phase (hold, flip, arrival, land; docs/model.md)")  # fmt: skip
+    pareto.add_argument("--refine", action="store_true",
+                        help="refine a point that converges but does not verify (docs/model.md)")  # fmt: skip
     add_compile_arguments(pareto)
     pareto.add_argument("--out", type=Path, required=True, help="output directory")
     pareto.set_defaults(func=cmd_pareto)
@@ -72,7 +77,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     cds = args.cd or [None]
     if plan is not None and len(cds) > 1:
         raise InputError(f"--target-rate: certifies one rate, so one C_D at a time, got --cd {args.cd}")
-    case = load_case(args.case)
+    case = one_phase(load_case(args.case), "sweep")
     case_ref = str(resolve_case_path(args.case).resolve())
     count = args.dispersions if plan is None else plan.looks[-1]
     samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
@@ -104,6 +109,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     from flipnlp.studies.pareto import flip_front, time_front
 
     case, problem = problem_from_args(args)
+    one_phase(case, "pareto")
     for flag, values in (("--flip-times", args.flip_times), ("--final-times", args.final_times)):
         if not values or min(values) <= 0:
             raise InputError(f"{flag}: expected positive numbers, got {values}")
@@ -111,8 +117,8 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     if not all(lo <= tf <= hi for tf in args.final_times):
         raise InputError(f"--final-times: must lie within the case's [{lo:g}, {hi:g}] s")
     args.out.mkdir(parents=True, exist_ok=True)
-    options = {"evaluation": evaluation_of(args)}
-    flips = flip_front(problem, sorted(args.flip_times, reverse=True), **options)
+    options = {"evaluation": evaluation_of(args), "refine": args.refine}
+    flips = flip_front(problem, sorted(args.flip_times, reverse=True), flip_phase=not args.no_flip_phase, **options)
     times, optimum = time_front(problem, sorted(args.final_times), **options)
     write_json(args.out / "pareto.json", {"case": case.to_dict(), "flip": flips, "final_time": times,
                                           "free_time_optimum": optimum})  # fmt: skip

@@ -142,5 +142,7 @@ def save_run(
         "reference": check.reference_label,
         "solutions": summary_rows(check.solutions, check.comparison),
     }
+    if check.refined is not None:
+        report["refinement"] = [p.to_dict() for p in check.refined.passes]
     written.append(write_json(out / "report.json", report))
     return [*written, write_manifest(out, problem.case, written, command)]

@@ -14,14 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from flipnlp.files import write_json
-from flipnlp.problem import Problem
+from flipnlp.problem import Problem, node_times
 from flipnlp.solution import controls_from_si, controls_to_si, read_trajectory, trajectory_dict
 from flipnlp.solvers.nlp import Guess
+from flipnlp.verification import control_grid
 
 
 def warm_start_dict(problem: Problem, states: np.ndarray, controls: np.ndarray, final_time: float, source: str) -> dict:
     """Serialise non-dimensional ``states`` (8, K+1) and ``controls`` (2, K) in SI."""
-    t = np.linspace(0.0, final_time * problem.scales.time_s, controls.shape[1] + 1)
+    t = node_times(control_grid(problem, controls.shape[1]), final_time * problem.scales.time_s)
     out = trajectory_dict(t, states * problem.scales.state_si[:, None], controls_to_si(problem, controls))
     out.update(source=source, case=problem.case.to_dict())
     return out
@@ -32,7 +33,7 @@ def save_warm_start(path: Path, problem: Problem, states, controls, final_time: 
 
 
 def load_warm_start(path: Path, problem: Problem, free_time: bool = False, warn=print) -> Guess:
-    """Read a warm start and resample it onto the problem's K-interval grid.
+    """Read a warm start and resample it onto the problem's K-interval grid (uniform or not).
 
     States are interpolated linearly in normalised time; controls are sampled
     at the new intervals' midpoints (zero-order hold). Controls outside the
@@ -62,8 +63,7 @@ def load_warm_start(path: Path, problem: Problem, free_time: bool = False, warn=
         fixed_s = problem.final_time * problem.scales.time_s
         warn(f"flipnlp: warm start {path}: t_f {t[-1]:.4g} s rescaled to the case's fixed {fixed_s:.4g} s")
         final_time = problem.final_time
-    K = problem.nodes
-    s_old, s_new = t / t[-1], np.linspace(0.0, 1.0, K + 1)
+    s_old, s_new = t / t[-1], problem.node_times(1.0)
     mid_new = 0.5 * (s_new[:-1] + s_new[1:])
     index = np.clip(np.searchsorted(s_old, mid_new, side="right") - 1, 0, controls.shape[1] - 1)
     return Guess(

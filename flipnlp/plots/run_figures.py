@@ -90,7 +90,7 @@ def flip_interval(data: dict) -> tuple[int, int] | None:
 
 def _each(runs: dict):
     """``(slug, data, style)`` for each method present, Ipopt first (Adam drawn on top)."""
-    for method in (Method.IPOPT_WARM, Method.IPOPT_COLD, Method.ADAM):
+    for method in sorted(Method, key=lambda m: not m.is_ipopt):
         if method in runs:
             yield method.slug, runs[method], method_style(method)
 
@@ -122,6 +122,28 @@ def _active(data: dict, control: str) -> dict | None:
     return {"lower": bounds[f"{control}_min"], "upper": bounds[f"{control}_max"]} if bounds else None
 
 
+def _phase_switches(ax, runs: dict, label: bool = False) -> None:
+    """Dotted vertical lines where a phased solution switches phase, named at the top (``label``)."""
+    for key, d, style in _each(runs):
+        for ph in d.get("phases", [])[1:]:
+            ax.axvline(ph["start_s"], color=style["color"], ls=":", lw=1.1, gid=f"switch-{key}-{ph['name']}")
+            if label:
+                ax.annotate(f" {ph['name']} →", (ph["start_s"], 1.0), xycoords=("data", "axes fraction"),
+                            va="top", fontsize=7, color=style["color"])  # fmt: skip
+
+
+def _phase_thrust_bounds(ax, d: dict) -> bool:
+    """A phased solution's thrust range per phase (engines × one engine's) as dotted steps; False without phases."""
+    phases, v = d.get("phases", []), d["case"]["vehicle"]
+    if not phases:
+        return False
+    for ph, table in zip(phases, d["case"]["phase"], strict=True):
+        for fraction in (v["throttle_min"], v["throttle_max"]):
+            level = table["engines"] * fraction * v["thrust_max_n"] / 1e3
+            ax.plot([ph["start_s"], ph["end_s"]], [level, level], **BOUND)
+    return True
+
+
 def figure_controls(runs: dict):
     """Like Fig. 4(a)/6(a): thrust, gimbal, horizontal and vertical velocity; the optimum's active
     bounds (throttle at 25 % or 100 %, gimbal at ±10°) drawn as bands on the bound lines."""
@@ -131,13 +153,17 @@ def figure_controls(runs: dict):
     lo_kn, hi_kn = any_case["throttle_min"] * t_max_kn, any_case["throttle_max"] * t_max_kn
     g_max = any_case["gimbal_max_deg"]
     ax = axes[0, 0]
+    phased = False
     for key, d, style in _each(runs):
         thrust = np.asarray(d["thrust"]) / 1e3
         ax.plot(*_steps(d["t"], thrust), drawstyle="steps-post", gid=f"thrust-{key}", **style)
-        if key != Method.ADAM.slug:
+        phased = _phase_thrust_bounds(ax, d) or phased
+        if key != Method.ADAM.slug and not phased:
             active = _active(d, "throttle")
             _mark_active(ax, d["t"], thrust, lo_kn, hi_kn, style["color"], f"active-thrust-{key}", active)
     for level, text in ((lo_kn, f"{100 * any_case['throttle_min']:.0f} % (min)"), (hi_kn, "100 % (max)")):
+        if phased:  # each phase's own range, drawn above
+            break
         ax.axhline(level, **BOUND)
         ax.annotate(text, (1.0, level), xycoords=("axes fraction", "data"), xytext=(-4, 3),
                     textcoords="offset points", ha="right", fontsize=7, color="0.35")  # fmt: skip
@@ -166,6 +192,7 @@ def figure_controls(runs: dict):
             axes[1, 1].legend(fontsize=7, loc="lower right")
     for ax in axes.flat:
         ax.grid(alpha=0.3)
+        _phase_switches(ax, runs, label=ax is axes[0, 0])
     axes[0, 0].legend(fontsize=8, loc="center right")
     fig.suptitle(
         "Controls (steps: commands, thin: actual gimbal, dotted: hard bounds, bands: the optimum on a bound) "
@@ -210,6 +237,7 @@ def figure_trajectory(runs: dict, poses: int = 16):
     ax.plot(sx, sy, marker="o", mfc="white", mec="k", ms=9, ls="none", label="start", gid="start")
     half = 0.6 * first["case"]["vehicle"]["length_m"]
     ax.plot([tx - half, tx + half], [ty, ty], color="k", lw=3, label="landing pad", gid="pad")
+    _glide_slope_and_switches(ax, runs, (tx, ty))
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -218,6 +246,22 @@ def figure_trajectory(runs: dict, poses: int = 16):
     ax.set_title("Trajectory (vehicle drawn along the path; dot: CG, square: base)", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def _glide_slope_and_switches(ax, runs: dict, pad: tuple[float, float]) -> None:
+    """A phased case's glide-slope cone over the pad (the widest any phase has) and each path's phase switches."""
+    first = next(iter(runs.values()))
+    slopes = [table["glide_slope_deg"] for table in first["case"].get("phase", []) if table["glide_slope_deg"] > 0]
+    if slopes:
+        top = max(max(d["y"]) for d in runs.values()) - pad[1]
+        run = np.tan(np.radians(max(slopes))) * top
+        ax.plot([pad[0] - run, pad[0], pad[0] + run], [pad[1] + top, pad[1], pad[1] + top], color="0.45", ls="--",
+                lw=1, label=f"glide slope {max(slopes):g}° from the vertical", gid="glide-slope")  # fmt: skip
+    for key, d, style in _each(runs):
+        for ph in d.get("phases", [])[1:]:
+            k = ph["first_node"]
+            ax.plot(d["x"][k], d["y"][k], "D", color=style["color"], ms=7, mfc="white",
+                    label=f"switch to {ph['name']} ({d['y'][k]:.0f} m)", gid=f"switch-{key}-{ph['name']}")  # fmt: skip
 
 
 def figure_states(runs: dict):
@@ -236,6 +280,7 @@ def figure_states(runs: dict):
             ax.plot(*series(d, derived(d)), drawstyle=drawstyle, gid=f"{name.split(' [')[0]}-{key}", **style)
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
+        _phase_switches(ax, runs)
     dry = next(iter(runs.values()))["case"]["vehicle"]["mass_dry_kg"] / 1e3
     axes[0, 1].axhline(dry, **BOUND)
     for ax in axes[-1]:

@@ -19,7 +19,12 @@ def figure_pareto(flips: list[dict], times: list[dict], optimum: dict, case):
     free, limited = flips[0], flips[1:]
     ok = [p for p in limited if p["verified"]]
     left.plot([p["limit_s"] for p in ok], [p["fuel_kg"] / 1e3 for p in ok], "o-", color="#1f4e79",
-              label="Ipopt optimum, flip limited (verified)", gid="flip-front")  # fmt: skip
+              label="Ipopt optimum, node window (verified)", gid="flip-front")  # fmt: skip
+    phased = [p for p in limited if p.get("phase", {}).get("verified")]
+    if phased:
+        label = "Ipopt optimum, flip as a phase (verified)"
+        left.plot([p["limit_s"] for p in phased], [p["phase"]["fuel_kg"] / 1e3 for p in phased], "s--",
+                  color="#2e7d4f", label=label, gid="flip-phase-front")  # fmt: skip
     failed = [p["limit_s"] for p in limited if not p["verified"]]
     if failed:
         bottom = min([p["fuel_kg"] for p in ok] + [free["fuel_kg"]]) / 1e3

@@ -286,7 +286,14 @@ def run_adam(
     Stops early on Ctrl-C (status ``interrupted``) or a non-finite loss or
     gradient (status ``non-finite at iteration N``); the best finite iterate
     is always returned. ``evaluation`` says whether the CasADi route runs from cached C.
+
+    Raises
+    ------
+    ValueError
+        ``problem`` has a non-uniform grid: the paper's method rolls out K equal intervals.
     """
+    if not problem.uniform:
+        raise ValueError("Adam: the paper's method needs a uniform time grid (a refined grid is Ipopt's)")
     if z0 is None:
         z0 = raw_from_controls(simple_initial_guess(problem)[1], problem)
     stepper = adam_stepper(problem, settings, z0, evaluation)
@@ -326,7 +333,7 @@ def run_adam(
         states=states,
         final_time=problem.final_time,
         loss=best_loss,
-        objective=float(objective(states[6, 0], states[6, -1], controls, dt, problem, numpy_ops)),
+        objective=float(objective(states[6, 0], states[6, -1], controls, problem.final_time, problem, numpy_ops)),
         iterations=done,
         best_iteration=best_it,
         status=status,

@@ -80,5 +80,5 @@ def penalty_loss(states, controls, dt, problem: Problem, settings: AdamSettings,
     path = path + ops.sumsqr(ops.relu((m_dry - states[6, 1:]) / mass_unit))
     if math.isfinite(problem.vertical_speed_max):
         path = path + ops.sumsqr(ops.relu((states[4, 1:] - problem.vertical_speed_max) / scale[4]))
-    fuel_and_smoothness = objective(states[6, 0], end[6], controls, dt, problem, ops)
+    fuel_and_smoothness = objective(states[6, 0], end[6], controls, dt * problem.nodes, problem, ops)
     return fuel_and_smoothness + settings.terminal_weight * terminal + settings.path_weight * path

@@ -29,14 +29,17 @@ from flipnlp.problem import (
     objective,
     parameter_vector,
     simple_initial_guess,
+    solved_grid,
     split_parameters,
     structure_key,
+    switch_node,
     upright_nodes,
 )
 from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError, Evaluation, cached_library, generate
 from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
-from flipnlp.transcription.schemes import TRANSCRIPTIONS
+from flipnlp.transcription.phase_constraints import durations_row, interval_factors, path_constraints, phase_bounds
+from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVES = ("blocks", "generic")
@@ -70,6 +73,7 @@ class NlpResult:
     history: dict = field(repr=False, default_factory=dict)
     decision: np.ndarray | None = field(repr=False, default=None)  # the NLP's whole primal vector
     active_bounds: dict = field(repr=False, default_factory=dict)  # see active_set
+    grid: np.ndarray | None = None  # with phases: the solved intervals' shares of final_time (else the problem's)
 
     @property
     def converged(self) -> bool:
@@ -112,27 +116,22 @@ class FlipNlp:
         if derivatives not in DERIVATIVES:
             raise ValueError(f"derivatives: expected one of {list(DERIVATIVES)}, got {derivatives!r}")
         t0 = time.perf_counter()
-        self.problem, self.free_time, self.expand = problem, free_time, expand
+        self.phased = bool(problem.phases)  # every phase's duration is a decision variable
+        self.problem, self.free_time, self.expand = problem, free_time or self.phased, expand
         self.structure = structure_key(problem)
         self.ipopt_options = dict(ipopt_options or {})
         self.method = TRANSCRIPTIONS[transcription](problem)
         K = problem.nodes
         shapes = {"X": (N_STATES, K + 1), "U": (N_CONTROLS, K), **self.method.extra_shapes()}
-        if free_time:
-            shapes["tf"] = (1, 1)
+        if self.free_time:
+            shapes["tf"] = (max(len(problem.phases), 1), 1)
         self._shapes = shapes
         sym = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
         p = ca.MX.sym("p", N_PARAMETERS)
-        P = split_parameters(p)
-        tf = sym["tf"] if free_time else P["final_time"]
-        dt = tf / K
-        X, U = sym["X"], sym["U"]
-        boundary = [X[:, 0] - P["x0"], X[TERMINAL_STATES, K] - P["target"]]
-        g = ca.veccat(*self.method.defects(X, U, dt, P["model"], sym), *boundary)
-        J = objective(X[6, 0], X[6, K], U, dt, problem)
+        J, g, self._g_bounds = self._graph(sym, split_parameters(p))
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
         self._derivatives = {}  # Ipopt's Hessian and Jacobian from per-interval blocks
-        if transcription == "multiple-shooting" and derivatives == "blocks":
+        if transcription == "multiple-shooting" and derivatives == "blocks" and not self.phased:
             self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
             self._derivatives["jac_g"] = constraint_jacobian(problem, self._nlp, free_time)
         self._solvers: dict = {}
@@ -141,6 +140,26 @@ class FlipNlp:
         if evaluation.compile:
             self._compile(evaluation.cache_dir)
         self.build.build_time_s = time.perf_counter() - t0
+
+    def _graph(self, sym: dict, P: dict) -> tuple:
+        """The objective, the constraints and the constraints' bounds (``(0, 0)`` without phases)."""
+        problem, K = self.problem, self.problem.nodes
+        X, U = sym["X"], sym["U"]
+        boundary = [X[:, 0] - P["x0"], X[TERMINAL_STATES, K] - P["target"]]
+        if not self.phased:
+            tf = sym["tf"] if self.free_time else P["final_time"]
+            defects = self.method.defects(X, U, interval_durations(problem, tf), P["model"], sym)
+            return objective(X[6, 0], X[6, K], U, tf, problem), ca.veccat(*defects, *boundary), (0.0, 0.0)
+        durations = durations_row(problem, sym["tf"])
+        theta = ca.repmat(P["model"], 1, K) * ca.DM(interval_factors(problem))  # each phase's I_sp
+        defects = self.method.defects(X, U, durations, theta, sym)
+        J = objective(X[6, 0], X[6, K], U, ca.sum1(sym["tf"]), problem, durations=durations)
+        if problem.switch_weight:  # reward the height above the pad where the first phase ends
+            J = J - problem.switch_weight * (X[1, switch_node(problem)] - P["target"][1])
+        rows, lower, upper = path_constraints(problem, X, U, sym["tf"], P["target"])
+        zeros = np.zeros(sum(int(np.prod(d.shape)) for d in (*defects, *boundary)))
+        g = ca.veccat(*defects, *boundary, *rows)
+        return J, g, (np.concatenate([zeros, lower]), np.concatenate([zeros, upper]))
 
     def _compile(self, cache_dir: Path | None) -> None:
         def source() -> str:
@@ -215,16 +234,18 @@ class FlipNlp:
             hi["Xc"][4, :] = p.vertical_speed_max
         lo["U"][:] = p.control_lower[:, None]
         hi["U"][:] = p.control_upper[:, None]
-        if throttle_cap is not None:
-            hi["U"][0, :] = min(throttle_cap, p.throttle_bounds[1])
         if pitch_bounds is not None:
             lo["X"][2, :], hi["X"][2, :] = pitch_bounds
         first, (_, pitch_tol, rate_tol) = upright_nodes(p), p.upright  # upright over the last stretch before t_f
         lo["X"][2, first:] = np.maximum(lo["X"][2, first:], p.target[2] - pitch_tol)
         hi["X"][2, first:] = np.minimum(hi["X"][2, first:], p.target[2] + pitch_tol)
         lo["X"][5, first:], hi["X"][5, first:] = -rate_tol, rate_tol
-        if self.free_time:
+        if self.phased:
+            phase_bounds(p, lo, hi)
+        elif self.free_time:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
+        if throttle_cap is not None:
+            hi["U"][0, :] = np.minimum(throttle_cap, hi["U"][0, :])
         return self._flatten(lo), self._flatten(hi)
 
     def _flatten(self, parts: dict) -> np.ndarray:
@@ -263,10 +284,12 @@ class FlipNlp:
             return self._solve(guess, verbose, max_iter, problem, throttle_cap)
         if self.free_time:
             raise ValueError("flip limit: needs a fixed t_f (the window is counted in nodes)")
-        from flipnlp.transcription.flip_window import pitch_bounds, search, start_nodes
+        from flipnlp.transcription.flip_window import outlasts_horizon, pitch_bounds, search, start_nodes
 
-        if not start_nodes(problem):  # the window outlasts the horizon: every flip is within the limit
+        if outlasts_horizon(problem):
             return self._solve(guess, verbose, max_iter, problem, throttle_cap)
+        if not start_nodes(problem):
+            raise ValueError("flip limit: shorter than one control interval (refine the grid: more nodes)")
         best, tried = search(
             lambda start: self._solve(guess, verbose, max_iter, problem, throttle_cap, pitch_bounds(problem, start)),
             problem,
@@ -289,14 +312,17 @@ class FlipNlp:
         if guess is None:
             states, controls = simple_initial_guess(problem)
             guess = Guess(states, controls, problem.final_time)
-        dt = guess.final_time / problem.nodes
         parts = {"X": guess.states, "U": guess.controls}
-        parts.update(self.method.extra_guess(guess.states, guess.controls, dt))
-        if self.free_time:
+        parts.update(self.method.extra_guess(guess.states, guess.controls))
+        if self.phased:  # the phases' guessed durations, stretched to the guess's total
+            durations = np.array([ph.duration for ph in problem.phases])
+            parts["tf"] = (durations * guess.final_time / durations.sum())[:, None]
+        elif self.free_time:
             parts["tf"] = np.array([[guess.final_time]])
         lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
         x0 = np.clip(self._flatten(parts), lbx, ubx)
-        args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        lbg, ubg = self._g_bounds
+        args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         warm = guess.multipliers is not None
         if warm:
             args.update(lam_x0=guess.multipliers["lam_x"], lam_g0=guess.multipliers["lam_g"])
@@ -311,10 +337,11 @@ class FlipNlp:
         on, upper = active_mask(decision, lam_x, lbx, ubx)
         active = active_set(self._unflatten(on), self._unflatten(upper))
         history = {k: list(stats.get("iterations", {}).get(k, [])) for k in ("obj", "inf_pr", "inf_du")}
+        grid = solved_grid(problem, w["tf"][:, 0]) if self.phased else None
         return NlpResult(
             states=w["X"],
             controls=w["U"],
-            final_time=float(w["tf"][0, 0]) if self.free_time else problem.final_time,
+            final_time=float(np.sum(w["tf"])) if self.free_time else problem.final_time,
             objective=float(sol["f"]),
             status=stats["return_status"],
             iterations=int(stats["iter_count"]),
@@ -325,6 +352,7 @@ class FlipNlp:
             history=history,
             decision=decision,
             active_bounds=active,
+            grid=grid,
         )
 
 

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.model.dynamics import N_STATES
-from flipnlp.problem import Problem, parameter_vector
+from flipnlp.problem import Problem, control_spacing, parameter_vector
 from flipnlp.sections import ConstantDragAero
 from flipnlp.solvers.nlp import FlipNlp, NlpResult, active_mask
 
@@ -99,16 +99,17 @@ def reported(problem: Problem, free_time: bool) -> list[str]:
 def _range_terms(problem: Problem, result: NlpResult, moved: Problem, size: int) -> tuple[np.ndarray, float]:
     """What a change of the controls' ranges does to the smoothness term: ``(d ∇_w f, d f)`` for ``moved``.
 
-    ``S_i = w Σ_k (Δu_i,k)² / (range_i² Δt)`` gives ``dS_i = −2 S_i dr_i / r_i`` and ``d∇S_i = −2 ∇S_i dr_i / r_i``.
+    ``S_i = w Σ_k (Δu_i,k)² / (range_i² h_k)`` gives ``dS_i = −2 S_i dr_i / r_i`` and ``d∇S_i = −2 ∇S_i dr_i / r_i``.
     """
-    K, dt = problem.nodes, result.final_time / problem.nodes
+    K = problem.nodes
+    h = result.final_time * control_spacing(problem.grid)
     grad, value = np.zeros(size), 0.0
     for i, (r, moved_r) in enumerate(zip(problem.control_range, moved.control_range, strict=True)):
         if moved_r == r:
             continue
-        du = np.diff(result.controls[i])
-        smooth = problem.smoothness_weight * float(du @ du) / (r * r * dt)
-        gradient = 2.0 * problem.smoothness_weight / (r * r * dt) * (np.append(0.0, du) - np.append(du, 0.0))
+        du = np.diff(result.controls[i]) / h
+        smooth = problem.smoothness_weight * float(du @ (du * h)) / (r * r)
+        gradient = 2.0 * problem.smoothness_weight / (r * r) * (np.append(0.0, du) - np.append(du, 0.0))
         index = N_STATES * (K + 1) + i + 2 * np.arange(K)  # U follows X in the decision vector, column by column
         grad[index] += -2.0 * gradient * (moved_r - r) / r
         value += -2.0 * smooth * (moved_r - r) / r

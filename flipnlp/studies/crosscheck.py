@@ -19,6 +19,8 @@ from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult, shared_nlp
+from flipnlp.solvers.refine import Refined
+from flipnlp.solvers.refine import refine as refine_mesh
 
 
 def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) -> Solution:
@@ -29,8 +31,12 @@ def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) 
 
 
 def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
-    """Mean absolute control difference to ``reference`` in % of each control's range."""
-    diff = np.abs(controls_from_si(problem, solution.controls) - controls_from_si(problem, reference.controls))
+    """Mean absolute control difference to ``reference`` in % of each control's range, per interval of
+    ``solution`` (the reference's control held at each interval's midpoint: the grids may differ)."""
+    midpoints = 0.5 * (solution.t[:-1] + solution.t[1:])
+    index = np.clip(np.searchsorted(reference.t, midpoints, side="right") - 1, 0, reference.controls.shape[1] - 1)
+    held = controls_from_si(problem, reference.controls)[:, index]
+    diff = np.abs(controls_from_si(problem, solution.controls) - held)
     mae = 100.0 * diff.mean(axis=1) / problem.control_range
     return {"throttle_mae_pct": float(mae[0]), "gimbal_mae_pct": float(mae[1])}
 
@@ -43,11 +49,15 @@ class CrossCheck:
     comparison: dict[str, dict] = field(default_factory=dict)
     results: dict[Method, NlpResult] = field(default_factory=dict, repr=False)  # Ipopt's raw results
     nlp: FlipNlp | None = field(default=None, repr=False)  # the built solver they came from
+    refined: Refined | None = field(default=None, repr=False)  # the refinement, when asked for
 
     @property
     def reference_label(self) -> Method:
-        """Which Ipopt optimum the others are compared with: the warm one if it verified, else the cold one."""
-        warm = self.solutions.get(Method.IPOPT_WARM)
+        """Which Ipopt optimum the others are compared with: the refined one if it verified, else the warm one
+        if it verified, else the cold one."""
+        refined, warm = self.solutions.get(Method.IPOPT_REFINED), self.solutions.get(Method.IPOPT_WARM)
+        if refined is not None and refined.success:
+            return Method.IPOPT_REFINED
         return Method.IPOPT_WARM if warm is not None and warm.success else Method.IPOPT_COLD
 
     @property
@@ -66,12 +76,14 @@ def run_crosscheck(
     progress: bool = False,
     evaluation: Evaluation = IN_VM,
     sensitivities: bool = False,
+    refine: bool = False,
 ) -> CrossCheck:
     """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified.
 
     ``evaluation`` says whether Adam's gradient and the NLP run from cached, compiled C; with
     ``sensitivities`` the reference optimum carries its KKT sensitivities (:mod:`flipnlp.solvers.sensitivity`)
-    when it converged.
+    when it converged; with ``refine`` the warm optimum (the cold one without Adam, or when the warm did not
+    converge) is refined until it verifies (:mod:`flipnlp.solvers.refine`), as one more solution.
     """
     nlp = shared_nlp(problem, transcription, free_time=free_time, evaluation=evaluation)
     solutions: dict[Method, Solution] = {}
@@ -85,11 +97,19 @@ def run_crosscheck(
     results[Method.IPOPT_COLD] = nlp.solve(verbose=verbose, problem=problem)
     solutions.update({method: solution_from_nlp(problem, result) for method, result in results.items()})
     check = CrossCheck(solutions=solutions, results=results, nlp=nlp)
+    if refine:
+        warm = results.get(Method.IPOPT_WARM)
+        start = warm if warm is not None and warm.converged else results[Method.IPOPT_COLD]
+        check.refined = refine_mesh(nlp, start, problem)
+        results[Method.IPOPT_REFINED] = check.refined.result
+        solutions[Method.IPOPT_REFINED] = solution_from_nlp(check.refined.problem, check.refined.result)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
     if sensitivities and results[check.reference_label].converged:
         from flipnlp.solvers.sensitivity import sensitivities as kkt_sensitivities
 
-        found = kkt_sensitivities(nlp, results[check.reference_label], problem)
+        refined = check.reference_label is Method.IPOPT_REFINED
+        source, on = (check.refined.nlp, check.refined.problem) if refined else (nlp, problem)
+        found = kkt_sensitivities(source, results[check.reference_label], on)
         reference.sensitivities = {name: s.to_dict() for name, s in found.items()}
     return check

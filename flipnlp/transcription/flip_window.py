@@ -1,18 +1,19 @@
 """A hard limit on the flip's duration, as bounds on the pitch at the nodes.
 
-The report measures the flip from the first node whose pitch leaves
-``θ0 ± band`` to the first node that enters ``θf ± band``. A limit ``T`` on that
-duration becomes, for a chosen start node ``s``, plain variable bounds: the pitch
-stays within ``θ0 ± (band − margin)`` at nodes ``0..s`` and lies within
-``θf ± (band − margin)`` at node ``s + n``, with ``n = ⌊T/Δt⌋ + 1``. Then the
-pitch leaves at node ``s + 1`` at the earliest and has first arrived by ``s + n``,
-so the measured flip lasts at most ``(n − 1) Δt ≤ T``; what the pitch does after
-its arrival is free, as it is in the report's measure. Each such NLP is smooth
-(Ipopt keeps exact derivatives, no rebuild: bounds are solver inputs); the
-start node is chosen by an outer search over the nodes (coarse, then refined
-around the best), and the least-objective converged solve wins. The margin keeps
-a node that sits on the band's edge in the solution from reading as outside
-it in the re-simulation.
+The report measures the flip on the densely re-simulated path, from the time the
+pitch leaves ``θ0 ± band`` to the time it first enters ``θf ± band``
+(:func:`flipnlp.verification.flip_time`). A limit ``T`` on that duration becomes, for a
+chosen start node ``s``, plain variable bounds: the pitch stays within
+``θ0 ± (band − margin)`` at nodes ``0..s`` and lies within ``θf ± (band − margin)``
+at the arrival node ``a``, the last node with ``t_a − t_s ≤ T``. Then the pitch
+leaves after ``t_s`` and has arrived by ``t_a``, so the continuous flip lasts at
+most ``t_a − t_s ≤ T`` (on a uniform grid ``⌊T/Δt⌋`` intervals: up to one interval
+shorter than the limit); what the pitch does after its arrival is free, as it is
+in the report's measure. Each such NLP is smooth (Ipopt keeps exact derivatives,
+no rebuild: bounds are solver inputs); the start node is chosen by an outer
+search over the nodes (coarse, then refined around the best), and the
+least-objective converged solve wins. The margin keeps a node that sits on the
+band's edge in the solution from reading as outside it in the re-simulation.
 """
 
 from __future__ import annotations
@@ -26,28 +27,36 @@ from flipnlp.problem import Problem
 TABLE1_FLIP_S = 2.4  # the paper's "maximum time for flipping"
 MARGIN_DEG = 0.05  # the constraint's band is this much narrower than the report's
 COARSE_CANDIDATES = 12  # start nodes tried first, evenly spread; then the best one's neighbours
+ROUNDING = 1e-9  # relative slack on node-time comparisons: a limit of exactly n intervals allows n
 
 
-def window_nodes(problem: Problem) -> int:
-    """``n``: the arrival node lies at most this many nodes after the last node in the start band."""
-    dt = problem.final_time / problem.nodes
-    return math.floor(problem.flip_limit / dt + 1e-9) + 1
+def arrival_node(problem: Problem, start: int) -> int:
+    """The last node whose time is at most the flip limit after node ``start``'s (at most K)."""
+    t = problem.node_times()
+    return int(np.searchsorted(t, t[start] + problem.flip_limit + ROUNDING * problem.final_time, side="right")) - 1
 
 
 def pitch_bounds(problem: Problem, start: int) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper pitch bounds (K+1,) [rad] for a flip that starts after node ``start``."""
-    K, n = problem.nodes, window_nodes(problem)
+    K, arrival = problem.nodes, arrival_node(problem, start)
     lo, hi = np.full(K + 1, -np.inf), np.full(K + 1, np.inf)
     band = math.radians(problem.flip_band_deg - MARGIN_DEG)
     theta0, thetaf = problem.x0[2], problem.target[2]
     lo[: start + 1], hi[: start + 1] = theta0 - band, theta0 + band
-    lo[start + n], hi[start + n] = thetaf - band, thetaf + band
+    lo[arrival], hi[arrival] = thetaf - band, thetaf + band
     return lo, hi
 
 
 def start_nodes(problem: Problem) -> list[int]:
-    """Every admissible start node (the window must end by node K)."""
-    return list(range(0, problem.nodes - window_nodes(problem) + 1))
+    """Every admissible start node: its window (at least one interval long) ends by t_f."""
+    t, slack = problem.node_times(), ROUNDING * problem.final_time
+    fits = [s for s in range(problem.nodes) if t[s] + problem.flip_limit <= t[-1] + slack]
+    return [s for s in fits if arrival_node(problem, s) > s]
+
+
+def outlasts_horizon(problem: Problem) -> bool:
+    """Whether the limit is at least t_f: every flip is within it, nothing to enforce."""
+    return problem.flip_limit >= problem.final_time * (1.0 - ROUNDING)
 
 
 def search(solve, problem: Problem):

@@ -44,27 +44,27 @@ EXPANDED_LIMIT = 20_000
 runs at the same speed."""
 
 
-def _block(interval_map, x, u, time_input, theta, lam, nodes: int, free_time: bool):
-    """Upper triangle of ``∇²(−λᵀ F(x, u, Δt, θ))`` over ``(x, u[, t_f])`` (``time_input``: Δt, or t_f when free)."""
-    step = interval_step(time_input, nodes, free_time)
-    variables = interval_variables(x, u, time_input, free_time)
+def _block(interval_map, x, u, horizon, share, theta, lam, free_time: bool):
+    """Upper triangle of ``∇²(−λᵀ F(x, u, t_f · share, θ))`` over ``(x, u[, t_f])``."""
+    step = interval_step(horizon, share)
+    variables = interval_variables(x, u, horizon, free_time)
     return ca.triu(ca.hessian(-ca.dot(lam, interval_map(x, u, step, theta)), variables)[0])
 
 
 def interval_hessian(problem: Problem, free_time: bool) -> ca.Function:
-    """``(x, u, Δt or t_f, θ, λ) -> `` the upper triangle of ``∇²(−λᵀ F)`` over ``(x, u[, t_f])``.
+    """``(x, u, t_f, share, θ, λ) -> `` the upper triangle of ``∇²(−λᵀ F)`` over ``(x, u[, t_f])``.
 
     Expanded into one SX graph when that is small (:data:`EXPANDED_LIMIT`), else
     CasADi's forward-over-reverse calls of the interval map's SX function.
     """
-    x, u, dt, theta = interval_symbols()
-    symbols = [x, u, ca.SX.sym("tf") if free_time else dt, theta, ca.SX.sym("lam", N_STATES)]
-    expression = _block(functools.partial(interval_expression, problem), *symbols, problem.nodes, free_time)
+    x, u, _, theta = interval_symbols()
+    symbols = [x, u, ca.SX.sym("tf"), ca.SX.sym("share"), theta, ca.SX.sym("lam", N_STATES)]
+    expression = _block(functools.partial(interval_expression, problem), *symbols, free_time)
     expanded = ca.Function("interval_hessian", symbols, [expression])
     if expanded.n_instructions() <= EXPANDED_LIMIT:
         return expanded
     calls = [ca.MX.sym(f"in{i}", s.sparsity()) for i, s in enumerate(symbols)]
-    expression = _block(discrete_map(problem), *calls, problem.nodes, free_time)
+    expression = _block(discrete_map(problem), *calls, free_time)
     return ca.Function("interval_hessian", calls, [expression])
 
 
@@ -89,7 +89,7 @@ def lagrangian_hessian(problem: Problem, nlp: dict, free_time: bool) -> ca.Funct
 
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", nlp["g"].numel())
     lam_defects = ca.reshape(lam_g[: N_STATES * K], N_STATES, K)
-    blocks = block.map(K)(*interval_arguments(w, p, K, free_time), lam_defects)
+    blocks = block.map(K)(*interval_arguments(w, p, problem, free_time), lam_defects)
     constraints = ca.MX(pattern, ca.mtimes(scatter, blocks.nz[:]))
     hessian = ca.triu(ca.hessian(lam_f * nlp["f"], w)[0]) + constraints
     return ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hessian], NAMES_IN, NAMES_OUT)

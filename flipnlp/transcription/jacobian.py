@@ -30,12 +30,12 @@ NAMES_IN, NAMES_OUT = ["x", "p"], ["g", "jac_g_x"]  # Ipopt's nlp_jac_g signatur
 
 
 def interval_jacobian(problem: Problem, free_time: bool) -> ca.Function:
-    """``(x, u, Δt or t_f, θ) -> −∂F/∂(x, u[, t_f])`` as one SX function (8 × 10, or 8 × 11)."""
-    x, u, dt, theta = interval_symbols()
-    time_input = ca.SX.sym("tf") if free_time else dt
-    x_next = interval_expression(problem, x, u, interval_step(time_input, problem.nodes, free_time), theta)
-    block = -ca.jacobian(x_next, interval_variables(x, u, time_input, free_time))
-    return ca.Function("interval_jacobian", [x, u, time_input, theta], [block])
+    """``(x, u, t_f, share, θ) -> −∂F/∂(x, u[, t_f])`` as one SX function (8 × 10, or 8 × 11)."""
+    x, u, _, theta = interval_symbols()
+    horizon, share = ca.SX.sym("tf"), ca.SX.sym("share")
+    x_next = interval_expression(problem, x, u, interval_step(horizon, share), theta)
+    block = -ca.jacobian(x_next, interval_variables(x, u, horizon, free_time))
+    return ca.Function("interval_jacobian", [x, u, horizon, share, theta], [block])
 
 
 def constraint_jacobian(problem: Problem, nlp: dict, free_time: bool) -> ca.Function:
@@ -57,7 +57,7 @@ def constraint_jacobian(problem: Problem, nlp: dict, free_time: bool) -> ca.Func
     order = np.argsort(cols * rows_total + rows)  # column-major, CasADi's order; no entry twice
     counts = np.bincount(cols, minlength=size)
     pattern = ca.Sparsity(rows_total, size, np.concatenate([[0], np.cumsum(counts)]).tolist(), rows[order].tolist())
-    blocks = block.map(K)(*interval_arguments(w, p, K, free_time))
+    blocks = block.map(K)(*interval_arguments(w, p, problem, free_time))
     values = ca.vertcat(blocks.nz[:], ca.DM.ones(rows.size - K * local.nnz()))
     jacobian = ca.MX(pattern, values[order.tolist()])
     return ca.Function("nlp_jac_g", [w, p], [g, jacobian], NAMES_IN, NAMES_OUT)

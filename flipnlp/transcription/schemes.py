@@ -47,14 +47,19 @@ def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:
     return ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_CONTROLS), ca.SX.sym("theta", len(MODEL_PARAMETERS))
 
 
-def interval_step(time_input, nodes: int, free_time: bool):
-    """One interval's Δt from its time input: Δt itself, or t_f / K when t_f is free (a decision variable)."""
-    return time_input / nodes if free_time else time_input
+def interval_step(horizon, share):
+    """One interval's Δt: its ``share`` of the ``horizon`` t_f (a parameter, or a decision variable when free)."""
+    return horizon * share
 
 
-def interval_variables(x, u, time_input, free_time: bool):
-    """An interval's own decision variables: ``(x, u)``, and t_f when it is free (``time_input``)."""
-    return ca.vertcat(x, u, time_input) if free_time else ca.vertcat(x, u)
+def interval_variables(x, u, horizon, free_time: bool):
+    """An interval's own decision variables: ``(x, u)``, and t_f (``horizon``) when it is free."""
+    return ca.vertcat(x, u, horizon) if free_time else ca.vertcat(x, u)
+
+
+def interval_durations(problem: Problem, horizon):
+    """The K intervals' Δt as a (1, K) row: ``problem.grid`` shares of ``horizon`` (t_f, a number or symbol)."""
+    return horizon * ca.DM(problem.grid).T
 
 
 def decision_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
@@ -68,14 +73,15 @@ def decision_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarr
     )
 
 
-def interval_arguments(w, p, nodes: int, free_time: bool) -> tuple:
-    """The K intervals' ``(x_k, u_k, Δt or t_f, θ)`` from the decision vector ``w`` and parameters ``p``, for a
-    mapped interval function."""
+def interval_arguments(w, p, problem: Problem, free_time: bool) -> tuple:
+    """The K intervals' ``(x_k, u_k, t_f, share_k, θ)`` from the decision vector ``w`` and parameters ``p``, for
+    a mapped interval function (t_f and θ shared by every interval)."""
+    nodes = problem.nodes
     X = ca.reshape(w[: N_STATES * (nodes + 1)], N_STATES, nodes + 1)
     U = ca.reshape(w[N_STATES * (nodes + 1) : N_STATES * (nodes + 1) + N_CONTROLS * nodes], N_CONTROLS, nodes)
     P = split_parameters(p)
-    time_input = w[w.numel() - 1] if free_time else P["final_time"] / nodes
-    return X[:, :-1], U, time_input, P["model"]
+    horizon = w[w.numel() - 1] if free_time else P["final_time"]
+    return X[:, :-1], U, horizon, ca.DM(problem.grid).T, P["model"]
 
 
 class MultipleShooting:
@@ -91,9 +97,10 @@ class MultipleShooting:
         return {}
 
     def defects(self, X, U, dt, theta, extra) -> list:
+        """``dt``: the (1, K) interval durations (:func:`interval_durations`)."""
         return [X[:, 1:] - self._F(X[:, :-1], U, dt, theta)]  # close the gaps
 
-    def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
+    def extra_guess(self, states: np.ndarray, controls: np.ndarray) -> dict:
         return {}
 
 
@@ -121,11 +128,11 @@ class Collocation:
         out = []
         for j in range(1, self.degree + 1):
             slope = sum(self._C[r, j] * pts[r] for r in range(self.degree + 1))
-            out.append(slope - dt * self._f(pts[j], U, theta))
+            out.append(slope - ca.repmat(dt, N_STATES, 1) * self._f(pts[j], U, theta))
         out.append(X[:, 1:] - sum(self._D[r] * pts[r] for r in range(self.degree + 1)))
         return out
 
-    def extra_guess(self, states: np.ndarray, controls: np.ndarray, dt: float) -> dict:
+    def extra_guess(self, states: np.ndarray, controls: np.ndarray) -> dict:
         """Collocation states by linear interpolation between the node states."""
         cols = [states[:, :-1] + t * (states[:, 1:] - states[:, :-1]) for t in self.tau]
         return {"Xc": np.stack(cols, axis=2).reshape(N_STATES, -1)}

@@ -1,0 +1,182 @@
+"""Phases: one-line errors for bad [[phase]] tables, a one-phase table equal to today's problem, the phase switch
+(continuous state, each phase's thrust range), every path limit caught when violated, and case 3 end to end."""
+
+import copy
+import dataclasses
+import json
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from flipnlp import FlipNlp, build_problem, load_case
+from flipnlp.case import CASES_DIR
+from flipnlp.problem import interval_bounds, phase_nodes, solved_grid
+from flipnlp.solution import Solution
+from flipnlp.verification import phase_excess, resimulate, verify
+
+from helpers import case1_table, run_cli, write_case
+
+CASE3 = tomllib.loads((CASES_DIR / "case3.toml").read_text())
+
+
+def case3_table(intervals: int = 6) -> dict:
+    """Case 3 with ``intervals`` per phase (fewer RK4 substeps for speed)."""
+    table = copy.deepcopy(CASE3)
+    for phase in table["phase"]:
+        phase["intervals"] = intervals
+    table["time"].update(nodes=2 * intervals, rk4_substeps=4)
+    return table
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda t: t["phase"][0].update(intervals=0), "phase[1].intervals: must be >= 1, got 0"),
+        (lambda t: t["phase"][1].update(duration_min_s=-1.0), "phase[2].duration_min_s: must be > 0, got -1.0"),
+        (lambda t: t["phase"][0].update(duration_min_s=8.0), "phase[1].duration_s: need duration_min_s <= duration_s"),
+        (lambda t: t["phase"][0].update(glide_slope=27.0), "phase[1].glide_slope: unknown key"),
+        (lambda t: t["phase"][1].pop("engines"), "phase[2].engines: missing key"),
+        (lambda t: t["time"].update(nodes=13), "time.nodes: must equal the phases' intervals (12), got 13"),
+        (lambda t: t["phase"][1].update(name="flip"), "phase.name: must differ between phases"),
+        (
+            lambda t: t["phase"][0].update(tilt_max_deg=15.0),
+            "phase[1].tilt_max_deg: the initial pitch is 90 deg from tilt_about_deg",
+        ),
+        (lambda t: t.update(phase={"name": "x"}), "phase: expected an array of tables [[phase]]"),
+    ],
+    ids=[
+        "zero intervals",
+        "negative duration",
+        "overlapping bounds",
+        "unknown constraint",
+        "missing key",
+        "nodes",
+        "names",
+        "tilt at the start",
+        "not an array",
+    ],
+)
+def test_bad_phase_tables_get_one_line_errors(tmp_path, edit, message):
+    table = case3_table()
+    edit(table)
+    result = run_cli("case", "show", "--case", str(write_case(tmp_path, table)))
+    assert result.returncode == 2 and message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_one_phase_table_through_the_phase_machinery_equals_todays_problem(tmp_path):
+    table = case1_table()
+    table["time"].update(nodes=30, rk4_substeps=6)
+    plain = build_problem(load_case(write_case(tmp_path, table, "plain.toml")))
+    v = table["vehicle"]
+    table["phase"] = [{"name": "all", "intervals": 30, "duration_s": 20.0, "duration_min_s": 20.0,
+                       "duration_max_s": 20.0, "engines": 1.0, "isp_s": v["isp_s"],
+                       "gimbal_max_deg": v["gimbal_max_deg"], "gimbal_rate_max_degps": 0.0, "tilt_max_deg": 0.0,
+                       "tilt_about_deg": 90.0, "glide_slope_deg": 0.0}]  # fmt: skip
+    phased = build_problem(load_case(write_case(tmp_path, table, "phased.toml")))
+    assert phased.phases and not plain.phases
+    a, b = FlipNlp(plain).solve(), FlipNlp(phased).solve()  # blocks and a parameter t_f; generic and a fixed T
+    assert a.converged and b.converged and b.final_time == pytest.approx(a.final_time, rel=1e-15)
+    # the same problem, written two ways: the same optimum to Ipopt's tolerance (1e-8 on the scaled problem)
+    assert b.objective == pytest.approx(a.objective, rel=1e-8)
+    np.testing.assert_allclose(b.controls, a.controls, atol=1e-5)
+    np.testing.assert_allclose(b.grid, plain.grid, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def case3_small():
+    """Case 3 as shipped (30 + 30 intervals: coarser grids do not converge from the library's cold start,
+    docs/results.md), solved in the VM (~10 s): ``(problem, result, solution)``."""
+    problem = build_problem(load_case(3))
+    result = FlipNlp(problem).solve()
+    return problem, result, Solution.from_result(problem, result, "ipopt")
+
+
+def test_the_switch_keeps_the_state_and_each_phase_its_thrust_range(case3_small):
+    problem, result, solution = case3_small
+    assert result.converged and solution.verification.passed, solution.verification.failures
+    flip, landing = solution.phases
+    assert flip["last_node"] == landing["first_node"] == 30 and flip["end_s"] == landing["start_s"]
+    assert solution.t[-1] == pytest.approx(flip["duration_s"] + landing["duration_s"], rel=1e-12)
+    # one state at the switch, shared by both phases: the re-simulation through it matches the solver's nodes
+    assert solution.verification.max_state_gap["y"] < 0.5 and solution.verification.max_state_gap["vy"] < 0.05
+    one_engine = np.array([880e3, 2210e3])
+    thrust = solution.controls[0]
+    assert np.all(thrust[:30] >= 3 * one_engine[0] - 1) and np.all(thrust[:30] <= 3 * one_engine[1] + 1)
+    assert np.all(thrust[30:] >= one_engine[0] - 1) and np.all(thrust[30:] <= one_engine[1] + 1)
+    assert thrust[:30].max() > one_engine[1]  # the flip uses more than one engine can give
+    lower, upper = interval_bounds(problem)
+    assert upper[0, 29] == pytest.approx(1.0) and upper[0, 30] == pytest.approx(1 / 3)  # fractions of 3 engines
+    over = result.controls.copy()
+    over[0, 40] = 0.9  # three engines' worth in the landing phase: a bound violation there
+    check = verify(dataclasses.replace(problem, grid=result.grid, final_time=result.final_time), over,
+                   result.final_time)  # fmt: skip
+    assert check.bound_violations["throttle"] == pytest.approx((0.9 - 1 / 3) / (1.0 - lower[0].min()), rel=1e-9)
+    assert not check.passed
+
+
+def test_every_phase_limit_is_caught_when_violated(case3_small):
+    problem, result, _ = case3_small
+    solved = dataclasses.replace(problem, grid=result.grid, final_time=result.final_time)
+    nodes, controls = result.states.copy(), result.controls.copy()
+    # the solver's own nodes meet every limit to Ipopt's tolerance (1e-5 °/s and 1e-6° measured)
+    assert all(v < 1e-3 for v in phase_excess(solved, nodes, controls).values())
+    s, landing = problem.scales, phase_nodes(problem)[1]
+    bad = controls.copy()
+    bad[1, 10] = nodes[7, 10] + math.radians(2.0)  # a 2° step against a 1° reach (20 °/s × 0.05 s): 40 °/s
+    assert phase_excess(solved, nodes, bad)["gimbal_rate_degps"] == pytest.approx(20.0, abs=0.05 * 20)
+    tilted = nodes.copy()
+    tilted[2, landing[3]] = problem.target[2] + math.radians(17.0)  # 2° past the landing phase's 15°
+    assert phase_excess(solved, tilted, controls)["tilt_deg"] == pytest.approx(2.0, rel=1e-9)
+    outside = nodes.copy()
+    outside[0, 40], outside[1, 40] = 100.0 / s.length_m, 100.0 / s.length_m  # 45° off the vertical at 100 m
+    expected = 100.0 - math.tan(math.radians(27.0)) * 100.0  # m outside the 27° cone
+    assert phase_excess(solved, outside, controls)["glide_slope_m"] == pytest.approx(expected, rel=1e-9)
+    check = verify(solved, bad, result.final_time)  # the verdict reports it
+    assert not check.passed and any(f.startswith("gimbal_rate_degps") for f in check.failures)
+
+
+def test_case3_solves_from_the_case_file_and_other_commands_refuse_it(tmp_path):
+    out = tmp_path / "run"
+    result = run_cli("solve", "--case", "3", "--no-compile", "--no-plots", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "Adam (the paper's one-phase method) skipped" in result.stderr and "phases of the" in result.stdout
+    data = json.loads((out / "solution_ipopt.json").read_text())
+    assert data["success"] and [p["name"] for p in data["phases"]] == ["flip", "landing"]
+    limits = data["verification"]["phase_limits"]
+    assert limits["tilt_deg"] <= 0.1 and limits["glide_slope_m"] <= 0.5 and limits["gimbal_rate_degps"] <= 0.5
+    # the best optimum found (docs/results.md): 14.2 t of propellant, the switch at 306 m; a local solver's
+    # answer from the same start moves in the last digits between CPUs, so 1 % and 5 m
+    assert data["verification"]["fuel_kg"] == pytest.approx(14231.5, rel=0.01)
+    switch = data["phases"][1]["first_node"]
+    assert data["y"][switch] == pytest.approx(305.5, abs=5.0)
+    for command in (("closed-loop", "--runs", "1"), ("sweep", "--dispersions", "1"), ("warmstart",)):
+        refused = run_cli(*command, "--case", "3", "--out", str(tmp_path / "x"))
+        assert refused.returncode == 2 and "case3 has 2 phases" in refused.stderr, refused.stderr
+
+
+def test_each_phase_burns_at_its_own_isp_by_hand(tmp_path):
+    # full thrust in each phase (three engines, then one), the landing engine at half the I_sp: the mass falls
+    # at T / (I_sp g0) per phase, whatever the integrator
+    table = case3_table()
+    table["phase"][1]["isp_s"] = 165.0
+    problem = build_problem(load_case(write_case(tmp_path, table)))
+    controls = np.vstack([np.r_[np.ones(6), np.full(6, 1 / 3)], np.zeros(12)])
+    states = resimulate(problem, controls, problem.final_time)
+    flip_s, landing_s = (p["duration_s"] for p in table["phase"])
+    burn = 3 * 2210e3 / (330.0 * 9.81) * flip_s + 2210e3 / (165.0 * 9.81) * landing_s
+    s = problem.scales
+    assert (states[6, 0] - states[6, -1]) * s.mass_kg == pytest.approx(burn, rel=1e-9)
+
+
+def test_a_refined_phase_keeps_its_unequal_intervals_in_the_solved_grid():
+    # after refinement a phase's intervals differ: its solved duration is shared in those proportions
+    problem = build_problem(load_case(3))
+    grid = problem.grid.copy()
+    grid[:30] = np.linspace(1.0, 2.0, 30) * grid[0]
+    refined = dataclasses.replace(problem, grid=grid / grid.sum())
+    out = solved_grid(refined, [5.0, 20.0])
+    np.testing.assert_allclose(out[:30] / out[:30].sum(), grid[:30] / grid[:30].sum(), rtol=1e-13)
+    np.testing.assert_allclose(out[30:], 0.8 / 30, rtol=1e-13)  # the landing's equal intervals: 20 of 25 s
+    assert out[:30].sum() == pytest.approx(0.2, rel=1e-13)
