@@ -154,6 +154,8 @@ def test_case3_solves_from_the_case_file_and_other_commands_refuse_it(tmp_path):
     for command in (("closed-loop", "--runs", "1"), ("sweep", "--dispersions", "1"), ("warmstart",)):
         refused = run_cli(*command, "--case", "3", "--out", str(tmp_path / "x"))
         assert refused.returncode == 2 and "case3 has 2 phases" in refused.stderr, refused.stderr
+    refused = run_cli("solve", "--case", "3", "--sensitivities", "--out", str(tmp_path / "s"))
+    assert refused.returncode == 2 and "--sensitivities: not for a phased case" in refused.stderr
 
 
 def test_each_phase_burns_at_its_own_isp_by_hand(tmp_path):

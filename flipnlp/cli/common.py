@@ -158,6 +158,8 @@ def one_phase(case: Case, command: str) -> Case:
 
 def problem_from_args(args: argparse.Namespace):
     case = case_from_args(args)
+    if case.phase and getattr(args, "sensitivities", False):
+        raise InputError("--sensitivities: not for a phased case (its limits are per phase, not the parameters moved)")
     if case.phase and case.flip.enforce:
         raise InputError("--max-flip-time: the flip window needs one phase; a phased case bounds its phases' durations")
     if case.flip.enforce and getattr(args, "free_time", False):

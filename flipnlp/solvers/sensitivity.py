@@ -126,6 +126,8 @@ def sensitivities(nlp: FlipNlp, result: NlpResult, problem: Problem | None = Non
     """
     if not result.converged:
         raise ValueError(f"sensitivities need a converged optimum, got {result.status}")
+    if nlp.phased:
+        raise ValueError("sensitivities: not for a phased problem (its limits are per phase, not the parameters moved)")
     problem = problem or nlp.problem
     w, p, f, g = (nlp._nlp[k] for k in ("x", "p", "f", "g"))
     lam = ca.MX.sym("lam", g.numel())
