@@ -276,36 +276,22 @@ def objective(mass_initial, mass_final, controls, final_time, problem: Problem, 
     ``k+1`` (``t_f / K`` on a uniform grid); ``w`` is
     ``objective.smoothness_weight_s`` over the time reference, so the sum
     approximates ``w ∫ (du/dt / range)² dt``. ``final_time`` may be a symbol;
-    ``durations`` is the intervals' Δt as a CasADi row when phase durations are
-    decision variables.
+    ``durations`` is the intervals' Δt as a (1, K) row (the NLP's, symbolic, on an
+    unequal or phased grid; else ``final_time`` times the grid).
     """
     ops = ops or ops_for(controls)
     fuel = problem.fuel_weight * (mass_initial - mass_final)
     rough = 0.0
-    if durations is not None:
-        spacing = 0.5 * (durations[:, :-1] + durations[:, 1:])
-        for i, span in enumerate(problem.control_range):
-            rough = rough + ops.sumsqr((controls[i, 1:] - controls[i, :-1]) / ops.sqrt(spacing)) / span**2
-        return fuel + problem.smoothness_weight * rough
-    if problem.uniform:
+    if durations is None and problem.uniform:
         for i, span in enumerate(problem.control_range):
             rough = rough + ops.sumsqr(controls[i, 1:] - controls[i, :-1]) / span**2
         return fuel + problem.smoothness_weight * rough / (final_time / problem.nodes)
-    weighted_steps = difference_matrix(problem.grid)
+    if durations is None:  # a numeric t_f on an unequal grid (the NLP passes its symbolic row)
+        durations = final_time * problem.grid[None, :]
+    spacing = 0.5 * (durations[:, :-1] + durations[:, 1:])
     for i, span in enumerate(problem.control_range):
-        rough = rough + ops.sumsqr(controls[i, :] @ weighted_steps) / span**2
-    return fuel + problem.smoothness_weight * rough / final_time
-
-
-def difference_matrix(grid: np.ndarray) -> np.ndarray:
-    """``D`` (K, K−1) with ``(u D)_k = (u_k+1 − u_k) / √h_k`` for a row ``u`` (K,), ``h`` the
-    :func:`control_spacing` of ``grid``: ``Σ (u D)²`` is the smoothness sum over t_f = 1."""
-    K = grid.size
-    scale = 1.0 / np.sqrt(control_spacing(grid))
-    D = np.zeros((K, K - 1))
-    D[np.arange(K - 1), np.arange(K - 1)] = -scale
-    D[np.arange(1, K), np.arange(K - 1)] = scale
-    return D
+        rough = rough + ops.sumsqr((controls[i, 1:] - controls[i, :-1]) / ops.sqrt(spacing)) / span**2
+    return fuel + problem.smoothness_weight * rough
 
 
 def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -368,13 +354,18 @@ def exhaust_factors(problem: Problem) -> np.ndarray:
     return np.array([ph.exhaust_factor for ph in problem.phases])[phase_of(problem)]
 
 
+def phase_shares(problem: Problem) -> np.ndarray:
+    """Each interval's share of its own phase's duration (K,), in the proportions of ``problem.grid`` (equal,
+    or refined)."""
+    index = phase_of(problem)
+    return problem.grid / np.bincount(index, weights=problem.grid)[index]
+
+
 def solved_grid(problem: Problem, durations) -> np.ndarray:
     """The intervals' shares of the total time (K,) for phase ``durations``: each phase's duration divided
-    among its intervals in the proportions of ``problem.grid`` (equal, or refined)."""
+    among its intervals by :func:`phase_shares`."""
     durations = np.asarray(durations, float)
-    index = phase_of(problem)
-    within = problem.grid / np.bincount(index, weights=problem.grid)[index]
-    return within * durations[index] / durations.sum()
+    return phase_shares(problem) * durations[phase_of(problem)] / durations.sum()
 
 
 def switch_node(problem: Problem) -> int:
@@ -395,11 +386,8 @@ def interval_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 
 def solved_durations(problem: Problem, grid: np.ndarray, final_time: float) -> tuple[PhaseSpec, ...]:
     """The phases with their durations read from a solved ``grid`` (shares of ``final_time``)."""
-    edges = np.concatenate([[0], np.cumsum([ph.intervals for ph in problem.phases])])
-    return tuple(
-        dataclasses.replace(ph, duration=float(grid[edges[p] : edges[p + 1]].sum() * final_time))
-        for p, ph in enumerate(problem.phases)
-    )
+    durations = np.bincount(phase_of(problem), weights=grid) * final_time
+    return tuple(dataclasses.replace(ph, duration=float(d)) for ph, d in zip(problem.phases, durations, strict=True))
 
 
 def split_phases(problem: Problem, counts: np.ndarray) -> tuple[PhaseSpec, ...]:

@@ -146,6 +146,20 @@ def phase_records(problem: Problem, final_time: float) -> list[dict]:
     return records
 
 
+def held_controls(t_old: np.ndarray, controls: np.ndarray, t_new: np.ndarray) -> np.ndarray:
+    """``controls`` (2, K) held on the intervals of node times ``t_old``, read for the intervals of ``t_new``:
+    each new interval takes the control held at its midpoint (the same time unit for both grids)."""
+    midpoints = 0.5 * (t_new[:-1] + t_new[1:])
+    index = np.clip(np.searchsorted(t_old, midpoints, side="right") - 1, 0, controls.shape[1] - 1)
+    return controls[:, index]
+
+
+def resample(t_old: np.ndarray, states: np.ndarray, controls: np.ndarray, t_new: np.ndarray) -> tuple:
+    """A trajectory on node times ``t_old`` moved onto ``t_new``: states linear in time, controls
+    :func:`held_controls`."""
+    return np.stack([np.interp(t_new, t_old, row) for row in states]), held_controls(t_old, controls, t_new)
+
+
 def controls_to_si(problem: Problem, controls: np.ndarray) -> np.ndarray:
     """Throttle [-] and gimbal [rad] (2, K) to thrust [N] and gimbal [rad]."""
     return np.vstack([controls[0] * thrust_max_n(problem), controls[1]])

@@ -30,6 +30,13 @@ def held_rhs(params: ModelParams, u: list[float]):
     return lambda _t, x: dynamics(x.tolist(), u, params, scalar_ops)
 
 
+def integrate_interval(params: ModelParams, x: np.ndarray, u: list[float], dt: float):
+    """The verifier's integration of one interval from ``x`` under held ``u`` for ``dt`` (DOP853, dense output):
+    scipy's solution, or ``None`` when the integrator fails."""
+    sol = solve_ivp(held_rhs(params, u), (0.0, dt), x, method="DOP853", rtol=RTOL, atol=ATOL, dense_output=True)
+    return sol if sol.success else None
+
+
 def resimulate_path(
     problem: Problem,
     controls: np.ndarray,
@@ -59,17 +66,10 @@ def resimulate_path(
         if not all(map(math.isfinite, u)):
             break
         dt = nodes_t[k + 1] - nodes_t[k]
-        start = states[:, k * samples]
-        sol = solve_ivp(
-            held_rhs(interval_params(problem, k) if K == problem.nodes else p, u),
-            (0.0, dt),
-            start,
-            method="DOP853",
-            rtol=RTOL,
-            atol=ATOL,
-            dense_output=True,
+        sol = integrate_interval(
+            interval_params(problem, k) if K == problem.nodes else p, states[:, k * samples], u, dt
         )
-        if not sol.success:
+        if sol is None:
             break
         states[:, k * samples + 1 : (k + 1) * samples] = sol.sol(dt * fraction[1:])
         states[:, (k + 1) * samples] = sol.y[:, -1]

@@ -15,7 +15,7 @@ import numpy as np
 
 from flipnlp.files import write_json
 from flipnlp.problem import Problem, node_times
-from flipnlp.solution import controls_from_si, controls_to_si, read_trajectory, trajectory_dict
+from flipnlp.solution import controls_from_si, controls_to_si, read_trajectory, resample, trajectory_dict
 from flipnlp.solvers.nlp import Guess
 from flipnlp.verification import control_grid
 
@@ -63,11 +63,5 @@ def load_warm_start(path: Path, problem: Problem, free_time: bool = False, warn=
         fixed_s = problem.final_time * problem.scales.time_s
         warn(f"flipnlp: warm start {path}: t_f {t[-1]:.4g} s rescaled to the case's fixed {fixed_s:.4g} s")
         final_time = problem.final_time
-    s_old, s_new = t / t[-1], problem.node_times(1.0)
-    mid_new = 0.5 * (s_new[:-1] + s_new[1:])
-    index = np.clip(np.searchsorted(s_old, mid_new, side="right") - 1, 0, controls.shape[1] - 1)
-    return Guess(
-        states=np.stack([np.interp(s_new, s_old, row) for row in states]),
-        controls=controls[:, index],
-        final_time=final_time,
-    )
+    states, controls = resample(t / t[-1], states, controls, problem.node_times(1.0))  # in normalised time
+    return Guess(states=states, controls=controls, final_time=final_time)

@@ -148,8 +148,10 @@ class FlipNlp:
         boundary = [X[:, 0] - P["x0"], X[TERMINAL_STATES, K] - P["target"]]
         if not self.phased:
             tf = sym["tf"] if self.free_time else P["final_time"]
-            defects = self.method.defects(X, U, interval_durations(problem, tf), P["model"], sym)
-            return objective(X[6, 0], X[6, K], U, tf, problem), ca.veccat(*defects, *boundary), (0.0, 0.0)
+            durations = interval_durations(problem, tf)
+            defects = self.method.defects(X, U, durations, P["model"], sym)
+            J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
+            return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
         durations = durations_row(problem, sym["tf"])
         theta = ca.repmat(P["model"], 1, K) * ca.DM(interval_factors(problem))  # each phase's I_sp
         defects = self.method.defects(X, U, durations, theta, sym)

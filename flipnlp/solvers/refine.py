@@ -26,12 +26,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from flipnlp.problem import Problem, interval_params, split_phases
 from flipnlp.solution import solved_problem
 from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult
-from flipnlp.verification import ATOL, RTOL, held_rhs, verify
+from flipnlp.verification import integrate_interval, verify
 
 ORDER = 5  # a one-step error of the RK4 map falls as h^5
 TIGHTEN = 32.0  # ε shrinks by this when no interval exceeds it but the verdict fails
@@ -59,9 +58,8 @@ def _accurate_step(problem: Problem, k: int, x: np.ndarray, u: np.ndarray, dt: f
     [0, dt]), non-dimensional; NaN when it fails."""
     if samples.size == 0 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
         return np.full((x.size, samples.size), np.nan)
-    rhs = held_rhs(interval_params(problem, k), u.tolist())
-    sol = solve_ivp(rhs, (0.0, dt), x, method="DOP853", rtol=RTOL, atol=ATOL, dense_output=True)
-    return sol.sol(samples) if sol.success else np.full((x.size, samples.size), np.nan)
+    sol = integrate_interval(interval_params(problem, k), x, u.tolist(), dt)
+    return np.full((x.size, samples.size), np.nan) if sol is None else sol.sol(samples)
 
 
 def local_errors(problem: Problem, states: np.ndarray, controls: np.ndarray, final_time: float) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 
 from flipnlp.methods import Method
 from flipnlp.problem import Problem
-from flipnlp.solution import Solution, controls_from_si
+from flipnlp.solution import Solution, controls_from_si, held_controls
 from flipnlp.solvers.adam import AdamResult, run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.codegen import IN_VM, Evaluation
@@ -33,9 +33,7 @@ def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) 
 def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
     """Mean absolute control difference to ``reference`` in % of each control's range, per interval of
     ``solution`` (the reference's control held at each interval's midpoint: the grids may differ)."""
-    midpoints = 0.5 * (solution.t[:-1] + solution.t[1:])
-    index = np.clip(np.searchsorted(reference.t, midpoints, side="right") - 1, 0, reference.controls.shape[1] - 1)
-    held = controls_from_si(problem, reference.controls)[:, index]
+    held = held_controls(reference.t, controls_from_si(problem, reference.controls), solution.t)
     diff = np.abs(controls_from_si(problem, solution.controls) - held)
     mae = 100.0 * diff.mean(axis=1) / problem.control_range
     return {"throttle_mae_pct": float(mae[0]), "gimbal_mae_pct": float(mae[1])}

@@ -20,6 +20,7 @@ import numpy as np
 from flipnlp.case import Case, validate
 from flipnlp.problem import Problem, build_problem
 from flipnlp.sections import Phase
+from flipnlp.solution import resample
 from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult
 from flipnlp.transcription.flip_window import MARGIN_DEG
 from flipnlp.verification import flip_span, resimulate_path
@@ -72,9 +73,8 @@ def solve_flip_phases(window: Problem, result: NlpResult, limit_s: float) -> tup
                      window.flip_band_deg)  # fmt: skip
     start_s, flip_s = (span[0], span[1] - span[0]) if span else (0.3 * window.case.time.final_time_s, limit_s)
     phased = build_problem(flip_phase_case(window.case, limit_s, start_s, flip_s))
-    old_t, new_t = window.node_times(result.final_time), phased.node_times()
-    index = np.clip(np.searchsorted(old_t, 0.5 * (new_t[:-1] + new_t[1:]), side="right") - 1, 0, window.nodes - 1)
-    states = np.stack([np.interp(new_t, old_t, row) for row in result.states])
-    guess = Guess(states, result.controls[:, index], phased.final_time)
+    states, controls = resample(window.node_times(result.final_time), result.states, result.controls,
+                                phased.node_times())  # fmt: skip
+    guess = Guess(states, controls, phased.final_time)
     nlp = FlipNlp(phased)
     return phased, nlp, nlp.solve(guess)

@@ -18,17 +18,12 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.model.dynamics import MODEL_PARAMETERS
-from flipnlp.problem import Problem, exhaust_factors, interval_bounds, phase_nodes
+from flipnlp.problem import Problem, exhaust_factors, interval_bounds, phase_nodes, phase_of, phase_shares
 
 
 def durations_row(problem: Problem, phase_durations) -> ca.MX:
-    """The K intervals' Δt (1, K): each phase's duration shared by its intervals in their grid's proportions."""
-    pieces, start = [], 0
-    for p, ph in enumerate(problem.phases):
-        shares = problem.grid[start : start + ph.intervals]
-        pieces.append(phase_durations[p] * ca.DM(shares / shares.sum()).T)
-        start += ph.intervals
-    return ca.horzcat(*pieces)
+    """The K intervals' Δt (1, K): each phase's duration shared by its intervals (:func:`phase_shares`)."""
+    return ca.DM(phase_shares(problem)).T * ca.vec(phase_durations[phase_of(problem).tolist()]).T
 
 
 def interval_factors(problem: Problem) -> np.ndarray:
