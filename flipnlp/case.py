@@ -34,6 +34,7 @@ from flipnlp.sections import (
     Objective,
     PathConstraint,
     Phase,
+    Ptr,
     Refine,
     Scaling,
     SurrogateAero,
@@ -63,6 +64,7 @@ class Case:
     path: PathConstraint
     time: Time
     refine: Refine
+    ptr: Ptr
     objective: Objective
     adam: Adam
     sweep: Sweep
@@ -148,7 +150,7 @@ def validate(case: Case) -> Case:
     """Refuse physically impossible values; return ``case`` unchanged otherwise."""
     v, t = case.vehicle, case.time
     sections = ("vehicle", "environment", "adam", "tolerance", "touchdown", "lqr", "flip", "scaling", "numerics")
-    for prefix in (*sections, "refine"):
+    for prefix in (*sections, "refine", "ptr"):
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)

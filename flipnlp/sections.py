@@ -91,6 +91,17 @@ class Refine:
 
 
 @dataclass(frozen=True)
+class Ptr:
+    """Successive convexification (:mod:`flipnlp.solvers.ptr`), non-dimensional weights and tolerances."""
+
+    max_iterations: int
+    virtual_control_weight: float  # w_vc on the virtual control's l1 norm (exact penalty: above every multiplier)
+    trust_region_weight: float  # w_tr on the squared step in units of each variable's range
+    step_tolerance: float  # converged when the largest step is below this share of its variable's range...
+    virtual_control_tolerance: float  # ...and the virtual control's l1 norm below this
+
+
+@dataclass(frozen=True)
 class Objective:
     smoothness_weight_s: float
     fuel_reference_kg: float  # J counts fuel / this

@@ -49,6 +49,15 @@ def case1_table() -> dict:
     return copy.deepcopy(tomllib.loads(CASE1.read_text()))
 
 
+def case3_table(intervals: int = 6) -> dict:
+    """Case 3 with ``intervals`` per phase (fewer RK4 substeps for speed)."""
+    table = copy.deepcopy(tomllib.loads((ROOT / "cases" / "case3.toml").read_text()))
+    for phase in table["phase"]:
+        phase["intervals"] = intervals
+    table["time"].update(nodes=2 * intervals, rk4_substeps=4)
+    return table
+
+
 def write_case(tmp_path: Path, table: dict, name: str = "case.toml") -> Path:
     path = tmp_path / name
     path.write_bytes(tomli_w.dumps(table).encode())

@@ -1,33 +1,19 @@
 """Phases: one-line errors for bad [[phase]] tables, a one-phase table equal to today's problem, the phase switch
 (continuous state, each phase's thrust range), every path limit caught when violated, and case 3 end to end."""
 
-import copy
 import dataclasses
 import json
 import math
-import tomllib
 
 import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case
-from flipnlp.case import CASES_DIR
 from flipnlp.problem import interval_bounds, phase_nodes, solved_grid
 from flipnlp.solution import Solution
 from flipnlp.verification import phase_excess, resimulate, verify
 
-from helpers import case1_table, run_cli, write_case
-
-CASE3 = tomllib.loads((CASES_DIR / "case3.toml").read_text())
-
-
-def case3_table(intervals: int = 6) -> dict:
-    """Case 3 with ``intervals`` per phase (fewer RK4 substeps for speed)."""
-    table = copy.deepcopy(CASE3)
-    for phase in table["phase"]:
-        phase["intervals"] = intervals
-    table["time"].update(nodes=2 * intervals, rk4_substeps=4)
-    return table
+from helpers import case1_table, case3_table, run_cli, write_case
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ every re-plan. :func:`shared_nlp` keeps one solver per structure in a process;
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,11 +151,13 @@ class FlipNlp:
             tf = sym["tf"] if self.free_time else P["final_time"]
             durations = interval_durations(problem, tf)
             defects = self.method.defects(X, U, durations, P["model"], sym)
+            self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
             J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
             return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
         durations = durations_row(problem, sym["tf"])
         theta = ca.repmat(P["model"], 1, K) * ca.DM(interval_factors(problem))  # each phase's I_sp
         defects = self.method.defects(X, U, durations, theta, sym)
+        self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
         J = objective(X[6, 0], X[6, K], U, ca.sum1(sym["tf"]), problem, durations=durations)
         if problem.switch_weight:  # reward the height above the pad where the first phase ends
             J = J - problem.switch_weight * (X[1, switch_node(problem)] - P["target"][1])
@@ -162,6 +165,17 @@ class FlipNlp:
         zeros = np.zeros(sum(int(np.prod(d.shape)) for d in (*defects, *boundary)))
         g = ca.veccat(*defects, *boundary, *rows)
         return J, g, (np.concatenate([zeros, lower]), np.concatenate([zeros, upper]))
+
+    def oracle(self, name: str) -> ca.Function:
+        """One of Ipopt's NLP functions (:data:`NLP_FUNCTIONS`, e.g. ``"nlp_jac_g"``: ``(x, p) -> (g, jac_g_x)``),
+        from the compiled library when there is one, else in CasADi's VM (with the same derivatives)."""
+        if self._library is not None:
+            return ca.external(name, self._library)
+        return self._oracle_base.get_function(name)
+
+    @functools.cached_property
+    def _oracle_base(self):
+        return ca.nlpsol("oracle", "ipopt", self._nlp, dict(self._derivatives))
 
     def _compile(self, cache_dir: Path | None) -> None:
         def source() -> str:
@@ -250,6 +264,18 @@ class FlipNlp:
             hi["U"][0, :] = np.minimum(throttle_cap, hi["U"][0, :])
         return self._flatten(lo), self._flatten(hi)
 
+    def initial_point(self, guess: Guess, problem: Problem) -> np.ndarray:
+        """``guess`` as a decision vector (collocation points interpolated; with phases, ``problem``'s guessed
+        durations stretched to the guess's total time)."""
+        parts = {"X": guess.states, "U": guess.controls}
+        parts.update(self.method.extra_guess(guess.states, guess.controls))
+        if self.phased:
+            durations = np.array([ph.duration for ph in problem.phases])
+            parts["tf"] = (durations * guess.final_time / durations.sum())[:, None]
+        elif self.free_time:
+            parts["tf"] = np.array([[guess.final_time]])
+        return self._flatten(parts)
+
     def _flatten(self, parts: dict) -> np.ndarray:
         return np.concatenate([np.asarray(parts[n], float).reshape(-1, order="F") for n in self._shapes])
 
@@ -314,15 +340,8 @@ class FlipNlp:
         if guess is None:
             states, controls = simple_initial_guess(problem)
             guess = Guess(states, controls, problem.final_time)
-        parts = {"X": guess.states, "U": guess.controls}
-        parts.update(self.method.extra_guess(guess.states, guess.controls))
-        if self.phased:  # the phases' guessed durations, stretched to the guess's total
-            durations = np.array([ph.duration for ph in problem.phases])
-            parts["tf"] = (durations * guess.final_time / durations.sum())[:, None]
-        elif self.free_time:
-            parts["tf"] = np.array([[guess.final_time]])
         lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
-        x0 = np.clip(self._flatten(parts), lbx, ubx)
+        x0 = np.clip(self.initial_point(guess, problem), lbx, ubx)
         lbg, ubg = self._g_bounds
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         warm = guess.multipliers is not None

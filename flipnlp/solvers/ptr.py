@@ -1,0 +1,312 @@
+"""Successive convexification: the penalized trust-region method (PTR) on the shooting NLP's own model.
+
+PTR (Szmuk, Reynolds, Malyuta & Açıkmeşe; Malyuta et al., IEEE CSM 2022) solves the NLP of
+:class:`~flipnlp.solvers.nlp.FlipNlp` as a sequence of convex problems. Each iteration linearises the NLP's
+constraints at the reference ``z̄`` and solves, with Clarabel,
+
+    min  ∇J·δ + ½ δᵀ ∇²J δ + (w_tr / K) ‖S⁻¹ δ‖² + w_vc ‖ν‖₁
+    s.t. g_D(z̄) + ∇g_D δ = ν                (the dynamics, relaxed by the virtual control ν)
+         lbg ≤ g_L(z̄) + ∇g_L δ ≤ ubg         (boundary conditions and phase rows)
+         lbx ≤ z̄ + δ ≤ ubx                   (throttle, gimbal, mass, pad, v_y, upright, tilt, durations)
+
+then moves to ``z̄ + δ``. The defect rows ``g_D`` are the NLP's own (the RK4 interval map with the case's
+substeps, or collocation), and their Jacobian is the one Ipopt uses, compiled with it
+(:meth:`FlipNlp.oracle`). Every other row of the NLP is linear in its variables, so its linearisation is
+the row itself: those constraints hold exactly at every iterate. ``∇²J`` is positive semidefinite (fuel is
+linear; the smoothness term is a sum of quadratics over linear Δt, each convex), so the subproblem is a
+convex QP. ``S`` scales each variable by its expected range (:func:`trust_scales`); dividing by the K
+intervals makes the trust region a mean over the grid, so one weight serves every K. The iterations stop when
+the scaled step and the virtual control are both below their tolerances; then, as for every method,
+only the independent re-simulation decides success.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from flipnlp.problem import Problem, parameter_vector, simple_initial_guess, solved_grid, structure_key
+from flipnlp.sections import Ptr
+from flipnlp.solvers.codegen import BuildInfo
+from flipnlp.solvers.nlp import FlipNlp, Guess
+
+SOLVED = ("Solved", "AlmostSolved")  # Clarabel statuses whose step PTR takes
+ATTITUDE_SCALE_RAD = 0.25  # the trust region's unit of pitch (trust_scales)
+
+
+@dataclass
+class PtrResult:
+    """PTR's answer on the NLP grid (non-dimensional), in the fields :meth:`Solution.from_result` reads."""
+
+    states: np.ndarray
+    controls: np.ndarray
+    final_time: float
+    objective: float
+    status: str
+    iterations: int
+    solve_time_s: float
+    build: BuildInfo
+    transcription: str
+    decision: np.ndarray = field(repr=False)
+    history: dict = field(repr=False, default_factory=dict)
+    grid: np.ndarray | None = None  # with phases: the solved intervals' shares of final_time
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "Converged"
+
+
+class _Assembly:
+    """A sparse matrix of fixed pattern whose nonzeros are a fixed linear map of a source vector.
+
+    Entry ``i`` sits at ``(rows[i], cols[i])`` and holds ``coefficients[i] * source[sources[i]]`` (summed
+    where entries share a position), so updating the matrix is one sparse product, its pattern never moves
+    and Clarabel can take the new values without a rebuild.
+    """
+
+    def __init__(self, rows, cols, sources, coefficients, shape: tuple[int, int], n_sources: int):
+        rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+        pattern = sp.csc_matrix((np.ones(rows.size), (rows, cols)), shape=shape)
+        pattern.sum_duplicates()
+        pattern.sort_indices()
+        pattern_keys = np.repeat(np.arange(shape[1]), np.diff(pattern.indptr)) * shape[0] + pattern.indices
+        position = np.searchsorted(pattern_keys, cols * shape[0] + rows)
+        self.pattern = pattern
+        self.map = sp.csr_matrix((coefficients, (position, sources)), shape=(pattern.nnz, n_sources))
+
+    def matrix(self, source: np.ndarray) -> sp.csc_matrix:
+        out = self.pattern.copy()
+        out.data = self.map @ source
+        return out
+
+    def values(self, source: np.ndarray) -> np.ndarray:
+        return self.map @ source
+
+
+class ConvexSubproblem:
+    """PTR's QP for one :class:`FlipNlp` and one pattern of finite bounds, built once; :meth:`solve` updates
+    its values (Jacobian, Hessian, gradient, right-hand sides) in the Clarabel solver it keeps."""
+
+    def __init__(self, nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray):
+        self._jac, self._grad, self._hess = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
+        lbg, ubg = (np.broadcast_to(b, self._jac.sparsity_out(0).shape[0]).astype(float) for b in nlp._g_bounds)
+        n, nd, m = lbx.size, nlp.defect_rows, lbg.size
+        self.n, self.nd, self.size = n, nd, n + 2 * nd
+        jrows, jcols = (np.asarray(a) for a in self._jac.sparsity_out(1).get_triplet())
+        hrows, hcols = (np.asarray(a) for a in self._hess.sparsity_out(0).get_triplet())
+        self._lbg, self._ubg, self._lbx, self._ubx = lbg, ubg, lbx, ubx
+        g_eq = lbg == ubg
+        x_eq = lbx == ubx
+        self._rows = {
+            "g_eq": np.flatnonzero(g_eq),
+            "x_eq": np.flatnonzero(x_eq),
+            "g_up": np.flatnonzero(~g_eq & np.isfinite(ubg)),
+            "g_lo": np.flatnonzero(~g_eq & np.isfinite(lbg)),
+            "x_up": np.flatnonzero(~x_eq & np.isfinite(ubx)),
+            "x_lo": np.flatnonzero(~x_eq & np.isfinite(lbx)),
+        }
+        assert np.all(self._rows["g_eq"][:nd] == np.arange(nd)), "the defects lead the NLP's equality rows"
+        # the constraint matrix: sources are the Jacobian's nonzeros, then the constant 1
+        one = jrows.size
+        rows, cols, srcs, coefs = [], [], [], []
+
+        def add(r, c, s, k):
+            rows.append(np.asarray(r)), cols.append(np.asarray(c)), srcs.append(np.asarray(s))
+            coefs.append(np.broadcast_to(k, np.shape(r)).astype(float))
+
+        start = 0
+        for name, sign in (("g_eq", 1.0), ("x_eq", 1.0), ("g_up", 1.0), ("g_lo", -1.0), ("x_up", 1.0), ("x_lo", -1.0)):
+            index = self._rows[name]
+            if name.startswith("g"):
+                where = np.full(m, -1)
+                where[index] = np.arange(index.size)
+                keep = where[jrows] >= 0
+                add(start + where[jrows[keep]], jcols[keep], np.flatnonzero(keep), sign)
+            else:
+                add(start + np.arange(index.size), index, np.full(index.size, one), sign)
+            if name == "g_eq":  # g_D + ∇g_D δ − ν⁺ + ν⁻ = 0
+                add(np.arange(nd), n + np.arange(nd), np.full(nd, one), -1.0)
+                add(np.arange(nd), n + nd + np.arange(nd), np.full(nd, one), 1.0)
+            start += index.size
+        self.equalities = self._rows["g_eq"].size + self._rows["x_eq"].size
+        add(start + np.arange(2 * nd), n + np.arange(2 * nd), np.full(2 * nd, one), -1.0)  # ν± ≥ 0
+        self._A = _Assembly(
+            *(np.concatenate(a) for a in (rows, cols, srcs, coefs)), (start + 2 * nd, self.size), one + 1
+        )
+        # the objective's matrix: ∇²J's upper triangle, then the trust region's diagonal
+        upper = hrows <= hcols
+        self._hess_keep = np.flatnonzero(upper)
+        h = self._hess_keep.size
+        self._P = _Assembly(
+            np.concatenate([hrows[upper], np.arange(n)]),
+            np.concatenate([hcols[upper], np.arange(n)]),
+            np.arange(h + n),
+            np.ones(h + n),
+            (self.size, self.size),
+            h + n,
+        )
+        self._lam_g = np.zeros(m)
+        self._solver = None
+
+    def bind(self, lbx: np.ndarray, ubx: np.ndarray) -> None:
+        """Use these bounds' values (their pattern must be the one this subproblem was built for)."""
+        self._lbx, self._ubx = lbx, ubx
+
+    def linearise(self, z: np.ndarray, p: np.ndarray) -> dict:
+        """The NLP's values and derivatives at ``z``: constraints, Jacobian, objective, gradient, Hessian."""
+        g, jac = self._jac(z, p)
+        f, grad = self._grad(z, p)
+        hess = self._hess(z, p, 1.0, self._lam_g)
+        return {
+            "g": np.asarray(g).ravel(),
+            "jac": np.asarray(jac.nonzeros()),
+            "f": float(f),
+            "grad": np.asarray(grad).ravel(),
+            "hess": np.asarray(hess.nonzeros())[self._hess_keep],
+        }
+
+    def solve(self, z: np.ndarray, lin: dict, trust: np.ndarray, weight: float) -> tuple:
+        """The step ``δ`` (n,), the virtual control ``ν`` (nd,), Clarabel's status string and its time [s].
+
+        ``trust`` (n,): the trust region's diagonal ``2 w_tr / S²``; ``weight``: ``w_vc``.
+        """
+        r, g = self._rows, lin["g"]
+        b = np.concatenate(
+            [
+                self._lbg[r["g_eq"]] - g[r["g_eq"]],
+                self._lbx[r["x_eq"]] - z[r["x_eq"]],
+                self._ubg[r["g_up"]] - g[r["g_up"]],
+                g[r["g_lo"]] - self._lbg[r["g_lo"]],
+                self._ubx[r["x_up"]] - z[r["x_up"]],
+                z[r["x_lo"]] - self._lbx[r["x_lo"]],
+                np.zeros(2 * self.nd),
+            ]
+        )
+        q = np.concatenate([lin["grad"], np.full(2 * self.nd, weight)])
+        A_source = np.append(lin["jac"], 1.0)
+        P_source = np.concatenate([lin["hess"], trust])
+        if self._solver is None:
+            settings = clarabel.DefaultSettings()
+            settings.verbose, settings.presolve_enable = False, False
+            settings.equilibrate_enable, settings.iterative_refinement_enable = False, False
+            cones = [clarabel.ZeroConeT(self.equalities), clarabel.NonnegativeConeT(b.size - self.equalities)]
+            self._solver = clarabel.DefaultSolver(
+                self._P.matrix(P_source), q, self._A.matrix(A_source), b, cones, settings
+            )
+        else:
+            self._solver.update(P=self._P.values(P_source), q=q, A=self._A.values(A_source), b=b)
+        t0 = time.perf_counter()
+        solution = self._solver.solve()
+        elapsed = time.perf_counter() - t0
+        y = np.asarray(solution.x)
+        n, nd = self.n, self.nd
+        return y[:n], y[n : n + nd] - y[n + nd :], str(solution.status), elapsed
+
+
+_SUBPROBLEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def convex_subproblem(nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray) -> ConvexSubproblem:
+    """The process's one :class:`ConvexSubproblem` for ``nlp`` and the pattern of finite and equal bounds in
+    ``lbx``/``ubx`` (values may differ: they are updated per solve)."""
+    key = (np.isfinite(lbx).tobytes(), np.isfinite(ubx).tobytes(), (lbx == ubx).tobytes())
+    built = _SUBPROBLEMS.setdefault(nlp, {})
+    if key not in built:
+        built[key] = ConvexSubproblem(nlp, lbx, ubx)
+    sub = built[key]
+    sub.bind(lbx, ubx)
+    return sub
+
+
+def trust_scales(nlp: FlipNlp, problem: Problem) -> np.ndarray:
+    """Each decision variable's expected range ``S`` (n,): the trust region's units (docs/model.md).
+
+    Positions: the larger distance from the start to the pad; velocities: the larger of the initial speed
+    and the free-fall speed over the drop; mass: the propellant; gimbal: its limit; controls: their ranges;
+    durations: t_f. The attitude, on which thrust and drag directions depend through sin and cos, gets a
+    tighter region: pitch 0.25 rad, pitch rate 0.25 rad per tenth of t_f (tuned on case 1, docs/benchmarks.md).
+    """
+    x0, target, p = problem.x0, problem.target, problem.params
+    distance = max(abs(x0[0] - target[0]), abs(x0[1] - target[1]))
+    speed = max(math.hypot(x0[3], x0[4]), math.sqrt(2.0 * p.gravity * abs(x0[1] - target[1])))
+    m_dry, m_wet = problem.mass_bounds
+    pitch = ATTITUDE_SCALE_RAD
+    state = np.array(
+        [distance, distance, pitch, speed, speed, 10.0 * pitch / problem.final_time, m_wet - m_dry, problem.gimbal_max]
+    )
+    blocks = {"X": state[:, None], "Xc": state[:, None], "U": problem.control_range[:, None], "tf": problem.final_time}
+    return nlp._flatten({name: np.broadcast_to(blocks[name], shape) for name, shape in nlp._shapes.items()})
+
+
+def solve_ptr(
+    nlp: FlipNlp,
+    guess: Guess | None = None,
+    problem: Problem | None = None,
+    settings: Ptr | None = None,
+    throttle_cap: float | None = None,
+) -> PtrResult:
+    """PTR from ``guess`` (the simple cold start when ``None``) on ``nlp``'s model and constraints.
+
+    ``problem`` supplies parameter values and bounds, as in :meth:`FlipNlp.solve`; ``settings`` default to
+    its case's ``[ptr]`` table, ``throttle_cap`` as in :meth:`FlipNlp.bounds`. Each iteration's cost,
+    defect, virtual control, step, subproblem time and Clarabel status are in the result's ``history``.
+    """
+    problem = problem or nlp.problem
+    settings = settings or problem.case.ptr
+    if problem is not nlp.problem and structure_key(problem) != nlp.structure:
+        raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
+    if problem.flip_limit is not None:
+        raise ValueError("flip limit: PTR does not search the flip window; solve it with Ipopt")
+    if guess is None:
+        guess = Guess(*simple_initial_guess(problem), problem.final_time)
+    lbx, ubx = nlp.bounds(problem, throttle_cap)
+    z = np.clip(nlp.initial_point(guess, problem), lbx, ubx)
+    p = parameter_vector(problem)
+    sub = convex_subproblem(nlp, lbx, ubx)
+    scale = trust_scales(nlp, problem)
+    trust = 2.0 * settings.trust_region_weight / (problem.nodes * scale**2)  # a mean over the grid
+    history = {k: [] for k in ("cost", "defect", "virtual_control", "step", "subproblem_s", "status")}
+    status, t0 = "Max_Iterations", time.perf_counter()
+    lin = sub.linearise(z, p)
+    for _ in range(settings.max_iterations):
+        step, virtual, solver_status, seconds = sub.solve(z, lin, trust, settings.virtual_control_weight)
+        history["subproblem_s"].append(seconds)
+        history["status"].append(solver_status)
+        if solver_status not in SOLVED:
+            status = f"Subproblem_Failed ({solver_status})"
+            break
+        z = z + step
+        lin = sub.linearise(z, p)
+        history["cost"].append(lin["f"])
+        history["defect"].append(float(np.max(np.abs(lin["g"][: sub.nd]))))
+        history["virtual_control"].append(float(np.sum(np.abs(virtual))))
+        history["step"].append(float(np.max(np.abs(step) / scale)))
+        if (
+            history["step"][-1] <= settings.step_tolerance
+            and history["virtual_control"][-1] <= settings.virtual_control_tolerance
+        ):
+            status = "Converged"
+            break
+    elapsed = time.perf_counter() - t0
+    w = nlp._unflatten(z)
+    grid = solved_grid(problem, w["tf"][:, 0]) if nlp.phased else None
+    return PtrResult(
+        states=w["X"],
+        controls=w["U"],
+        final_time=float(np.sum(w["tf"])) if nlp.free_time else problem.final_time,
+        objective=lin["f"],
+        status=status,
+        iterations=len(history["status"]),
+        solve_time_s=elapsed,
+        build=nlp.build,
+        transcription=nlp.method.name,
+        decision=z,
+        history=history,
+        grid=grid,
+    )

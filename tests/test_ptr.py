@@ -1,0 +1,163 @@
+"""Successive convexification (PTR): its subproblem is the NLP's linearisation, it reaches Ipopt's optimum,
+stops at once from it, and never calls a failure converged."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flipnlp import FlipNlp, build_problem, load_case
+from flipnlp.model.backends import numpy_ops
+from flipnlp.model.dynamics import dynamics, rk4_step
+from flipnlp.problem import interval_params, parameter_vector, simple_initial_guess
+from flipnlp.solution import Solution
+from flipnlp.solvers.nlp import Guess
+from flipnlp.solvers.ptr import _Assembly, convex_subproblem, solve_ptr
+
+from helpers import case1_table, case3_table, small_problem, write_case
+
+
+def perturbed_point(nlp: FlipNlp, problem, seed: int = 0) -> np.ndarray:
+    """The cold guess as a decision vector, moved by a few per cent so every term of the map is exercised."""
+    z = nlp.initial_point(Guess(*simple_initial_guess(problem), problem.final_time), problem)
+    rng = np.random.default_rng(seed)
+    return z * (1.0 + 0.03 * rng.standard_normal(z.size)) + 1e-3 * rng.standard_normal(z.size)
+
+
+def test_assembled_matrix_equals_the_dense_sum_of_its_entries():
+    rng = np.random.default_rng(1)
+    rows, cols = rng.integers(0, 7, 40), rng.integers(0, 5, 40)  # repeated positions are summed
+    sources, coefficients = rng.integers(0, 9, 40), rng.choice([-1.0, 1.0, 2.5], 40)
+    source = rng.standard_normal(9)
+    dense = np.zeros((7, 5))
+    np.add.at(dense, (rows, cols), coefficients * source[sources])
+    assembly = _Assembly(rows, cols, sources, coefficients, (7, 5), 9)
+    np.testing.assert_allclose(assembly.matrix(source).toarray(), dense, rtol=1e-14, atol=1e-14)
+    np.testing.assert_array_equal(assembly.values(source), assembly.matrix(source).data)
+
+
+def rk4_defects(problem, states, controls, durations) -> np.ndarray:
+    """``x_{k+1} − RK4(x_k, u_k, Δt_k)`` by numpy, interval by interval (each interval's own I_sp)."""
+    out = []
+    for k in range(controls.shape[1]):
+        params = interval_params(problem, k)
+        step = rk4_step(lambda x, u, p=params: dynamics(x, u, p, numpy_ops), states[:, k], controls[:, k],
+                        durations[k], problem.substeps)  # fmt: skip
+        out.append(states[:, k + 1] - step)
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("phased", [False, True], ids=["case 1, t_f free", "case 3, two free phases"])
+def test_the_subproblem_linearises_the_nlps_own_rk4_map(tmp_path, phased):
+    """Its defect rows are the RK4 interval map (numpy, to 1e-12); its Jacobian equals central differences
+    of them, columns of t_f or the phases' durations included."""
+    if phased:  # RK4 substeps of ~0.1 s, well inside its stability limit for the gimbal lag
+        table = case3_table(4)
+        table["time"]["rk4_substeps"] = 64
+        problem = build_problem(load_case(write_case(tmp_path, table)))
+        nlp = FlipNlp(problem)
+    else:
+        problem = small_problem(nodes=12, substeps=15)
+        nlp = FlipNlp(problem, free_time=True)
+    lbx, ubx = nlp.bounds(problem)
+    sub = convex_subproblem(nlp, lbx, ubx)
+    z, p = perturbed_point(nlp, problem), parameter_vector(problem)
+    lin = sub.linearise(z, p)
+    parts = nlp._unflatten(z)
+    if phased:
+        index = np.repeat(np.arange(len(problem.phases)), [ph.intervals for ph in problem.phases])
+        durations = parts["tf"][index, 0] / np.array([ph.intervals for ph in problem.phases])[index]
+    else:
+        durations = parts["tf"][0, 0] * problem.grid
+    by_hand = rk4_defects(problem, parts["X"], parts["U"], durations)
+    np.testing.assert_allclose(lin["g"][: sub.nd], by_hand, rtol=0, atol=1e-12 * np.abs(parts["X"]).max())
+
+    jacobian = np.zeros((lin["g"].size, z.size))
+    rows, cols = (np.asarray(a) for a in sub._jac.sparsity_out(1).get_triplet())
+    jacobian[rows, cols] = lin["jac"]
+    h = 1e-6 * np.maximum(np.abs(z), 1.0)
+    durations = nlp._shapes["tf"][0]  # t_f or each phase's duration: the last entries of z
+    columns = np.r_[
+        np.random.default_rng(2).choice(z.size - durations, 40, replace=False), -np.arange(1, durations + 1)
+    ]
+    for j in columns:
+        up, down = z.copy(), z.copy()
+        up[j] += h[j]
+        down[j] -= h[j]
+        column = (sub.linearise(up, p)["g"] - sub.linearise(down, p)["g"]) / (2.0 * h[j])
+        # central differences: truncation ~h² f''' and rounding ~1e-16 |g| / h, both below 1e-7 here
+        np.testing.assert_allclose(jacobian[:, j], column, rtol=0, atol=1e-7 * max(1.0, np.abs(column).max()))
+
+
+@pytest.fixture(scope="module")
+def small_optima():
+    """Case 1 at K = 30: Ipopt's optimum and PTR's from the cold start (``(problem, nlp, ipopt, ptr)``)."""
+    problem = small_problem()
+    nlp = FlipNlp(problem)
+    return problem, nlp, nlp.solve(), solve_ptr(nlp)
+
+
+def test_ptr_reaches_ipopts_optimum_from_the_cold_start(small_optima):
+    problem, _, ipopt, ptr = small_optima
+    assert ipopt.converged and ptr.converged, (ipopt.status, ptr.status)
+    assert ptr.iterations <= 30
+    # both stop at their own tolerances (Ipopt's KKT 1e-8, PTR's step 0.1 % of each range): the objectives
+    # agree to 1e-6 relative here (2e-7 at K = 90, docs/results.md)
+    assert abs(ptr.objective - ipopt.objective) <= 1e-5 * ipopt.objective
+    span = problem.control_range[:, None]
+    assert np.max(np.abs(ptr.controls - ipopt.controls) / span) < 0.01  # within 1 % of each control's range
+    history = ptr.history
+    assert history["virtual_control"][-1] <= problem.case.ptr.virtual_control_tolerance
+    assert history["step"][-1] <= problem.case.ptr.step_tolerance
+    assert all(status == "Solved" for status in history["status"])
+    assert Solution.from_result(problem, ptr, "ptr").success
+
+
+def test_ptr_stops_at_once_from_ipopts_optimum(small_optima):
+    _, nlp, ipopt, _ = small_optima
+    again = solve_ptr(nlp, Guess(ipopt.states, ipopt.controls, ipopt.final_time))
+    assert again.converged and again.iterations <= 2
+    assert again.history["virtual_control"][-1] < 1e-9
+    assert abs(again.objective - ipopt.objective) <= 1e-7 * ipopt.objective
+
+
+def test_the_virtual_control_penalty_is_exact_at_the_optimum(small_optima):
+    """An l1 penalty reproduces the constrained optimum when its weight exceeds every defect multiplier."""
+    problem, nlp, ipopt, _ = small_optima
+    multipliers = np.abs(ipopt.multipliers["lam_g"][: nlp.defect_rows])
+    assert multipliers.max() < problem.case.ptr.virtual_control_weight / 100
+
+
+def test_an_unreachable_landing_is_not_converged_and_not_verified(tmp_path):
+    """100 kg of propellant cannot stop a 1.2 km fall: the virtual control stays, PTR says so."""
+    table = case1_table()
+    table["time"].update(nodes=20, rk4_substeps=4)
+    table["vehicle"]["mass_dry_kg"] = table["vehicle"]["mass_wet_kg"] - 100.0
+    table["ptr"]["max_iterations"] = 8
+    problem = build_problem(load_case(write_case(tmp_path, table)))
+    result = solve_ptr(FlipNlp(problem))
+    assert result.status == "Max_Iterations" and not result.converged
+    assert result.history["virtual_control"][-1] > 1e-3  # the dynamics it could not meet, in the history
+    assert not Solution.from_result(problem, result, "ptr").success
+
+
+def test_a_failed_subproblem_is_reported_with_the_solvers_status():
+    problem = small_problem(nodes=10, substeps=2)
+    cap = problem.throttle_bounds[0] / 2  # a throttle cap below the minimum: no point satisfies the bounds
+    result = solve_ptr(FlipNlp(problem), throttle_cap=cap)
+    assert result.status == "Subproblem_Failed (PrimalInfeasible)", result.status
+    assert not result.converged and result.iterations == 1
+
+
+def test_ptr_weights_come_from_the_case_and_are_validated(tmp_path):
+    table = case1_table()
+    table["ptr"]["trust_region_weight"] = 0.0
+    with pytest.raises(Exception, match=r"ptr.trust_region_weight: must be > 0, got 0.0"):
+        load_case(write_case(tmp_path, table))
+    problem = small_problem(nodes=10, substeps=2)
+    settings = dataclasses.replace(problem.case.ptr, max_iterations=1)
+    assert solve_ptr(FlipNlp(problem), settings=settings).iterations == 1
+    assert copy.deepcopy(problem.case.ptr) == load_case(1).ptr
