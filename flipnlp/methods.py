@@ -19,6 +19,7 @@ class Method(StrEnum):
     IPOPT_WARM = ("ipopt (warm)", "ipopt_warm", "#1f5fa8", "-", "Ipopt optimum (warm-started from Adam)")
     IPOPT_COLD = ("ipopt (cold)", "ipopt_cold", "#1f5fa8", "-", "Ipopt optimum (cold start)")
     IPOPT_REFINED = ("ipopt (refined)", "ipopt_refined", "#2e7d4f", "-", "Ipopt optimum on the refined grid")
+    PTR = ("ptr", "ptr", "#8e44ad", "-.", "PTR (successive convexification, Clarabel)")
 
     def __new__(cls, label: str, slug: str, color: str, linestyle: str, legend: str):
         member = str.__new__(cls, label)
@@ -28,8 +29,11 @@ class Method(StrEnum):
 
     @property
     def is_ipopt(self) -> bool:
-        return self is not Method.ADAM
+        return self.slug.startswith("ipopt")
 
+
+PTR_STARTS = ("cold", "warm", "ipopt")
+"""Where PTR starts: the library's cold guess, Ipopt's warm start (Adam's solution or a file), Ipopt's optimum."""
 
 SWEEP_ORDER = (Method.IPOPT_COLD, Method.ADAM, Method.IPOPT_WARM)
 """The methods a sweep runs for each sample, in the order of its rows and figure panels."""

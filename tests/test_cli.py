@@ -122,6 +122,11 @@ def test_bad_case_file_is_refused_in_one_line(tmp_path, label, edit, message):
         (["--transcription", "euler"], "argument --transcription"),
         (["--case", "does-not-exist.toml"], "does-not-exist.toml"),
         (["--case", "4"], "--case: 4 is not a shipped case: use 1, 2 or 3, or a TOML path"),
+        (["--methods", "adam,lbfgs"], "unknown method 'lbfgs' (choose from adam, ipopt, ptr)"),
+        (["--methods", "ipopt,ptr,ptr"], "a method named twice in 'ipopt,ptr,ptr'"),
+        (["--methods", "adam,ptr"], "must include ipopt (the optimum the others are compared with)"),
+        (["--methods", "ipopt,ptr", "--max-flip-time", "3"], "--methods: ptr does not search the flip window"),
+        (["--methods", "ipopt,ptr", "--ptr-start", "warm"], "--ptr-start: warm needs Adam's solution"),
     ],
 )
 def test_bad_arguments_are_refused_in_one_line(tmp_path, args, message):

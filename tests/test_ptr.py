@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
 from flipnlp import FlipNlp, build_problem, load_case
+from flipnlp.methods import Method
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, rk4_step
 from flipnlp.problem import interval_params, parameter_vector, simple_initial_guess
@@ -17,7 +19,7 @@ from flipnlp.solution import Solution
 from flipnlp.solvers.nlp import Guess
 from flipnlp.solvers.ptr import _Assembly, convex_subproblem, solve_ptr
 
-from helpers import case1_table, case3_table, small_problem, write_case
+from helpers import case1_table, case3_table, run_cli, small_case_file, small_problem, write_case
 
 
 def perturbed_point(nlp: FlipNlp, problem, seed: int = 0) -> np.ndarray:
@@ -161,3 +163,40 @@ def test_ptr_weights_come_from_the_case_and_are_validated(tmp_path):
     settings = dataclasses.replace(problem.case.ptr, max_iterations=1)
     assert solve_ptr(FlipNlp(problem), settings=settings).iterations == 1
     assert copy.deepcopy(problem.case.ptr) == load_case(1).ptr
+
+
+def test_three_methods_side_by_side_in_the_files_the_table_and_the_figure(tmp_path):
+    from flipnlp.plots.run_figures import figure_history, load_run
+
+    out = tmp_path / "run"
+    args = ["--case", str(small_case_file(tmp_path)), "--methods", "adam,ipopt,ptr", "--adam-iterations", "300"]
+    result = run_cli("solve", *args, "--no-compile", "--no-plots", "--no-progress", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    ptr, ipopt = (json.loads((out / f"solution_{m}.json").read_text()) for m in ("ptr", "ipopt"))
+    assert ptr["method"] == "ptr (cold start, clarabel)" and ptr["status"] == "Converged" and ptr["success"]
+    assert abs(ptr["verification"]["fuel_kg"] - ipopt["verification"]["fuel_kg"]) < 0.1  # kg, one optimum
+    assert len(ptr["history"]["step"]) == ptr["iterations"] and set(ptr["history"]) >= {"defect", "subproblem_s"}
+    report = json.loads((out / "report.json").read_text())
+    assert list(report["solutions"]) == ["adam", "ipopt (warm)", "ipopt (cold)", "ptr"]
+    row = report["solutions"]["ptr"]
+    assert row["fuel_kg"] == ptr["verification"]["fuel_kg"] and row["iterations"] == ptr["iterations"]
+    assert row["throttle_mae_pct"] < 0.1  # % of the range: the same control profile as Ipopt's
+    assert "solution_ptr.json" in json.loads((out / "run.json").read_text())["files"]
+    header = next(line for line in result.stdout.splitlines() if "ipopt (cold)" in line)
+    assert header.rstrip(" ┃|").endswith("ptr")  # PTR is the table's last column
+    assert f"{row['fuel_kg']:.2f}" in result.stdout
+    figure = figure_history(load_run(out))
+    drawn = {line.get_gid() for ax in figure.axes for line in ax.lines}
+    assert {"ptr-defect", "ptr-step", "ptr-virtual-control", "ipopt-inf_pr", "adam-loss"} <= drawn
+
+
+def test_the_python_api_runs_ptr_from_ipopts_optimum():
+    from flipnlp.studies.crosscheck import run_crosscheck
+
+    problem = small_problem(nodes=20, substeps=8)
+    check = run_crosscheck(problem, ptr="ipopt")
+    ptr = check.solutions[Method.PTR]
+    assert ptr.success and ptr.iterations <= 2 and ptr.method == "ptr (ipopt start, clarabel)"
+    assert check.comparison[Method.PTR]["throttle_mae_pct"] < 0.1  # % of range: within its step tolerance (0.1 %)
+    with pytest.raises(ValueError, match="ptr: a warm start needs Adam's solution or a warm-start file"):
+        run_crosscheck(problem, ptr="warm")

@@ -18,6 +18,7 @@ examples:
   flipnlp solve --case 1 --cd 1.0                 the main job: Adam vs Ipopt, paper case 1, C_D = 1.0
   flipnlp solve --case 1 --cd 1.5 --transcription collocation --nodes 180
   flipnlp solve --case 1 --no-adam --free-time    Ipopt alone, optimal final time
+  flipnlp solve --case 1 --methods adam,ipopt,ptr three methods side by side (PTR: successive convexification)
   flipnlp solve --case 2                          the learned aerodynamic surrogate
   flipnlp warmstart --case 1 --out ws.json && flipnlp solve --case 1 --warm-start ws.json --nodes 180
 """

@@ -1,4 +1,4 @@
-"""``flipnlp solve`` (Adam, then Ipopt warm and cold, all verified) and ``flipnlp warmstart``."""
+"""``flipnlp solve`` (Adam, then Ipopt warm and cold, optionally PTR, all verified) and ``flipnlp warmstart``."""
 
 from __future__ import annotations
 
@@ -20,13 +20,30 @@ from flipnlp.cli.common import (
     warn,
 )
 from flipnlp.errors import InputError
+from flipnlp.methods import PTR_STARTS
 from flipnlp.sections import ConstantDragAero
 from flipnlp.solvers.adam_settings import GRAD_ROUTES, AdamSettings
 from flipnlp.transcription.schemes import TRANSCRIPTIONS
 
+METHOD_NAMES = ("adam", "ipopt", "ptr")
+DEFAULT_METHODS = ("adam", "ipopt")
+
+
+def method_list(text: str) -> tuple[str, ...]:
+    """``--methods``: comma-separated names from :data:`METHOD_NAMES`, each once, Ipopt among them."""
+    names = tuple(part.strip() for part in text.split(","))
+    for name in names:
+        if name not in METHOD_NAMES:
+            raise argparse.ArgumentTypeError(f"unknown method {name!r} (choose from {', '.join(METHOD_NAMES)})")
+    if len(set(names)) < len(names):
+        raise argparse.ArgumentTypeError(f"a method named twice in {text!r}")
+    if "ipopt" not in names:
+        raise argparse.ArgumentTypeError("must include ipopt (the optimum the others are compared with)")
+    return names
+
 
 def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
-    """``runs/<case>[-cd<C_D>]-<transcription>-K<nodes>[-free][-warm-<file>|-noadam|-<grad>][-adam<N>]/``.
+    """``runs/<case>[-cd<C_D>]-<transcription>-K<nodes>[-free][-ptr][-warm-<file>|-noadam|-<grad>][-adam<N>]/``.
 
     One directory per kind of run, so runs of different settings never share one.
     """
@@ -42,9 +59,11 @@ def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
         parts.append("refine")
     if case.flip.enforce:
         parts.append(f"flip{case.flip.max_time_s:g}")
+    if "ptr" in args.methods:
+        parts.append("ptr" if args.ptr_start == "cold" else f"ptr-{args.ptr_start}")
     if args.warm_start:
         parts.append(f"warm-{args.warm_start.stem}")
-    elif args.no_adam:
+    elif args.no_adam or "adam" not in args.methods:
         parts.append("noadam")
     else:
         parts += [args.grad] if args.grad != "casadi" else []
@@ -79,11 +98,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     """The ``solve`` and ``warmstart`` commands."""
     solve = sub.add_parser(
         "solve",
-        help="Adam, then Ipopt warm-started from it (and cold), all verified",
+        help="Adam, then Ipopt warm-started from it (and cold), optionally PTR, all verified",
         description="Run the paper's Adam optimiser, warm-start Ipopt (hard throttle, gimbal and "
-        "terminal constraints) from its solution, solve cold as well, re-simulate every answer with "
+        "terminal constraints) from its solution, solve cold as well, optionally solve the same NLP by "
+        "successive convexification (--methods adam,ipopt,ptr), re-simulate every answer with "
         "scipy's adaptive integrator, print a side-by-side table and write solution_adam.json, "
-        "solution_ipopt.json and report.json (SI units) into the run directory. "
+        "solution_ipopt.json, solution_ptr.json and report.json (SI units) into the run directory. "
         "Exit code 0 when the Ipopt optimum verified, 1 when it did not, 2 for bad input.",
         epilog=EXAMPLES,
     )
@@ -108,6 +128,21 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         type=float,
         metavar="S",
         help="enforce a flip of at most S seconds on Ipopt (the report's measure; Adam only reports it)",
+    )
+    nlp.add_argument(
+        "--methods",
+        type=method_list,
+        default=DEFAULT_METHODS,
+        metavar="LIST",
+        help="the methods to run and compare, from adam, ipopt, ptr (successive convexification with Clarabel; "
+        "writes solution_ptr.json), e.g. adam,ipopt,ptr; ipopt is always among them (default: adam,ipopt)",
+    )
+    nlp.add_argument(
+        "--ptr-start",
+        choices=PTR_STARTS,
+        default="cold",
+        help="where PTR starts: the library's cold guess, Ipopt's warm start (Adam's solution or --warm-start), "
+        "or Ipopt's optimum",
     )
     nlp.add_argument("--no-adam", action="store_true", help="skip Adam: Ipopt from the simple cold guess only")
     nlp.add_argument("--warm-start", type=Path, metavar="FILE", help="warm-start Ipopt from a file instead of Adam")
@@ -165,9 +200,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
     case, problem = problem_from_args(args)
     out = args.out or default_out_dir(case, args)
     warm = load_warm_start(args.warm_start, problem, args.free_time, warn=warn) if args.warm_start else None
-    if case.phase and not (args.no_adam or warm is not None):
+    if case.phase and not (args.no_adam or "adam" not in args.methods or warm is not None):
         warn(f"flipnlp: notice: {case.name} has {len(case.phase)} phases: Adam (the paper's one-phase method) skipped")
-    adam = None if (args.no_adam or warm is not None or case.phase) else adam_settings(args, problem)
+    no_adam = args.no_adam or "adam" not in args.methods
+    ptr = args.ptr_start if "ptr" in args.methods else None
+    if ptr is not None and case.flip.enforce:
+        raise InputError("--methods: ptr does not search the flip window of --max-flip-time (Ipopt does); drop one")
+    if ptr == "warm" and warm is None and (no_adam or case.phase):
+        raise InputError("--ptr-start: warm needs Adam's solution (adam in --methods) or --warm-start FILE")
+    adam = None if (no_adam or warm is not None or case.phase) else adam_settings(args, problem)
     prepare_run_dir(out, case, args.overwrite, sys.argv)  # refuse a file or another run's directory before any work
     check = run_crosscheck(
         problem,
@@ -180,6 +221,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         evaluation=evaluation_of(args),
         sensitivities=args.sensitivities,
         refine=args.refine,
+        ptr=ptr,
     )
     notify_fallback(check.solutions.values())
     reference = check.reference

@@ -24,7 +24,7 @@ from flipnlp.report import summary_rows
 from flipnlp.solution import read_trajectory, save_solution
 
 MANIFEST = "run.json"
-SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json")
+SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json", "solution_ptr.json")
 FIGURE_NAMES = ("controls", "trajectory", "states", "convergence")
 LEGACY_FILES = (*SOLUTION_FILES, "report.json", *(f"{n}.{e}" for n in FIGURE_NAMES for e in ("png", "svg")))
 
@@ -129,12 +129,13 @@ def save_run(
     out: Path, problem, check, *, transcription: str, free_time: bool, command: list[str] | None = None
 ) -> list[Path]:
     """Write a cross-check's files into ``out``: ``solution_ipopt.json`` (the reference optimum),
-    ``solution_adam.json`` (when Adam ran), ``report.json`` and last the manifest ``run.json`` (recording
-    ``command``; figures drawn later add themselves); return their paths."""
+    ``solution_adam.json`` and ``solution_ptr.json`` (when they ran), ``report.json`` and last the manifest
+    ``run.json`` (recording ``command``; figures drawn later add themselves); return their paths."""
     out = Path(out)
     written = [save_solution(check.reference, problem, out / "solution_ipopt.json")]
-    if Method.ADAM in check.solutions:
-        written.append(save_solution(check.solutions[Method.ADAM], problem, out / "solution_adam.json"))
+    for method in (Method.ADAM, Method.PTR):
+        if method in check.solutions:
+            written.append(save_solution(check.solutions[method], problem, out / f"solution_{method.slug}.json"))
     report = {
         "case": problem.case.to_dict(),
         "transcription": transcription,

@@ -25,9 +25,9 @@ from flipnlp.verification import flip_nodes
 def load_run(run_dir: Path) -> dict[Method, dict]:
     """The solution files of a run directory by method (those the run wrote).
 
-    ``solution_adam.json`` is :attr:`Method.ADAM`; ``solution_ipopt.json`` is the
-    run's reference optimum, warm or cold as its ``report.json`` says (cold when
-    it does not). With a ``run.json`` only the files it lists are read (a stray
+    ``solution_adam.json`` is :attr:`Method.ADAM`, ``solution_ptr.json`` :attr:`Method.PTR`;
+    ``solution_ipopt.json`` is the run's reference optimum, warm or cold as its ``report.json`` says (cold
+    when it does not). With a ``run.json`` only the files it lists are read (a stray
     file of another run is never overlaid); every file goes through
     :func:`flipnlp.io.run_dir.read_solution` (one-line errors).
     """
@@ -36,8 +36,9 @@ def load_run(run_dir: Path) -> dict[Method, dict]:
     out = {}
     if "solution_ipopt.json" in listed:
         out[reference_method(run_dir)] = read_solution(run_dir / "solution_ipopt.json")
-    if "solution_adam.json" in listed:
-        out[Method.ADAM] = read_solution(run_dir / "solution_adam.json")
+    for method in (Method.ADAM, Method.PTR):
+        if f"solution_{method.slug}.json" in listed:
+            out[method] = read_solution(run_dir / f"solution_{method.slug}.json")
     if not out:
         raise InputError(f"{run_dir}: no solution_ipopt.json or solution_adam.json (is it a flipnlp solve run?)")
     return out
@@ -291,13 +292,15 @@ def figure_states(runs: dict):
 
 
 def figure_history(runs: dict):
-    """Convergence: Adam's loss and its terminal miss (each on its own axes), Ipopt's infeasibilities.
+    """Convergence: Adam's loss and its terminal miss (each on its own axes), Ipopt's infeasibilities, PTR's
+    defect, step and virtual control.
 
     Panels only for the methods the run has (no empty Adam panel after ``--no-adam``).
     """
     ipopt = next((runs[m] for m in runs if m.is_ipopt), None)
     has_ipopt = ipopt is not None and bool(ipopt["history"].get("inf_pr"))
-    panels = (2 if Method.ADAM in runs else 0) + (1 if has_ipopt else 0)
+    has_ptr = Method.PTR in runs and bool(runs[Method.PTR]["history"].get("step"))
+    panels = (2 if Method.ADAM in runs else 0) + (1 if has_ipopt else 0) + (1 if has_ptr else 0)
     fig, axes = plt.subplots(1, max(panels, 1), figsize=(5.2 * max(panels, 1), 4), squeeze=False)
     axes = list(axes[0])
     if Method.ADAM in runs:
@@ -320,6 +323,18 @@ def figure_history(runs: dict):
         ax.set_ylabel("infeasibility [-]")
         ax.xaxis.get_major_locator().set_params(integer=True)
         ax.set_title("Ipopt", fontsize=10)
+        ax.legend(fontsize=8)
+    if has_ptr:
+        h, ax = runs[Method.PTR]["history"], axes.pop(0)
+        it = np.arange(1, len(h["step"]) + 1)
+        ax.semilogy(it, h["defect"], "o-", ms=3, label="largest defect of the dynamics", gid="ptr-defect")
+        ax.semilogy(it, h["step"], "s-", ms=3, label="largest step / its variable's range", gid="ptr-step")
+        ax.semilogy(it, np.maximum(h["virtual_control"], 1e-16), "^-", ms=3, label="virtual control ‖ν‖₁",
+                    gid="ptr-virtual-control")  # fmt: skip
+        ax.set_xlabel("PTR iteration (one convex subproblem each)")
+        ax.set_ylabel("[-] (non-dimensional)")
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.set_title("PTR", fontsize=10)
         ax.legend(fontsize=8)
     for ax in fig.axes:
         ax.grid(alpha=0.3, which="both")

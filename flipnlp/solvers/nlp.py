@@ -55,6 +55,7 @@ class Guess:
     controls: np.ndarray
     final_time: float
     multipliers: dict | None = None
+    durations: np.ndarray | None = None  # with phases: each phase's duration (else the case's, stretched)
 
 
 @dataclass
@@ -265,11 +266,13 @@ class FlipNlp:
         return self._flatten(lo), self._flatten(hi)
 
     def initial_point(self, guess: Guess, problem: Problem) -> np.ndarray:
-        """``guess`` as a decision vector (collocation points interpolated; with phases, ``problem``'s guessed
-        durations stretched to the guess's total time)."""
+        """``guess`` as a decision vector (collocation points interpolated; with phases, the guess's durations,
+        else ``problem``'s guessed ones stretched to the guess's total time)."""
         parts = {"X": guess.states, "U": guess.controls}
         parts.update(self.method.extra_guess(guess.states, guess.controls))
-        if self.phased:
+        if self.phased and guess.durations is not None:
+            parts["tf"] = np.asarray(guess.durations, float)[:, None]
+        elif self.phased:
             durations = np.array([ph.duration for ph in problem.phases])
             parts["tf"] = (durations * guess.final_time / durations.sum())[:, None]
         elif self.free_time:

@@ -1,8 +1,9 @@
-"""The cross-check: Adam (the paper's method) beside the Ipopt optimum, both verified.
+"""The cross-check: Adam (the paper's method), the Ipopt optimum and successive convexification (PTR), all
+verified.
 
 ``run_crosscheck`` runs Adam, warm-starts Ipopt from Adam's controls and
 rolled-out states, solves the NLP cold as well (so the warm start's value is
-measured), and compares the controls with the Ipopt optimum.
+measured), optionally runs PTR on the same NLP, and compares every method's controls with the Ipopt optimum.
 """
 
 from __future__ import annotations
@@ -11,14 +12,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flipnlp.methods import Method
-from flipnlp.problem import Problem
+from flipnlp.methods import PTR_STARTS, Method
+from flipnlp.problem import Problem, phase_of
 from flipnlp.solution import Solution, controls_from_si, held_controls
 from flipnlp.solvers.adam import AdamResult, run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
 from flipnlp.solvers.codegen import IN_VM, Evaluation
 from flipnlp.solvers.ipopt import solution_from_nlp
 from flipnlp.solvers.nlp import FlipNlp, Guess, NlpResult, shared_nlp
+from flipnlp.solvers.ptr import PtrResult, solve_ptr
 from flipnlp.solvers.refine import Refined
 from flipnlp.solvers.refine import refine as refine_mesh
 
@@ -28,6 +30,15 @@ def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) 
     history = dict(result.history, best_iteration=result.best_iteration, best_loss=result.loss)
     method = f"adam ({settings.grad} gradient)"
     return Solution.from_result(problem, result, method, converged=result.completed, history=history)
+
+
+def run_ptr(nlp: FlipNlp, problem: Problem, start: str, warm_start: Guess | None, ipopt: NlpResult) -> PtrResult:
+    """PTR from ``start`` (:data:`PTR_STARTS`): cold, Ipopt's warm start, or the Ipopt result ``ipopt``."""
+    if start == "warm" and warm_start is None:
+        raise ValueError("ptr: a warm start needs Adam's solution or a warm-start file")
+    durations = None if ipopt.grid is None else np.bincount(phase_of(problem), ipopt.grid) * ipopt.final_time
+    optimum = Guess(ipopt.states, ipopt.controls, ipopt.final_time, durations=durations)
+    return solve_ptr(nlp, {"cold": None, "warm": warm_start, "ipopt": optimum}[start], problem)
 
 
 def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
@@ -45,7 +56,7 @@ class CrossCheck:
 
     solutions: dict[Method, Solution]
     comparison: dict[str, dict] = field(default_factory=dict)
-    results: dict[Method, NlpResult] = field(default_factory=dict, repr=False)  # Ipopt's raw results
+    results: dict[Method, NlpResult | PtrResult] = field(default_factory=dict, repr=False)  # raw NLP results
     nlp: FlipNlp | None = field(default=None, repr=False)  # the built solver they came from
     refined: Refined | None = field(default=None, repr=False)  # the refinement, when asked for
 
@@ -75,14 +86,18 @@ def run_crosscheck(
     evaluation: Evaluation = IN_VM,
     sensitivities: bool = False,
     refine: bool = False,
+    ptr: str | None = None,
 ) -> CrossCheck:
-    """Adam (unless ``adam`` is None), Ipopt warm and cold, all verified.
+    """Adam (unless ``adam`` is None), Ipopt warm and cold, PTR (unless ``ptr`` is None), all verified.
 
     ``evaluation`` says whether Adam's gradient and the NLP run from cached, compiled C; with
     ``sensitivities`` the reference optimum carries its KKT sensitivities (:mod:`flipnlp.solvers.sensitivity`)
     when it converged; with ``refine`` the warm optimum (the cold one without Adam, or when the warm did not
-    converge) is refined until it verifies (:mod:`flipnlp.solvers.refine`), as one more solution.
+    converge) is refined until it verifies (:mod:`flipnlp.solvers.refine`), as one more solution. ``ptr``
+    (:data:`PTR_STARTS`) says where PTR (:mod:`flipnlp.solvers.ptr`) starts on the same NLP.
     """
+    if ptr is not None and ptr not in PTR_STARTS:
+        raise ValueError(f"ptr: expected one of {list(PTR_STARTS)} or None, got {ptr!r}")
     nlp = shared_nlp(problem, transcription, free_time=free_time, evaluation=evaluation)
     solutions: dict[Method, Solution] = {}
     if adam is not None and warm_start is None:
@@ -95,12 +110,15 @@ def run_crosscheck(
     results[Method.IPOPT_COLD] = nlp.solve(verbose=verbose, problem=problem)
     solutions.update({method: solution_from_nlp(problem, result) for method, result in results.items()})
     check = CrossCheck(solutions=solutions, results=results, nlp=nlp)
+    warm = results.get(Method.IPOPT_WARM)
+    optimum = warm if warm is not None and warm.converged else results[Method.IPOPT_COLD]  # on the case's grid
     if refine:
-        warm = results.get(Method.IPOPT_WARM)
-        start = warm if warm is not None and warm.converged else results[Method.IPOPT_COLD]
-        check.refined = refine_mesh(nlp, start, problem)
+        check.refined = refine_mesh(nlp, optimum, problem)
         results[Method.IPOPT_REFINED] = check.refined.result
         solutions[Method.IPOPT_REFINED] = solution_from_nlp(check.refined.problem, check.refined.result)
+    if ptr is not None:
+        results[Method.PTR] = run_ptr(nlp, problem, ptr, warm_start, optimum)
+        solutions[Method.PTR] = Solution.from_result(problem, results[Method.PTR], f"ptr ({ptr} start, clarabel)")
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
     if sensitivities and results[check.reference_label].converged:
