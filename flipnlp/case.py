@@ -264,6 +264,13 @@ def _validate_closed_loop(case: Case) -> None:
     _check(case.truth.wind_reference_height_m > 0, "truth.wind_reference_height_m", "must be > 0")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
+    _check(
+        g.solver in GUIDANCE_SOLVERS,
+        "guidance.solver",
+        f"expected one of {', '.join(GUIDANCE_SOLVERS)}, got {g.solver!r}",
+    )
+    _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
+    _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
                                         "estimation_drift", "alternative_sigmas", "upright_final_s",
                                         "upright_pitch_deg", "upright_pitch_rate_degps"))  # fmt: skip
@@ -345,7 +352,10 @@ def load_case(case: str | Path) -> Case:
     return parse_case(data, source=str(path))
 
 
-SETTABLE = ("disturbance", "truth", "guidance", "touchdown", "lqr")
+GUIDANCE_SOLVERS = ("ipopt", "ptr")
+"""Who re-solves in flight (``guidance.solver``): the NLP by Ipopt, or by successive convexification."""
+
+SETTABLE = ("disturbance", "truth", "guidance", "touchdown", "lqr", "ptr")
 """Sections whose keys ``flipnlp closed-loop --set SECTION.KEY=VALUE`` may change."""
 
 

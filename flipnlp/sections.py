@@ -99,6 +99,7 @@ class Ptr:
     trust_region_weight: float  # w_tr on the squared step in units of each variable's range
     step_tolerance: float  # converged when the largest step is below this share of its variable's range...
     virtual_control_tolerance: float  # ...and the virtual control's l1 norm below this
+    feasibility_tolerance: float  # a closed-loop re-plan is flown once its largest defect is below this
 
 
 @dataclass(frozen=True)
@@ -196,6 +197,9 @@ class Guidance:
     flyout_s: float
     max_iterations: int
     solver_iterations_per_s: float
+    solver: str  # "ipopt" or "ptr": who re-solves in flight
+    ptr_iterations: int  # PTR: convex subproblems per attempt (a real-time iteration scheme)
+    ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
     free_time_fallback: bool
     retime_guess_s: float
     estimate: bool

@@ -470,6 +470,36 @@ def test_landable_says_whether_any_guidance_could_land(small_case):
     assert landable(Truth(other, zero_draw(other)), planner, plan) is None  # the planner cannot model it
 
 
+def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_case):
+    """The disturbed run above, re-planned by PTR (three subproblems per attempt): it lands; every accepted
+    re-plan ran at most three subproblems; at a slow PTR speed the same iterations make re-solves late."""
+    from flipnlp.studies.closed_loop.study import touchdown
+
+    case = with_settings(small_case, ["guidance.solver=ptr"])
+    draw = dataclasses.replace(zero_draw(case), thrust_bias=-0.03, wind_mps=4.0)
+    flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
+    flight = flights["closed_loop"]
+    assert touchdown(flights["truth"], flight, case)["landed"]
+    accepted = [r for r in flight.resolves if r["accepted"]]
+    assert len(accepted) >= len(flight.resolves) - 1 and all(r["iterations"] <= 3 for r in accepted)
+    assert {r["status"] for r in accepted} <= {"Converged", "Max_Iterations"}  # flown when feasible, converged or not
+    assert not any(r["late"] for r in flight.resolves)  # 3 subproblems at 50/s fit a 1 s re-plan interval
+    slow = with_settings(case, ["guidance.ptr_iterations_per_s=2"])  # 2 per second: 3 need two intervals
+    late = fly_methods(RunSpec(0, slow, draw, methods=("closed_loop",)))["closed_loop"]
+    assert all(r["late"] == (r["iterations"] > 2) for r in late.resolves) and any(r["late"] for r in late.resolves)
+
+
+def test_the_oracle_asks_ipopt_whoever_replans(small_case):
+    from flipnlp.studies.closed_loop.oracle import landable
+    from flipnlp.studies.closed_loop.study import nominal_plan
+
+    case = with_settings(small_case, ["guidance.solver=ptr"])
+    plan, planner = nominal_plan(case)
+    weak = dataclasses.replace(zero_draw(case), thrust_bias=-0.4)
+    assert landable(Truth(case, zero_draw(case)), planner, plan) is True
+    assert landable(Truth(case, weak), planner, plan) is False
+
+
 def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.guidance import Planner
     from flipnlp.studies.closed_loop.oracle import ORACLE_ITERATIONS, landable
@@ -541,6 +571,8 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
         ("guidance.alternative_sigmas=-1", "guidance.alternative_sigmas: must be >= 0"),
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, truth, guidance, touchdown"),
+        ("guidance.solver=snopt", "guidance.solver: expected one of ipopt, ptr, got 'snopt'"),
+        ("guidance.ptr_iterations=0", "guidance.ptr_iterations: must be >= 1, got 0"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
     ],
 )

@@ -56,6 +56,7 @@ class PtrResult:
     decision: np.ndarray = field(repr=False)
     history: dict = field(repr=False, default_factory=dict)
     grid: np.ndarray | None = None  # with phases: the solved intervals' shares of final_time
+    feasible: bool = False  # the last iterate meets the dynamics (ptr.feasibility_tolerance), converged or not
 
     @property
     def converged(self) -> bool:
@@ -309,4 +310,14 @@ def solve_ptr(
         decision=z,
         history=history,
         grid=grid,
+        feasible=not status.startswith("Subproblem_Failed") and _meets_dynamics(history, settings),
+    )
+
+
+def _meets_dynamics(history: dict, settings: Ptr) -> bool:
+    """Whether the last iterate's defect and virtual control are within ``settings``' tolerances."""
+    if not history["defect"]:
+        return False
+    return history["defect"][-1] <= settings.feasibility_tolerance and (
+        history["virtual_control"][-1] <= settings.virtual_control_tolerance
     )

@@ -39,6 +39,7 @@ import numpy as np
 from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 from flipnlp.solvers.nlp import FlipNlp, Guess
+from flipnlp.solvers.ptr import solve_ptr
 from flipnlp.studies.closed_loop.estimation import FactorEstimator, planner_parameters, propagate
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
@@ -134,7 +135,8 @@ def fly_open_loop(truth: Truth, plan: Plan, final_time_s: float) -> Flight:
 class Attempt:
     """One re-solve's question to the :class:`Planner`: land at ``landing_s`` [s] from ``x`` (non-dimensional)
     measured at ``t_s`` [s], with the :data:`ESTIMATED` ``factors``, warm from the ``previous`` plan; ``cap`` a
-    throttle reserve, ``free_time`` a free landing time, ``max_iter`` Ipopt's limit (None: the guidance's)."""
+    throttle reserve, ``free_time`` a free landing time, ``max_iter`` Ipopt's limit (None: the guidance's),
+    ``solver`` who solves it (None: ``guidance.solver``)."""
 
     x: np.ndarray
     t_s: float
@@ -144,6 +146,7 @@ class Attempt:
     cap: float | None = None
     free_time: bool = False
     max_iter: int | None = None
+    solver: str | None = None
 
 
 class Planner:
@@ -186,18 +189,31 @@ class Planner:
         return Guess(states, controls, (final_time_s - t_s) / self.problem.scales.time_s, plan.multipliers)
 
     def solve(self, attempt: Attempt) -> tuple[Plan | None, str, int]:
-        """One re-solve: ``(plan or None, Ipopt status, iterations)``."""
+        """One re-solve: ``(plan or None, the solver's status, iterations)``.
+
+        Ipopt's plan is flown when it converged; PTR's (``guidance.solver = "ptr"``: at most
+        ``guidance.ptr_iterations`` subproblems from the previous plan, a real-time iteration) when it
+        converged or its last iterate meets the dynamics (``ptr.feasibility_tolerance``): every other
+        constraint holds at every PTR iterate.
+        """
         a = attempt
         problem = self.problem_at(a.x, a.t_s, a.landing_s, a.factors)
         guess = self.guess(a.previous, a.x, a.t_s, a.landing_s)
         nlp = self.free_nlp if a.free_time else self.nlp
         guess.multipliers = nlp.fitted_multipliers(guess.multipliers)
-        max_iter = self.guidance.max_iterations if a.max_iter is None else a.max_iter
-        result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap)
-        if not result.converged:
+        if (a.solver or self.guidance.solver) == "ptr":
+            settings = dataclasses.replace(problem.case.ptr, max_iterations=self.guidance.ptr_iterations)
+            result = solve_ptr(nlp, guess, problem, settings, throttle_cap=a.cap)
+            flyable = result.converged or result.feasible
+        else:
+            max_iter = self.guidance.max_iterations if a.max_iter is None else a.max_iter
+            result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap)
+            flyable = result.converged
+        if not flyable:
             return None, result.status, result.iterations
         duration_s = result.final_time * self.problem.scales.time_s
-        plan = Plan(a.t_s, duration_s, result.states, result.controls, result.multipliers, a.free_time)
+        multipliers = getattr(result, "multipliers", None)  # Ipopt's, for the next warm start
+        plan = Plan(a.t_s, duration_s, result.states, result.controls, multipliers, a.free_time)
         return plan, result.status, result.iterations
 
 
@@ -213,8 +229,10 @@ class Replanner:
         self.planner, self.flight, self.estimator, self.record_plans = planner, flight, estimator, record_plans
         self.cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
         self.use_alternative = estimate and self.guidance.alternative_sigmas > 0
-        # Ipopt iterations the flight computer runs per re-plan interval
-        self.per_interval = self.guidance.solver_iterations_per_s * self.guidance.replan_every_s
+        # the solver's iterations the flight computer runs per re-plan interval
+        ptr = self.guidance.solver == "ptr"
+        rate = self.guidance.ptr_iterations_per_s if ptr else self.guidance.solver_iterations_per_s
+        self.per_interval = rate * self.guidance.replan_every_s
 
     @property
     def lead_s(self) -> float:

@@ -21,13 +21,15 @@ def oracle_verdict(
 ) -> bool | None:
     """Does the planner's NLP from ``x0`` at t = 0 with the :data:`ESTIMATED` ``factors`` have a solution?
     Tried with the fixed landing ``landing_s`` [s], then with a free one started from each of
-    :data:`ORACLE_LATER_GUESSES_S` after it, :data:`ORACLE_ITERATIONS` each.
+    :data:`ORACLE_LATER_GUESSES_S` after it, :data:`ORACLE_ITERATIONS` Ipopt iterations each (Ipopt whoever
+    re-plans in flight: the question is the problem's, not the guidance's).
 
     Returns ``None`` when no start converged, else whether the first that did needed a free landing time.
     """
     starts = [(False, 0.0)] + [(True, later) for later in ORACLE_LATER_GUESSES_S]
     for free_time, later in starts:
-        attempt = Attempt(x0, 0.0, landing_s + later, factors, nominal, free_time=free_time, max_iter=ORACLE_ITERATIONS)
+        attempt = Attempt(x0, 0.0, landing_s + later, factors, nominal, free_time=free_time,
+                          max_iter=ORACLE_ITERATIONS, solver="ipopt")  # fmt: skip
         plan, _, _ = planner.solve(attempt)
         if plan is not None:
             return free_time

@@ -1,0 +1,172 @@
+"""PTR (successive convexification) beside Ipopt, and its conic subproblem through Clarabel's own API beside CVXPY.
+
+Usage: python benchmarks/bench_ptr.py [--repeats 5] [--subproblems 20] [--no-cvxpy]
+
+Part 1, per case (case 1 at C_D 0.5 / 1.0 / 1.5, case 2, case 3; compiled C, warm cache): Ipopt cold and PTR
+cold on the same NLP (median solve time over the repeats, iterations, verified fuel, their difference), PTR
+from Ipopt's optimum (iterations) and PTR's median subproblem time.
+
+Part 2, case 1 C_D 1.0, K = 90: one PTR subproblem at a fixed linearisation (PTR's fifth iterate from the cold
+start), solved repeatedly (a) by Clarabel through its Python API with the values updated in place and (b) by
+CVXPY with DPP parameters (per-interval Jacobian blocks, right-hand sides, gradient) handing the same QP to
+Clarabel with the same settings; medians of the whole call (update + solve), and the largest difference of the
+two steps. Needs ``pip install cvxpy`` (not a flipnlp dependency).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import time
+
+import numpy as np
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from flipnlp import FlipNlp, build_problem, load_case, with_overrides
+from flipnlp.problem import parameter_vector, phase_of
+from flipnlp.solution import Solution
+from flipnlp.solvers.codegen import Evaluation
+from flipnlp.solvers.nlp import Guess
+from flipnlp.solvers.ptr import convex_subproblem, solve_ptr, trust_scales
+
+CASES = (("1", 0.5), ("1", 1.0), ("1", 1.5), ("2", None), ("3", None))
+
+
+def compare_methods(repeats: int) -> Table:
+    table = Table(title=f"PTR and Ipopt on the same NLP (compiled C; medians of {repeats})", title_justify="left")
+    columns = ("case", "Ipopt [s]", "it", "PTR [s]", "it", "PTR / Ipopt", "fuel Ipopt [kg]", "fuel PTR [kg]",
+               "Δ fuel [%]", "PTR from Ipopt: it", "subproblem [ms]", "verified")  # fmt: skip
+    for col in columns:
+        table.add_column(escape(col), justify="right")
+    for name, cd in CASES:
+        case = load_case(name) if cd is None else with_overrides(load_case(name), drag_coefficient=cd)
+        problem = build_problem(case)
+        nlp = FlipNlp(problem, evaluation=Evaluation(compile=True))
+        ipopt = [nlp.solve() for _ in range(repeats)]
+        ptr = [solve_ptr(nlp) for _ in range(repeats)]
+        best = ipopt[-1]
+        durations = None if best.grid is None else np.bincount(phase_of(problem), best.grid) * best.final_time
+        again = solve_ptr(nlp, Guess(best.states, best.controls, best.final_time, durations=durations))
+        fuel_i = Solution.from_result(problem, best, "ipopt").verification
+        fuel_p = Solution.from_result(problem, ptr[-1], "ptr").verification
+        t_i = statistics.median(r.solve_time_s for r in ipopt)
+        t_p = statistics.median(r.solve_time_s for r in ptr)
+        sub_ms = 1e3 * statistics.median(s for r in ptr for s in r.history["subproblem_s"])
+        label = f"case {name}" + (f", C_D {cd:g}" if cd is not None else "")
+        table.add_row(label, f"{t_i:.3f}", str(best.iterations), f"{t_p:.3f}", str(ptr[-1].iterations),
+                      f"{t_p / t_i:.1f}", f"{fuel_i.fuel_kg:.1f}", f"{fuel_p.fuel_kg:.1f}",
+                      f"{100 * (fuel_p.fuel_kg - fuel_i.fuel_kg) / fuel_i.fuel_kg:+.4f}",
+                      str(again.iterations), f"{sub_ms:.1f}",
+                      f"{fuel_i.passed and best.converged} / {fuel_p.passed and ptr[-1].converged}")  # fmt: skip
+    return table
+
+
+def one_subproblem(problem, nlp):
+    """PTR's fifth iterate from the cold start: the point, its linearisation, the trust diagonal, w_vc."""
+    settings = dataclasses.replace(problem.case.ptr, max_iterations=5)
+    z = solve_ptr(nlp, settings=settings).decision
+    lbx, ubx = nlp.bounds(problem)
+    sub = convex_subproblem(nlp, lbx, ubx)
+    lin = sub.linearise(z, parameter_vector(problem))
+    trust = 2.0 * problem.case.ptr.trust_region_weight / (problem.nodes * trust_scales(nlp, problem) ** 2)
+    return sub, z, lin, trust, problem.case.ptr.virtual_control_weight, lbx, ubx
+
+
+def cvxpy_model(problem, nlp, sub, lin, trust, w_vc, lbx, ubx):
+    """The same QP in CVXPY with DPP parameters; returns ``(problem, set_values(z, lin), step())``."""
+    import cvxpy as cp
+    import scipy.sparse as sp
+
+    K, n = problem.nodes, lbx.size
+    X, U = cp.Variable((8, K + 1)), cp.Variable((2, K))
+    vp, vn = cp.Variable((8, K), nonneg=True), cp.Variable((8, K), nonneg=True)
+    dz = cp.hstack([cp.vec(X, order="F"), cp.vec(U, order="F")])
+    Ax = [cp.Parameter((8, 8)) for _ in range(K)]
+    Bu = [cp.Parameter((8, 2)) for _ in range(K)]
+    g = cp.Parameter((8, K))
+    boundary = cp.Parameter(14)
+    grad = cp.Parameter(n)
+    finite_lo, finite_hi = np.flatnonzero(np.isfinite(lbx)), np.flatnonzero(np.isfinite(ubx))
+    lo, hi = cp.Parameter(finite_lo.size), cp.Parameter(finite_hi.size)
+    rows, cols = (np.asarray(a) for a in sub._jac.sparsity_out(1).get_triplet())
+    hess_rows, hess_cols = (np.asarray(a) for a in sub._hess.sparsity_out(0).get_triplet())
+    upper = hess_rows <= hess_cols
+    H = sp.coo_matrix((lin["hess"], (hess_rows[upper], hess_cols[upper])), shape=(n, n)).toarray()
+    Q = sp.csc_matrix(np.triu(H) + np.triu(H, 1).T + np.diag(trust))
+    constraints = [X[:, k + 1] + Ax[k] @ X[:, k] + Bu[k] @ U[:, k] + g[:, k] == vp[:, k] - vn[:, k] for k in range(K)]
+    constraints += [cp.hstack([X[:, 0], X[:6, K]]) == boundary, dz[finite_lo] >= lo, dz[finite_hi] <= hi]
+    objective = grad @ dz + 0.5 * cp.quad_form(dz, cp.psd_wrap(Q)) + w_vc * (cp.sum(vp) + cp.sum(vn))
+    model = cp.Problem(cp.Minimize(objective), constraints)
+    assert model.is_dpp()
+
+    def set_values(z, lin):
+        jac = sp.coo_matrix((lin["jac"], (rows, cols)), shape=(lin["g"].size, n)).tocsr()
+        for k in range(K):
+            block = jac[8 * k : 8 * k + 8]
+            Ax[k].value = block[:, 8 * k : 8 * k + 8].toarray()
+            Bu[k].value = block[:, 8 * (K + 1) + 2 * k : 8 * (K + 1) + 2 * k + 2].toarray()
+        g.value = lin["g"][: 8 * K].reshape(K, 8).T
+        boundary.value = -lin["g"][8 * K : 8 * K + 14]
+        grad.value = lin["grad"]
+        lo.value, hi.value = lbx[finite_lo] - z[finite_lo], ubx[finite_hi] - z[finite_hi]
+
+    return model, set_values, lambda: dz.value
+
+
+def compare_solvers(count: int, cvxpy: bool) -> Table:
+    problem = build_problem(load_case(1))
+    nlp = FlipNlp(problem, evaluation=Evaluation(compile=True))
+    sub, z, lin, trust, w_vc, lbx, ubx = one_subproblem(problem, nlp)
+    table = Table(title=f"one PTR subproblem, case 1, K = 90 (median of {count} calls)", title_justify="left")
+    for col in ("interface", "call [ms]", "of which Clarabel [ms]", "ratio", "largest step difference"):
+        table.add_column(escape(col), justify="right")
+    direct, inside = [], []
+    for _ in range(count):
+        t0 = time.perf_counter()
+        step, _, status, seconds = sub.solve(z, lin, trust, w_vc)
+        direct.append(time.perf_counter() - t0)
+        inside.append(seconds)
+    assert status == "Solved", status
+    base = statistics.median(direct)
+    table.add_row("Clarabel's API, values updated in place", f"{1e3 * base:.1f}",
+                  f"{1e3 * statistics.median(inside):.1f}", "1.0", "—")  # fmt: skip
+    try:
+        import cvxpy as cp
+    except ImportError:
+        cvxpy = False
+    if not cvxpy:
+        table.add_row("CVXPY (DPP)", "skipped or not installed", "", "", "")
+        return table
+    model, set_values, cvx_step = cvxpy_model(problem, nlp, sub, lin, trust, w_vc, lbx, ubx)
+    options = {"equilibrate_enable": False, "iterative_refinement_enable": False, "presolve_enable": False}
+    times, inside = [], []
+    for _ in range(count + 1):  # the first call compiles the DPP problem: not timed
+        t0 = time.perf_counter()
+        set_values(z, lin)
+        model.solve(solver=cp.CLARABEL, **options)
+        times.append(time.perf_counter() - t0)
+        inside.append(model.solver_stats.solve_time)
+    difference = float(np.max(np.abs(cvx_step() - step) / trust_scales(nlp, problem)))
+    median = statistics.median(times[1:])
+    table.add_row(f"CVXPY {cp.__version__} with DPP parameters, Clarabel", f"{1e3 * median:.1f}",
+                  f"{1e3 * statistics.median(inside[1:]):.1f}", f"{median / base:.1f}",
+                  f"{difference:.1e} of its range")  # fmt: skip
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--subproblems", type=int, default=20)
+    parser.add_argument("--no-cvxpy", action="store_true", help="skip part 2's CVXPY row")
+    args = parser.parse_args()
+    console = Console(width=200)
+    console.print(compare_methods(args.repeats))
+    console.print(compare_solvers(args.subproblems, not args.no_cvxpy))
+
+
+if __name__ == "__main__":
+    main()
