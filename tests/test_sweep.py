@@ -15,7 +15,7 @@ from flipnlp import build_problem, load_case, solve_ipopt
 from flipnlp.files import write_json
 from flipnlp.studies.batch import Batch, read_rows
 from flipnlp.studies.dispersions import DISPERSIONS
-from flipnlp.studies.sweep import Sample, dispersed_case, draw_samples, run_sweep, summarize
+from flipnlp.studies.sweep import Sample, dispersed_case, draw_samples, run_sweep, summarize, sweep_identity
 
 from helpers import run_cli
 
@@ -49,6 +49,22 @@ def test_local_sweep_writes_rows_summary_and_figure(tmp_path):
     assert (out / "sweep.png").stat().st_size > 10_000
     again = run_cli("sweep", *FAST, "--dispersions", "2", "--out", str(out))
     assert again.returncode == 2 and "--resume" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+
+
+def test_a_sweep_with_ptr_adds_its_column_and_a_new_identity(tmp_path):
+    out = tmp_path / "sweep"
+    result = run_cli("sweep", *FAST, "--dispersions", "2", "--ptr", "--workers", "1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    for r in rows_of(out):
+        assert r["ptr_status"] == "Converged" and r["ptr_success"] is True and 0 < r["ptr_iterations"] <= 30
+        assert r["ptr_fuel_kg"] == pytest.approx(r["ipopt_cold_fuel_kg"], rel=1e-5)  # one optimum (docs/results.md)
+    summary = json.loads((out / "summary.json").read_text())["summary"]["1"]
+    assert list(summary) == ["ipopt_cold", "adam", "ipopt_warm", "ptr"] and summary["ptr"]["verified"] == 2
+    assert "ptr" in result.stdout
+    plain = draw_samples(load_case(1), "1", [1.0], 2, seed=0, adam_iterations=30)
+    with_ptr = draw_samples(load_case(1), "1", [1.0], 2, seed=0, adam_iterations=30, ptr=True)
+    assert sweep_identity(plain) != sweep_identity(with_ptr)  # a sweep directory holds one set of methods
+    assert [s.offsets for s in plain] == [s.offsets for s in with_ptr]  # on the same draws
 
 
 def test_dispersions_are_seeded_and_fill_the_envelope():

@@ -37,6 +37,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--dispersions", type=integer, default=20, metavar="N", help="samples per C_D (default 20)")
     sweep.add_argument("--seed", type=int, default=0, help="random seed of the dispersions")
     sweep.add_argument("--adam-iterations", type=integer, metavar="N", help="Adam iterations (default: case file)")
+    sweep.add_argument("--ptr", action="store_true", help="also solve each sample by PTR (successive convexification)")
     sweep.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
     sweep.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
     sweep.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished samples")
@@ -81,7 +82,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     case_ref = str(resolve_case_path(args.case).resolve())
     count = args.dispersions if plan is None else plan.looks[-1]
     samples = draw_samples(  # validates C_D, the sample count and the iterations before any work
-        case, case_ref, cds, count, args.seed, args.adam_iterations, evaluation=evaluation_of(args)
+        case, case_ref, cds, count, args.seed, args.adam_iterations, evaluation=evaluation_of(args), ptr=args.ptr
     )
     record = None
     if plan is None:

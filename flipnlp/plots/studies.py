@@ -7,8 +7,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from flipnlp.methods import SWEEP_ORDER, Method
+from flipnlp.methods import Method
 from flipnlp.plots.style import save
+from flipnlp.studies.sweep import row_methods
 
 
 def figure_pareto(flips: list[dict], times: list[dict], optimum: dict, case):
@@ -64,11 +65,12 @@ def plot_pareto(flips: list[dict], times: list[dict], optimum: dict, case, path:
 def figure_sweep(rows: list[dict]):
     """Success map over the dispersed speed and flight-path angle per method (C_D groups coloured), and
     the fuel of the verified landings per C_D group and method, side by side."""
-    fig, axes = plt.subplots(1, 4, figsize=(18, 4.4))
+    methods = row_methods(rows)
+    fig, axes = plt.subplots(1, len(methods) + 1, figsize=(4.5 * (len(methods) + 1), 4.4))
     groups = sorted({r["cd"] for r in rows}, key=lambda c: -1 if c is None else c)
     colors = dict(zip(groups, plt.get_cmap("viridis")(np.linspace(0.1, 0.85, len(groups))), strict=True))
     name = {cd: "all" if cd is None else f"C_D {cd:g}" for cd in groups}
-    for ax, method in zip(axes[:3], SWEEP_ORDER, strict=True):
+    for ax, method in zip(axes[:-1], methods, strict=True):
         m = method.slug
         ok_all = np.array([bool(r.get(f"{m}_success")) for r in rows])
         for cd in groups:
@@ -84,11 +86,11 @@ def figure_sweep(rows: list[dict]):
         ax.set_ylabel("flight-path angle offset [deg]")
         ax.legend(fontsize=7, title="verified", title_fontsize=7)
         ax.grid(alpha=0.3)
-    ax, width = axes[3], 0.8 / len(SWEEP_ORDER)
-    for j, method in enumerate(SWEEP_ORDER):
+    ax, width = axes[-1], 0.8 / len(methods)
+    for j, method in enumerate(methods):
         m = method.slug
         data = [[r[f"{m}_fuel_kg"] / 1e3 for r in rows if r["cd"] == cd and r.get(f"{m}_success")] for cd in groups]
-        positions = [i + (j - (len(SWEEP_ORDER) - 1) / 2) * width for i in range(len(groups))]
+        positions = [i + (j - (len(methods) - 1) / 2) * width for i in range(len(groups))]
         kept = [(p, d) for p, d in zip(positions, data, strict=True) if d]
         if kept:
             box = ax.boxplot([d for _, d in kept], positions=[p for p, _ in kept], widths=0.85 * width,

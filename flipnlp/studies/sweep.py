@@ -1,8 +1,8 @@
 """Dispersion sweeps: many initial states, three methods each, every answer verified.
 
 Each sample is solved by Ipopt from the cold guess, by Adam, and by Ipopt
-warm-started from Adam. Samples run on a local process pool, or on an existing
-Dask cluster (``--dask tcp://host:port``). Rows are appended to
+warm-started from Adam (and, with ``ptr``, by PTR from the cold guess). Samples run on a
+local process pool, or on an existing Dask cluster (``--dask tcp://host:port``). Rows are appended to
 ``rows.jsonl`` as they finish, so an interrupted sweep resumes where it
 stopped without re-solving or duplicating a sample.
 """
@@ -37,6 +37,11 @@ class Sample:
     adam_iterations: int | None = None
     transcription: str = "multiple-shooting"
     evaluation: Evaluation = IN_VM
+    ptr: bool = False  # also solved by PTR (successive convexification) from the cold guess
+
+    @property
+    def methods(self) -> tuple[Method, ...]:
+        return (*SWEEP_ORDER, Method.PTR) if self.ptr else SWEEP_ORDER
 
 
 def draw_samples(
@@ -47,10 +52,12 @@ def draw_samples(
     seed: int,
     adam_iterations: int | None = None,
     evaluation: Evaluation = IN_VM,
+    ptr: bool = False,
 ) -> list[Sample]:
     """``dispersions`` uniform dispersions per C_D within the case's ``[sweep]`` half-widths (seeded).
 
-    ``evaluation`` says how the workers evaluate (:class:`~flipnlp.solvers.codegen.Evaluation`).
+    ``evaluation`` says how the workers evaluate (:class:`~flipnlp.solvers.codegen.Evaluation`); ``ptr``
+    adds PTR to each sample's methods.
 
     Raises
     ------
@@ -70,7 +77,7 @@ def draw_samples(
         for i in range(dispersions):
             offsets = dict(zip(DISPERSIONS, (rng.uniform(-1.0, 1.0, 6) * half).tolist(), strict=True))
             label = f"cd{cd:g}-{i:04d}" if cd is not None else f"{i:04d}"
-            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations, evaluation=evaluation))
+            samples.append(Sample(label, case_ref, cd, offsets, adam_iterations, evaluation=evaluation, ptr=ptr))
     return samples
 
 
@@ -94,7 +101,7 @@ def _metrics(prefix: str, solution) -> dict:
 
 
 def solve_sample(sample: Sample) -> dict:
-    """Solve one sample by the three methods; never raises (errors become a row)."""
+    """Solve one sample by its methods (:attr:`Sample.methods`); never raises (errors become a row)."""
     from flipnlp.problem import build_problem
     from flipnlp.solvers.adam_settings import AdamSettings
     from flipnlp.studies.crosscheck import run_crosscheck
@@ -103,11 +110,12 @@ def solve_sample(sample: Sample) -> dict:
     try:
         problem = build_problem(dispersed_case(sample))
         adam = AdamSettings.from_case(problem, iterations=sample.adam_iterations)
-        check = run_crosscheck(problem, sample.transcription, adam=adam, evaluation=sample.evaluation)
-        for method in SWEEP_ORDER:
+        ptr = "cold" if sample.ptr else None
+        check = run_crosscheck(problem, sample.transcription, adam=adam, evaluation=sample.evaluation, ptr=ptr)
+        for method in sample.methods:
             row.update(_metrics(method.slug, check.solutions[method]))
     except Exception as exc:  # a crashed sample is a failed row, not a failed sweep
-        for method in SWEEP_ORDER:
+        for method in sample.methods:
             row.setdefault(f"{method.slug}_status", f"error: {type(exc).__name__}: {exc}")
             row.setdefault(f"{method.slug}_success", False)
     return row
@@ -128,6 +136,8 @@ def sweep_identity(samples: list[Sample]) -> str:
         text = Path(case).read_text() if Path(case).is_file() else case
         digests[case] = hashlib.sha256(text.encode()).hexdigest()
     described = [[s.id, digests[s.case], s.cd, s.offsets, s.adam_iterations, s.transcription] for s in samples]
+    if any(s.ptr for s in samples):  # (sweeps without PTR keep the identity they had)
+        described.append("ptr")
     return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 
@@ -142,7 +152,7 @@ def run_sweep(
     sequential one), whose samples identify the directory."""
     out = Path(out)
     rows_path = out / "rows.jsonl"
-    what = "its case, C_D, seed, dispersions or Adam iterations"
+    what = "its case, C_D, seed, dispersions, Adam iterations or methods"
     study = study or samples
     done = open_batch(out, SWEEP_MANIFEST, sweep_identity(study), len(study), "sweep", what, batch)
     finished = {r["id"] for r in done}
@@ -183,14 +193,19 @@ def run_sequential_sweep(samples: list[Sample], plan, out: Path, batch: Batch = 
     return rows, {"method": slug, **record}
 
 
+def row_methods(rows: list[dict]) -> tuple[Method, ...]:
+    """The methods the rows were solved by, in their order (:data:`SWEEP_ORDER`, then PTR)."""
+    return tuple(m for m in (*SWEEP_ORDER, Method.PTR) if any(f"{m.slug}_status" in r for r in rows))
+
+
 def summarize(rows: list[dict], confidence: float = 0.95) -> dict:
     """Per C_D and method: the verified rate with its exact ``confidence`` interval (``success_rate_ci``,
     fractions), fuel percentiles, iterations and time."""
-    out = {}
+    out, methods = {}, row_methods(rows)
     for cd in sorted({r["cd"] for r in rows}, key=lambda c: -1 if c is None else c):
         group = [r for r in rows if r["cd"] == cd]
         per = {}
-        for m in (method.slug for method in SWEEP_ORDER):
+        for m in (method.slug for method in methods):
             ok = [r for r in group if r.get(f"{m}_success")]
             fuel = [r[f"{m}_fuel_kg"] for r in ok]
             per[m] = {
