@@ -39,7 +39,7 @@ def _random_point(nlp, problem, seed):
     multipliers, and parameter values away from the case's: every model parameter (thrust, exhaust velocity,
     inertia, aerodynamic factor) moved by up to ±10 %, a wind of a few m/s, another start and target."""
     rng = np.random.default_rng(seed)
-    x = nlp._flatten(dict(zip(("X", "U"), simple_initial_guess(problem), strict=True)))
+    x = nlp.flatten(dict(zip(("X", "U"), simple_initial_guess(problem), strict=True)))
     x = x * (1.0 + 0.05 * rng.normal(size=x.size))
     p = parameter_vector(problem) * (1.0 + 0.1 * rng.uniform(-1.0, 1.0, N_PARAMETERS))
     p[-2:] = rng.uniform(-5.0, 5.0, 2) / problem.scales.velocity_mps  # the wind [m/s], zero in both cases

@@ -22,7 +22,7 @@ def test_block_jacobian_equals_casadis_generic_jacobian(case_number, free_time, 
         parts = {"X": states * (1 + 0.05 * rng.normal(size=states.shape)), "U": controls}
         if free_time:
             parts["tf"] = np.array([[problem.final_time * rng.uniform(0.8, 1.2)]])
-        args = (nlp._flatten(parts), parameter_vector(problem))
+        args = (nlp.flatten(parts), parameter_vector(problem))
         (g_generic, jac_generic), (g_blocks, jac_blocks) = generic(*args), blocks(*args)
         np.testing.assert_array_equal(np.array(g_blocks), np.array(g_generic))  # the very same expression
         expected, got = np.array(ca.densify(jac_generic)), np.array(ca.densify(jac_blocks))

@@ -68,7 +68,7 @@ def test_the_subproblem_linearises_the_nlps_own_rk4_map(tmp_path, phased):
     sub = convex_subproblem(nlp, lbx, ubx)
     z, p = perturbed_point(nlp, problem), parameter_vector(problem)
     lin = sub.linearise(z, p)
-    parts = nlp._unflatten(z)
+    parts = nlp.unflatten(z)
     if phased:
         index = np.repeat(np.arange(len(problem.phases)), [ph.intervals for ph in problem.phases])
         durations = parts["tf"][index, 0] / np.array([ph.intervals for ph in problem.phases])[index]
@@ -81,7 +81,7 @@ def test_the_subproblem_linearises_the_nlps_own_rk4_map(tmp_path, phased):
     rows, cols = (np.asarray(a) for a in sub._jac.sparsity_out(1).get_triplet())
     jacobian[rows, cols] = lin["jac"]
     h = 1e-6 * np.maximum(np.abs(z), 1.0)
-    durations = nlp._shapes["tf"][0]  # t_f or each phase's duration: the last entries of z
+    durations = nlp.shapes["tf"][0]  # t_f or each phase's duration: the last entries of z
     columns = np.r_[
         np.random.default_rng(2).choice(z.size - durations, 40, replace=False), -np.arange(1, durations + 1)
     ]

@@ -94,20 +94,8 @@ def adam_settings(args: argparse.Namespace, problem) -> AdamSettings:
     return AdamSettings.from_case(problem, iterations=args.adam_iterations, **{n: getattr(args, n) for n in names})
 
 
-def add_parsers(sub: argparse._SubParsersAction) -> None:
-    """The ``solve`` and ``warmstart`` commands."""
-    solve = sub.add_parser(
-        "solve",
-        help="Adam, then Ipopt warm-started from it (and cold), optionally PTR, all verified",
-        description="Run the paper's Adam optimiser, warm-start Ipopt (hard throttle, gimbal and "
-        "terminal constraints) from its solution, solve cold as well, optionally solve the same NLP by "
-        "successive convexification (--methods adam,ipopt,ptr), re-simulate every answer with "
-        "scipy's adaptive integrator, print a side-by-side table and write solution_adam.json, "
-        "solution_ipopt.json, solution_ptr.json and report.json (SI units) into the run directory. "
-        "Exit code 0 when the Ipopt optimum verified, 1 when it did not, 2 for bad input.",
-        epilog=EXAMPLES,
-    )
-    add_case_arguments(solve)
+def add_nlp_arguments(solve: argparse.ArgumentParser) -> None:
+    """The NLP group of ``solve``: transcription, t_f, refinement, the flip limit, methods and starts."""
     nlp = solve.add_argument_group("NLP")
     nlp.add_argument(
         "--transcription",
@@ -153,6 +141,23 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="d fuel and d objective of the optimum per unit of C_D, target x/y, t_f, thrust, I_sp, J_z "
         "(KKT sensitivity; written to solution_ipopt.json)",
     )
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """The ``solve`` and ``warmstart`` commands."""
+    solve = sub.add_parser(
+        "solve",
+        help="Adam, then Ipopt warm-started from it (and cold), optionally PTR, all verified",
+        description="Run the paper's Adam optimiser, warm-start Ipopt (hard throttle, gimbal and "
+        "terminal constraints) from its solution, solve cold as well, optionally solve the same NLP by "
+        "successive convexification (--methods adam,ipopt,ptr), re-simulate every answer with "
+        "scipy's adaptive integrator, print a side-by-side table and write solution_adam.json, "
+        "solution_ipopt.json, solution_ptr.json and report.json (SI units) into the run directory. "
+        "Exit code 0 when the Ipopt optimum verified, 1 when it did not, 2 for bad input.",
+        epilog=EXAMPLES,
+    )
+    add_case_arguments(solve)
+    add_nlp_arguments(solve)
     add_adam_arguments(solve)
     add_compile_arguments(solve)
     solve.add_argument(

@@ -127,10 +127,10 @@ class FlipNlp:
         shapes = {"X": (N_STATES, K + 1), "U": (N_CONTROLS, K), **self.method.extra_shapes()}
         if self.free_time:
             shapes["tf"] = (max(len(problem.phases), 1), 1)
-        self._shapes = shapes
+        self.shapes = shapes  # the decision vector's blocks in order: name -> (rows, columns), column-major
         sym = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
         p = ca.MX.sym("p", N_PARAMETERS)
-        J, g, self._g_bounds = self._graph(sym, split_parameters(p))
+        J, g, self.constraint_bounds = self._graph(sym, split_parameters(p))
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
         self._derivatives = {}  # Ipopt's Hessian and Jacobian from per-interval blocks
         if transcription == "multiple-shooting" and derivatives == "blocks" and not self.phased:
@@ -227,7 +227,7 @@ class FlipNlp:
         """
         if multipliers is None:
             return None
-        size = sum(rows * cols for rows, cols in self._shapes.values())
+        size = sum(rows * cols for rows, cols in self.shapes.values())
         lam_x = np.asarray(multipliers["lam_x"])
         return {**multipliers, "lam_x": np.concatenate([lam_x, np.zeros(max(size - lam_x.size, 0))])[:size]}
 
@@ -240,8 +240,8 @@ class FlipNlp:
         (two (K+1,) arrays [rad]) bound the pitch at the nodes (:mod:`flipnlp.transcription.flip_window`),
         without a rebuild.
         """
-        lo = {n: np.full(s, -np.inf) for n, s in self._shapes.items()}
-        hi = {n: np.full(s, np.inf) for n, s in self._shapes.items()}
+        lo = {n: np.full(s, -np.inf) for n, s in self.shapes.items()}
+        hi = {n: np.full(s, np.inf) for n, s in self.shapes.items()}
         for row, lower, upper in ((6, *p.mass_bounds), (1, p.height_min, np.inf)):
             for name in ("X", "Xc"):
                 if name in lo:
@@ -263,7 +263,7 @@ class FlipNlp:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
         if throttle_cap is not None:
             hi["U"][0, :] = np.minimum(throttle_cap, hi["U"][0, :])
-        return self._flatten(lo), self._flatten(hi)
+        return self.flatten(lo), self.flatten(hi)
 
     def initial_point(self, guess: Guess, problem: Problem) -> np.ndarray:
         """``guess`` as a decision vector (collocation points interpolated; with phases, the guess's durations,
@@ -277,14 +277,16 @@ class FlipNlp:
             parts["tf"] = (durations * guess.final_time / durations.sum())[:, None]
         elif self.free_time:
             parts["tf"] = np.array([[guess.final_time]])
-        return self._flatten(parts)
+        return self.flatten(parts)
 
-    def _flatten(self, parts: dict) -> np.ndarray:
-        return np.concatenate([np.asarray(parts[n], float).reshape(-1, order="F") for n in self._shapes])
+    def flatten(self, parts: dict) -> np.ndarray:
+        """The decision vector from its blocks by name (:attr:`shapes`: ``X``, ``U``, then ``Xc``, ``tf``)."""
+        return np.concatenate([np.asarray(parts[n], float).reshape(-1, order="F") for n in self.shapes])
 
-    def _unflatten(self, w: np.ndarray) -> dict:
+    def unflatten(self, w: np.ndarray) -> dict:
+        """The blocks of a decision vector by name (the inverse of :meth:`flatten`)."""
         out, i = {}, 0
-        for name, shape in self._shapes.items():
+        for name, shape in self.shapes.items():
             n = shape[0] * shape[1]
             out[name] = w[i : i + n].reshape(shape, order="F")
             i += n
@@ -345,7 +347,7 @@ class FlipNlp:
             guess = Guess(states, controls, problem.final_time)
         lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
         x0 = np.clip(self.initial_point(guess, problem), lbx, ubx)
-        lbg, ubg = self._g_bounds
+        lbg, ubg = self.constraint_bounds
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         warm = guess.multipliers is not None
         if warm:
@@ -356,10 +358,10 @@ class FlipNlp:
         elapsed = time.perf_counter() - t0
         stats = solver.stats()
         decision = np.asarray(sol["x"]).ravel()
-        w = self._unflatten(decision)
+        w = self.unflatten(decision)
         lam_x = np.asarray(sol["lam_x"]).ravel()
         on, upper = active_mask(decision, lam_x, lbx, ubx)
-        active = active_set(self._unflatten(on), self._unflatten(upper))
+        active = active_set(self.unflatten(on), self.unflatten(upper))
         history = {k: list(stats.get("iterations", {}).get(k, [])) for k in ("obj", "inf_pr", "inf_du")}
         grid = solved_grid(problem, w["tf"][:, 0]) if self.phased else None
         return NlpResult(

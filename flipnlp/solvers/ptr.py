@@ -96,7 +96,7 @@ class ConvexSubproblem:
 
     def __init__(self, nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray):
         self._jac, self._grad, self._hess = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
-        lbg, ubg = (np.broadcast_to(b, self._jac.sparsity_out(0).shape[0]).astype(float) for b in nlp._g_bounds)
+        lbg, ubg = (np.broadcast_to(b, self._jac.sparsity_out(0).shape[0]).astype(float) for b in nlp.constraint_bounds)
         n, nd, m = lbx.size, nlp.defect_rows, lbg.size
         self.n, self.nd, self.size = n, nd, n + 2 * nd
         jrows, jcols = (np.asarray(a) for a in self._jac.sparsity_out(1).get_triplet())
@@ -242,7 +242,7 @@ def trust_scales(nlp: FlipNlp, problem: Problem) -> np.ndarray:
         [distance, distance, pitch, speed, speed, 10.0 * pitch / problem.final_time, m_wet - m_dry, problem.gimbal_max]
     )
     blocks = {"X": state[:, None], "Xc": state[:, None], "U": problem.control_range[:, None], "tf": problem.final_time}
-    return nlp._flatten({name: np.broadcast_to(blocks[name], shape) for name, shape in nlp._shapes.items()})
+    return nlp.flatten({name: np.broadcast_to(blocks[name], shape) for name, shape in nlp.shapes.items()})
 
 
 def solve_ptr(
@@ -295,7 +295,7 @@ def solve_ptr(
             status = "Converged"
             break
     elapsed = time.perf_counter() - t0
-    w = nlp._unflatten(z)
+    w = nlp.unflatten(z)
     grid = solved_grid(problem, w["tf"][:, 0]) if nlp.phased else None
     return PtrResult(
         states=w["X"],
