@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from flipnlp import FlipNlp, build_problem, load_case
+from flipnlp import FlipNlp, build_problem, load_case, with_overrides
 from flipnlp.methods import Method
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, rk4_step
@@ -52,15 +52,19 @@ def rk4_defects(problem, states, controls, durations) -> np.ndarray:
     return np.concatenate(out)
 
 
-@pytest.mark.parametrize("phased", [False, True], ids=["case 1, t_f free", "case 3, two free phases"])
-def test_the_subproblem_linearises_the_nlps_own_rk4_map(tmp_path, phased):
+@pytest.mark.parametrize("case", [1, 2, 3], ids=["case 1, t_f free", "case 2, t_f free", "case 3, two free phases"])
+def test_the_subproblem_linearises_the_nlps_own_rk4_map(tmp_path, case):
     """Its defect rows are the RK4 interval map (numpy, to 1e-12); its Jacobian equals central differences
     of them, columns of t_f or the phases' durations included."""
+    phased = case == 3
     if phased:  # RK4 substeps of ~0.1 s, well inside its stability limit for the gimbal lag
         table = case3_table(4)
         table["time"]["rk4_substeps"] = 64
         problem = build_problem(load_case(write_case(tmp_path, table)))
         nlp = FlipNlp(problem)
+    elif case == 2:  # the surrogate: 12 substeps of 0.1 s as well
+        problem = dataclasses.replace(build_problem(with_overrides(load_case(2), nodes=12)), substeps=12)
+        nlp = FlipNlp(problem, free_time=True)
     else:
         problem = small_problem(nodes=12, substeps=15)
         nlp = FlipNlp(problem, free_time=True)
