@@ -8,7 +8,8 @@ and never touches matplotlib's backend or torch)
 >>> problem = flipnlp.build_problem(case)           # doctest: +SKIP
 >>> solution, raw = flipnlp.solve_ipopt(problem, evaluation=flipnlp.Evaluation(compile=True))  # doctest: +SKIP
 >>> solution.success, solution.verification.fuel_kg  # doctest: +SKIP
->>> check = flipnlp.run_crosscheck(problem, adam=flipnlp.AdamSettings.from_case(problem))  # doctest: +SKIP
+>>> check = flipnlp.run_crosscheck(problem, adam=flipnlp.AdamSettings.from_case(problem), ptr="cold")  # doctest: +SKIP
+>>> ptr = flipnlp.solve_ptr(flipnlp.shared_nlp(problem))  # successive convexification   # doctest: +SKIP
 """
 
 from importlib import import_module
@@ -30,6 +31,7 @@ _EXPORTS = {
     "run_crosscheck": "studies.crosscheck",
     "Evaluation": "solvers.codegen",
     "solve_ipopt": "solvers.ipopt",
+    "solve_ptr": "solvers.ptr",
     "FlipNlp": "solvers.nlp",
     "Guess": "solvers.nlp",
     "shared_nlp": "solvers.nlp",
