@@ -43,8 +43,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     plot = sub.add_parser(
         "plot",
         help="draw the figures of a run directory",
-        description="Read solution_ipopt.json and solution_adam.json from RUN_DIR and write controls, "
-        "trajectory, states and convergence figures (PNG and SVG, SI units, Adam and Ipopt overlaid).",
+        description="Read solution_ipopt.json, solution_adam.json and solution_ptr.json (those the run has) from "
+        "RUN_DIR and write controls, trajectory, states and convergence figures (PNG and SVG, SI units, the "
+        "methods overlaid).",
     )
     plot.add_argument("run_dir", type=Path, metavar="RUN_DIR")
     plot.set_defaults(func=cmd_plot)
@@ -52,7 +53,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     export = sub.add_parser(
         "export",
         help="write a run's trajectories as CSV (or .mat) for other tools",
-        description="Write solution_ipopt.csv and solution_adam.csv (or .mat) beside the run's solution files: "
+        description="Write solution_<method>.csv (or .mat) beside each of the run's solution files: "
         "one row per node time with the eight states (SI) and the controls held from that time to the next.",
     )
     export.add_argument("run_dir", type=Path, metavar="RUN_DIR")
