@@ -1,4 +1,4 @@
-"""Figures (matplotlib): SI units on every axis, Adam and Ipopt overlaid.
+"""Figures (matplotlib): SI units on every axis, the methods of a run (Adam, Ipopt, PTR) overlaid.
 
 Importing this module leaves matplotlib's backend alone (inline figures in a
 notebook keep working); the CLI selects the headless Agg backend itself.
