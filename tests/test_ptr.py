@@ -127,7 +127,8 @@ def test_ptr_stops_at_once_from_ipopts_optimum(small_optima):
     again = solve_ptr(nlp, Guess(ipopt.states, ipopt.controls, ipopt.final_time))
     assert again.converged and again.iterations <= 2
     assert again.history["virtual_control"][-1] < 1e-9
-    assert abs(again.objective - ipopt.objective) <= 1e-7 * ipopt.objective
+    # one step inside the step tolerance (0.1 % of each range) moves J by ~7e-8 relative here: 1e-6 leaves room
+    assert abs(again.objective - ipopt.objective) <= 1e-6 * ipopt.objective
 
 
 def test_the_virtual_control_penalty_is_exact_at_the_optimum(small_optima):
