@@ -17,7 +17,7 @@ from flipnlp.model.dynamics import dynamics, rk4_step
 from flipnlp.problem import interval_params, parameter_vector, simple_initial_guess
 from flipnlp.solution import Solution
 from flipnlp.solvers.nlp import Guess
-from flipnlp.solvers.ptr import _Assembly, convex_subproblem, solve_ptr
+from flipnlp.solvers.ptr import SOLVED, _Assembly, convex_subproblem, solve_ptr
 
 from helpers import case1_table, case3_table, run_cli, small_case_file, small_problem, write_case
 
@@ -118,7 +118,7 @@ def test_ptr_reaches_ipopts_optimum_from_the_cold_start(small_optima):
     history = ptr.history
     assert history["virtual_control"][-1] <= problem.case.ptr.virtual_control_tolerance
     assert history["step"][-1] <= problem.case.ptr.step_tolerance
-    assert all(status == "Solved" for status in history["status"])
+    assert set(history["status"]) <= set(SOLVED)  # Clarabel solved every subproblem
     assert Solution.from_result(problem, ptr, "ptr").success
 
 
