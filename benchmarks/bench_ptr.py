@@ -26,11 +26,11 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
-from flipnlp.problem import parameter_vector, phase_of
+from flipnlp.problem import parameter_vector
 from flipnlp.solution import Solution
 from flipnlp.solvers.codegen import Evaluation
-from flipnlp.solvers.nlp import Guess
 from flipnlp.solvers.ptr import convex_subproblem, solve_ptr, trust_scales
+from flipnlp.studies.crosscheck import optimum_guess
 
 CASES = (("1", 0.5), ("1", 1.0), ("1", 1.5), ("2", None), ("3", None))
 
@@ -48,8 +48,7 @@ def compare_methods(repeats: int) -> Table:
         ipopt = [nlp.solve() for _ in range(repeats)]
         ptr = [solve_ptr(nlp) for _ in range(repeats)]
         best = ipopt[-1]
-        durations = None if best.grid is None else np.bincount(phase_of(problem), best.grid) * best.final_time
-        again = solve_ptr(nlp, Guess(best.states, best.controls, best.final_time, durations=durations))
+        again = solve_ptr(nlp, optimum_guess(problem, best))
         fuel_i = Solution.from_result(problem, best, "ipopt").verification
         fuel_p = Solution.from_result(problem, ptr[-1], "ptr").verification
         t_i = statistics.median(r.solve_time_s for r in ipopt)

@@ -384,9 +384,14 @@ def interval_bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
+def phase_durations(problem: Problem, grid: np.ndarray, final_time: float) -> np.ndarray:
+    """Each phase's duration (P,) on a solved ``grid`` (the intervals' shares of ``final_time``)."""
+    return np.bincount(phase_of(problem), weights=grid) * final_time
+
+
 def solved_durations(problem: Problem, grid: np.ndarray, final_time: float) -> tuple[PhaseSpec, ...]:
     """The phases with their durations read from a solved ``grid`` (shares of ``final_time``)."""
-    durations = np.bincount(phase_of(problem), weights=grid) * final_time
+    durations = phase_durations(problem, grid, final_time)
     return tuple(dataclasses.replace(ph, duration=float(d)) for ph, d in zip(problem.phases, durations, strict=True))
 
 

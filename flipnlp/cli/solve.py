@@ -42,6 +42,11 @@ def method_list(text: str) -> tuple[str, ...]:
     return names
 
 
+def skips_adam(args: argparse.Namespace) -> bool:
+    """Whether the command line leaves Adam out (``--no-adam``, or ``--methods`` without it)."""
+    return args.no_adam or "adam" not in args.methods
+
+
 def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
     """``runs/<case>[-cd<C_D>]-<transcription>-K<nodes>[-free][-ptr][-warm-<file>|-noadam|-<grad>][-adam<N>]/``.
 
@@ -63,7 +68,7 @@ def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
         parts.append("ptr" if args.ptr_start == "cold" else f"ptr-{args.ptr_start}")
     if args.warm_start:
         parts.append(f"warm-{args.warm_start.stem}")
-    elif args.no_adam or "adam" not in args.methods:
+    elif skips_adam(args):
         parts.append("noadam")
     else:
         parts += [args.grad] if args.grad != "casadi" else []
@@ -205,9 +210,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     case, problem = problem_from_args(args)
     out = args.out or default_out_dir(case, args)
     warm = load_warm_start(args.warm_start, problem, args.free_time, warn=warn) if args.warm_start else None
-    if case.phase and not (args.no_adam or "adam" not in args.methods or warm is not None):
+    no_adam = skips_adam(args)
+    if case.phase and not (no_adam or warm is not None):
         warn(f"flipnlp: notice: {case.name} has {len(case.phase)} phases: Adam (the paper's one-phase method) skipped")
-    no_adam = args.no_adam or "adam" not in args.methods
     ptr = args.ptr_start if "ptr" in args.methods else None
     if ptr is not None and case.flip.enforce:
         raise InputError("--methods: ptr does not search the flip window of --max-flip-time (Ipopt does); drop one")

@@ -24,7 +24,9 @@ from flipnlp.report import summary_rows
 from flipnlp.solution import read_trajectory, save_solution
 
 MANIFEST = "run.json"
-SOLUTION_FILES = ("solution_ipopt.json", "solution_adam.json", "solution_ptr.json")
+OTHER_METHODS = (Method.ADAM, Method.PTR)
+"""The methods besides the reference optimum whose solutions a run writes, as ``solution_<slug>.json``."""
+SOLUTION_FILES = ("solution_ipopt.json", *(f"solution_{m.slug}.json" for m in OTHER_METHODS))
 FIGURE_NAMES = ("controls", "trajectory", "states", "convergence")
 LEGACY_FILES = (*SOLUTION_FILES, "report.json", *(f"{n}.{e}" for n in FIGURE_NAMES for e in ("png", "svg")))
 
@@ -133,7 +135,7 @@ def save_run(
     ``run.json`` (recording ``command``; figures drawn later add themselves); return their paths."""
     out = Path(out)
     written = [save_solution(check.reference, problem, out / "solution_ipopt.json")]
-    for method in (Method.ADAM, Method.PTR):
+    for method in OTHER_METHODS:
         if method in check.solutions:
             written.append(save_solution(check.solutions[method], problem, out / f"solution_{method.slug}.json"))
     report = {

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flipnlp.errors import InputError
-from flipnlp.io.run_dir import FIGURE_NAMES, add_files, read_solution, run_files
+from flipnlp.io.run_dir import FIGURE_NAMES, OTHER_METHODS, add_files, read_solution, run_files
 from flipnlp.methods import Method
 from flipnlp.plots.style import BOUND, method_style, save
 from flipnlp.verification import flip_nodes
@@ -36,7 +36,7 @@ def load_run(run_dir: Path) -> dict[Method, dict]:
     out = {}
     if "solution_ipopt.json" in listed:
         out[reference_method(run_dir)] = read_solution(run_dir / "solution_ipopt.json")
-    for method in (Method.ADAM, Method.PTR):
+    for method in OTHER_METHODS:
         if f"solution_{method.slug}.json" in listed:
             out[method] = read_solution(run_dir / f"solution_{method.slug}.json")
     if not out:

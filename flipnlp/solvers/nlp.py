@@ -59,8 +59,9 @@ class Guess:
 
 
 @dataclass
-class NlpResult:
-    """Raw Ipopt output on the NLP grid (non-dimensional)."""
+class SolverResult:
+    """What a solver of the NLP returns on its grid (non-dimensional): the fields
+    :meth:`~flipnlp.solution.Solution.from_result` reads, the primal vector and the solver's history."""
 
     states: np.ndarray
     controls: np.ndarray
@@ -71,11 +72,17 @@ class NlpResult:
     solve_time_s: float
     build: BuildInfo
     transcription: str
-    multipliers: dict = field(repr=False, default_factory=dict)
     history: dict = field(repr=False, default_factory=dict)
     decision: np.ndarray | None = field(repr=False, default=None)  # the NLP's whole primal vector
-    active_bounds: dict = field(repr=False, default_factory=dict)  # see active_set
     grid: np.ndarray | None = None  # with phases: the solved intervals' shares of final_time (else the problem's)
+
+
+@dataclass
+class NlpResult(SolverResult):
+    """Raw Ipopt output on the NLP grid (non-dimensional)."""
+
+    multipliers: dict = field(repr=False, default_factory=dict)
+    active_bounds: dict = field(repr=False, default_factory=dict)  # see active_set
 
     @property
     def converged(self) -> bool:

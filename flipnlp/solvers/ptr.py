@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import clarabel
 import numpy as np
@@ -33,29 +33,16 @@ import scipy.sparse as sp
 
 from flipnlp.problem import Problem, parameter_vector, simple_initial_guess, solved_grid, structure_key
 from flipnlp.sections import Ptr
-from flipnlp.solvers.codegen import BuildInfo
-from flipnlp.solvers.nlp import FlipNlp, Guess
+from flipnlp.solvers.nlp import FlipNlp, Guess, SolverResult
 
 SOLVED = ("Solved", "AlmostSolved")  # Clarabel statuses whose step PTR takes
 ATTITUDE_SCALE_RAD = 0.25  # the trust region's unit of pitch (trust_scales)
 
 
 @dataclass
-class PtrResult:
-    """PTR's answer on the NLP grid (non-dimensional), in the fields :meth:`Solution.from_result` reads."""
+class PtrResult(SolverResult):
+    """PTR's answer on the NLP grid (non-dimensional)."""
 
-    states: np.ndarray
-    controls: np.ndarray
-    final_time: float
-    objective: float
-    status: str
-    iterations: int
-    solve_time_s: float
-    build: BuildInfo
-    transcription: str
-    decision: np.ndarray = field(repr=False)
-    history: dict = field(repr=False, default_factory=dict)
-    grid: np.ndarray | None = None  # with phases: the solved intervals' shares of final_time
     feasible: bool = False  # the last iterate meets the dynamics (ptr.feasibility_tolerance), converged or not
 
     @property

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flipnlp.methods import PTR_STARTS, Method
-from flipnlp.problem import Problem, phase_of
+from flipnlp.problem import Problem, phase_durations
 from flipnlp.solution import Solution, controls_from_si, held_controls
 from flipnlp.solvers.adam import AdamResult, run_adam
 from flipnlp.solvers.adam_settings import AdamSettings
@@ -32,13 +32,18 @@ def adam_solution(problem: Problem, result: AdamResult, settings: AdamSettings) 
     return Solution.from_result(problem, result, method, converged=result.completed, history=history)
 
 
+def optimum_guess(problem: Problem, result: NlpResult) -> Guess:
+    """An NLP result of ``problem`` as a guess for the same NLP (a phased one with its solved durations)."""
+    durations = None if result.grid is None else phase_durations(problem, result.grid, result.final_time)
+    return Guess(result.states, result.controls, result.final_time, durations=durations)
+
+
 def run_ptr(nlp: FlipNlp, problem: Problem, start: str, warm_start: Guess | None, ipopt: NlpResult) -> PtrResult:
     """PTR from ``start`` (:data:`PTR_STARTS`): cold, Ipopt's warm start, or the Ipopt result ``ipopt``."""
     if start == "warm" and warm_start is None:
         raise ValueError("ptr: a warm start needs Adam's solution or a warm-start file")
-    durations = None if ipopt.grid is None else np.bincount(phase_of(problem), ipopt.grid) * ipopt.final_time
-    optimum = Guess(ipopt.states, ipopt.controls, ipopt.final_time, durations=durations)
-    return solve_ptr(nlp, {"cold": None, "warm": warm_start, "ipopt": optimum}[start], problem)
+    guesses = {"cold": None, "warm": warm_start, "ipopt": optimum_guess(problem, ipopt)}
+    return solve_ptr(nlp, guesses[start], problem)
 
 
 def control_mae_percent(problem: Problem, solution: Solution, reference: Solution) -> dict:
