@@ -202,6 +202,7 @@ class Guidance:
     ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
     free_time_fallback: bool
     retime_guess_s: float
+    engine_time_constant_s: float  # the guidance's model of the engine's throttle lag [s] (0: it follows at once)
     estimate: bool
     estimation_prior: float
     estimation_drift: float

@@ -40,6 +40,7 @@ from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 from flipnlp.solvers.nlp import FlipNlp, Guess
 from flipnlp.solvers.ptr import solve_ptr
+from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.estimation import FactorEstimator, planner_parameters, propagate
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
@@ -68,20 +69,28 @@ class Plan:
         return self.start_s + self.duration_s * np.linspace(0.0, 1.0, self.controls.shape[1] + 1)
 
     def command(self, t_s) -> np.ndarray:
-        """The commands held at time(s) ``t_s`` [s]: (2,) or (2, n), throttle [-] and gimbal [rad]."""
+        """The plan's controls held at time(s) ``t_s`` [s]: (2,) or (2, n), throttle [-] and gimbal [rad]."""
         K = self.controls.shape[1]
         index = np.clip(np.floor((np.asarray(t_s) - self.start_s) / self.duration_s * K + 1e-9), 0, K - 1)
         return self.controls[:, index.astype(int)]
 
-    def switch_times(self, t0_s: float, t1_s: float) -> np.ndarray:
-        """The plan's control switches inside ``(t0, t1)`` [s]."""
+    def sent(self, t_s: float, lead_s: float = 0.0) -> np.ndarray:
+        """The command sent at ``t_s`` [s]: the gimbal's, and the throttle planned ``lead_s`` [s] later (2,)."""
+        command = self.command(t_s)
+        if lead_s:
+            command = np.array([self.command(t_s + lead_s)[0], command[1]])
+        return command
+
+    def switch_times(self, t0_s: float, t1_s: float, lead_s: float = 0.0) -> np.ndarray:
+        """The switches of :meth:`sent` inside ``(t0, t1)`` [s]."""
         t = self.node_times_s
+        t = np.unique(np.concatenate([t, t - lead_s])) if lead_s else t
         return t[(t > t0_s + EPS_S) & (t < t1_s - EPS_S)]
 
-    def pieces(self, t0_s: float, t1_s: float, time_s: float) -> list:
-        """The commands from ``t0`` to ``t1`` [s] as ``(dt, u)`` pieces, ``dt`` in units of ``time_s`` [s]."""
-        cuts = np.unique(np.concatenate([[t0_s, t1_s], self.switch_times(t0_s, t1_s)]))
-        return [((b - a) / time_s, self.command(0.5 * (a + b))) for a, b in itertools.pairwise(cuts)]
+    def pieces(self, t0_s: float, t1_s: float, time_s: float, lead_s: float = 0.0) -> list:
+        """The commands sent from ``t0`` to ``t1`` [s] as ``(dt, u)`` pieces, ``dt`` in units of ``time_s`` [s]."""
+        cuts = np.unique(np.concatenate([[t0_s, t1_s], self.switch_times(t0_s, t1_s, lead_s)]))
+        return [((b - a) / time_s, self.sent(0.5 * (a + b), lead_s)) for a, b in itertools.pairwise(cuts)]
 
 
 @dataclass
@@ -103,15 +112,17 @@ class Flight:
         return z
 
 
-def fly(truth: Truth, flight: Flight, z: np.ndarray, t0_s: float, t1_s: float, plan: Plan) -> tuple:
+def fly(truth: Truth, flight: Flight, z: np.ndarray, t0_s: float, t1_s: float, plan: Plan, lead_s: float = 0.0):
     """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments; stop at contact.
 
-    Returns the truth's state and the commands flown as ``(dt, u)`` pieces (non-dimensional, for the estimator).
+    ``lead_s``: the throttle is sent that far [s] ahead of the plan (:meth:`Plan.sent`). Returns the truth's
+    state and the commands flown as ``(dt, u)`` pieces (non-dimensional, for the estimator).
     """
-    cuts = np.unique(np.concatenate([[t0_s, t1_s], plan.switch_times(t0_s, t1_s), truth.gust_times(t0_s, t1_s)]))
+    switches = plan.switch_times(t0_s, t1_s, lead_s)
+    cuts = np.unique(np.concatenate([[t0_s, t1_s], switches, truth.gust_times(t0_s, t1_s)]))
     flown = []
     for a, b in itertools.pairwise(cuts):
-        command = plan.command(0.5 * (a + b))
+        command = plan.sent(0.5 * (a + b), lead_s)
         segment = truth.segment(float(a), float(b), command)
         z, segment["t_end_s"] = truth.fly(z, segment)
         for key, value in segment.items():
@@ -233,18 +244,27 @@ class Replanner:
         ptr = self.guidance.solver == "ptr"
         rate = self.guidance.ptr_iterations_per_s if ptr else self.guidance.solver_iterations_per_s
         self.per_interval = rate * self.guidance.replan_every_s
+        self.engine_time_constant = self.guidance.engine_time_constant_s / p.scales.time_s
+        self.throttle_lead_s = self.guidance.engine_time_constant_s  # a lag of tau delays a slow command by tau
 
     @property
     def lead_s(self) -> float:
         """The smallest delay from a measurement to the commands planned from it [s]."""
         return self.guidance.latency_intervals * self.guidance.replan_every_s
 
-    def replan(self, plan: Plan, measured: np.ndarray, t_s: float) -> tuple[float, Plan | None]:
-        """One re-plan from the state measured at ``t_s`` [s]: ``(the time its plan is applied [s], plan or None)``."""
+    def delivered(self, pieces: list, throttle: float) -> tuple[list, float]:
+        """Commanded ``(dt, u)`` pieces as the guidance's engine model delivers them from ``throttle`` [-]."""
+        return delivered(pieces, throttle, self.engine_time_constant)
+
+    def replan(self, plan: Plan, measured: np.ndarray, t_s: float, throttle: float) -> tuple[float, Plan | None]:
+        """One re-plan from the state measured at ``t_s`` [s], the engine's modelled throttle then ``throttle``:
+        ``(the time its plan is applied [s], plan or None)``."""
         g, start = self.guidance, time.perf_counter()
         start_s = min(t_s + self.lead_s, plan.end_s)
         predicting = g.predict and start_s > t_s
-        pieces = plan.pieces(t_s, start_s, self.planner.problem.scales.time_s) if predicting else []
+        time_s = self.planner.problem.scales.time_s
+        commanded = plan.pieces(t_s, start_s, time_s, self.throttle_lead_s) if predicting else []
+        pieces = self.delivered(commanded, throttle)[0]
         predicted: dict = {}  # per hypothesis: the attempts with the same factors share one prediction
 
         def initial(factors: np.ndarray) -> np.ndarray:  # where the plan starts, under these factors
@@ -344,14 +364,16 @@ def fly_closed_loop(
     replanner = Replanner(planner, flight, estimator, estimate=estimate, reserve=reserve, record_plans=record_plans)
     z = flight.start(truth)
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
+    throttle = math.nan  # the guidance's engine model: the throttle delivered (NaN: at the first command)
     measured = navigation.start(z)
     while t < plan.end_s - EPS_S and flight.contact_s is None:
         plan, arrival = _arrived(plan, arrival, t)
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
-            plan, arrival = _arrived(plan, replanner.replan(plan, measured, t), t)
+            plan, arrival = _arrived(plan, replanner.replan(plan, measured, t, throttle), t)
         tf = plan.end_s
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
-        z, flown = fly(truth, flight, z, t, t_next, plan)
+        z, flown = fly(truth, flight, z, t, t_next, plan, replanner.throttle_lead_s)
+        flown, throttle = replanner.delivered(flown, throttle)
         previous, measured = measured, navigation.step(z, flown, estimator.estimate)
         if estimate and flight.contact_s is None:
             factors = estimator.update(t_next - t, previous, flown, navigation.raw(measured))
