@@ -55,6 +55,17 @@ def test_default_directories_encode_the_settings(tmp_path):
     assert (tmp_path / "runs" / "case1-cd1-shooting-K90-free-noadam" / "run.json").is_file()
 
 
+def test_a_warm_started_ptr_run_names_its_start_and_its_file():
+    from flipnlp.case import load_case
+    from flipnlp.cli.main import build_parser
+    from flipnlp.cli.solve import default_out_dir
+
+    args = build_parser().parse_args(
+        ["solve", "--methods", "ipopt,ptr", "--ptr-start", "warm", "--warm-start", "ws.json"]
+    )
+    assert default_out_dir(load_case("1"), args).name == "case1-cd1-shooting-K90-ptr-warm-from-ws"
+
+
 def test_bad_out_is_refused_before_any_work(tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("x")

@@ -48,7 +48,7 @@ def skips_adam(args: argparse.Namespace) -> bool:
 
 
 def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
-    """``runs/<case>[-cd<C_D>]-<transcription>-K<nodes>[-free][-ptr][-warm-<file>|-noadam|-<grad>][-adam<N>]/``.
+    """``runs/<case>[-cd<C_D>]-<transcription>-K<nodes>[-free][-ptr[-<start>]][-from-<file>|-noadam|-<grad>][-adam<N>]/``.
 
     One directory per kind of run, so runs of different settings never share one.
     """
@@ -67,7 +67,7 @@ def default_out_dir(case: Case, args: argparse.Namespace) -> Path:
     if "ptr" in args.methods:
         parts.append("ptr" if args.ptr_start == "cold" else f"ptr-{args.ptr_start}")
     if args.warm_start:
-        parts.append(f"warm-{args.warm_start.stem}")
+        parts.append(f"from-{args.warm_start.stem}")
     elif skips_adam(args):
         parts.append("noadam")
     else:
