@@ -14,12 +14,15 @@ mass and the gimbal's own state are not tracked), ``R = diag(1 / du_max^2)``.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
 from flipnlp.model.dynamics import model_parameter_values
 from flipnlp.problem import Problem
 from flipnlp.sections import Lqr
+from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.guidance import Flight, Plan, fly
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
@@ -67,10 +70,12 @@ def tracking_gains(problem: Problem, plan: Plan, lqr: Lqr) -> np.ndarray:
 
 def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) -> Flight:
     """Fly ``nominal`` in the truth with the LQR feedback of ``gains`` on the measured state, once per interval."""
-    navigation, nominal_factors = Navigation(truth, problem, truth.case.guidance), np.array([1.0, 1.0, 0.0])
+    g = truth.case.guidance
+    navigation, nominal_factors = Navigation(truth, problem, g), np.array([1.0, 1.0, 0.0])
+    engine_time_constant = g.engine_time_constant_s / problem.scales.time_s  # the filter flies the delivered throttle
     flight = Flight("lqr")
     z = flight.start(truth)
-    estimate, flown = navigation.start(z), None
+    estimate, flown, throttle = navigation.start(z), None, math.nan
     times = nominal.node_times_s
     for k in range(gains.shape[0]):
         if flight.contact_s is not None:
@@ -81,4 +86,5 @@ def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) ->
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
         z, flown = fly(truth, flight, z, times[k], times[k + 1], held)
+        flown, throttle = delivered(flown, throttle, engine_time_constant)
     return flight
