@@ -18,6 +18,10 @@ previous plan is flown on and no re-solve starts. ``latency_intervals = 0`` is t
 zero-latency convention (a plan flown from the instant of its measurement), kept
 as an ablation. With less than ``guidance.flyout_s`` left the last plan is flown out.
 
+**The engine's lag.** With ``guidance.engine_time_constant_s`` the filters and the
+predictor fly the throttle the engine delivered (:mod:`~flipnlp.studies.closed_loop.engine`)
+and the throttle is sent that time constant ahead of the plan (:meth:`Plan.sent`).
+
 Two switchable aids (docs/model.md): the online estimate of the thrust and
 aerodynamic factors and the wind (:class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator`),
 fed to the planner's model parameters, and a throttle reserve (plans keep the
