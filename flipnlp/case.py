@@ -272,8 +272,8 @@ def _validate_closed_loop(case: Case) -> None:
     _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
-                                        "estimation_drift", "alternative_sigmas", "upright_final_s",
-                                        "upright_pitch_deg", "upright_pitch_rate_degps",
+                                        "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
+                                        "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s"))  # fmt: skip
     lead_s = g.latency_intervals * g.replan_every_s
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")

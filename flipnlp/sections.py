@@ -206,6 +206,7 @@ class Guidance:
     estimate: bool
     estimation_prior: float
     estimation_drift: float
+    estimation_aero_drift: float  # the aerodynamic factor's random walk per square-root second
     estimation_wind_mps: float
     estimation_noise_mps: float
     estimation_noise_kg: float

@@ -65,7 +65,7 @@ class FactorEstimator:
         v_noise = noise_mps / s.velocity_mps
         self.measured = list(self.MEASURED if mass_read else self.MEASURED[:2])  # without a mass reading: vx, vy
         self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])[: len(self.measured)]
-        self.drift = np.array([g.estimation_drift, g.estimation_drift, g.estimation_drift * g.estimation_wind_mps])
+        self.drift = np.array([g.estimation_drift, g.estimation_aero_drift, g.estimation_drift * g.estimation_wind_mps])
         self.estimate = np.array([1.0, 1.0, 0.0])
         self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps])
         self.covariance = np.diag(self.prior_std**2)
