@@ -27,6 +27,7 @@ from flipnlp.studies.closed_loop.study import (
     fly_methods,
     fly_run,
     run_batch,
+    run_study,
     summarize,
 )
 from flipnlp.studies.closed_loop.truth import Truth, draw_disturbances, refly, zero_draw
@@ -656,3 +657,32 @@ def test_closed_loop_figures_draw_every_row(small_case, calm):
     assert len(plans) == len(flights["closed_loop"].plans) >= 10
     flown = next(line for line in fig.axes[0].lines if line.get_gid() == "flown-closed_loop")
     assert flown.get_ydata()[-1] == pytest.approx(0.0, abs=1.0)  # ends on the pad (heights above it)
+
+
+def test_only_runs_reflies_a_studys_misses_to_the_same_rows(small_case, tmp_path):
+    batch = Batch(workers=1, progress=False)
+    full = run_study(small_case, 3, 11, tmp_path / "all", methods=("open_loop",), batch=batch)
+    missed = full.summary["open_loop"]["missed_runs"]
+    assert missed == [r["run"] for r in full.rows if not r["landed"]] and missed  # full-size draws: playback misses
+    again = run_study(small_case, 3, 11, tmp_path / "again", methods=("open_loop",), batch=batch, only=(missed[-1],))
+    assert [s.index for s in again.specs] == [missed[-1]] and again.summary["open_loop"]["missed_runs"] == [missed[-1]]
+    assert again.rows == [r for r in full.rows if r["run"] == missed[-1]]  # playback: deterministic, field for field
+    with pytest.raises(InputError, match=r"`only`: run indices must be in 0\.\.2, got 3"):
+        run_study(small_case, 3, 11, tmp_path / "x", methods=("open_loop",), batch=batch, only=(3,))
+
+
+@pytest.mark.parametrize(
+    ("flags", "fragment"),
+    [
+        (["--runs", "2", "--only-runs", "2"], "--only-runs: run indices must be in 0..1, got 2"),
+        (["--only-runs", "0", "--target-rate", "0.9"], "--only-runs: re-flies runs of a fixed-size study"),
+        (["--runs", "3", "--only-runs", "1,2", "--show-run", "0"], "--show-run: must be one of the runs flown (1,2)"),
+        (["--runs", "3", "--show-run", "3"], "--show-run: must be one of the runs flown (0-2), got 3"),
+    ],
+)
+def test_bad_run_selections_get_one_line_and_exit_2(flags, fragment, tmp_path):
+    result = run_cli("closed-loop", *flags, "--out", str(tmp_path / "x"))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0], result.stderr
+    assert not (tmp_path / "x").exists()

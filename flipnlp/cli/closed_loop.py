@@ -84,7 +84,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     group.add_argument("--no-estimation", action="store_true", help="closed_loop without the online estimate")
     group.add_argument("--reserve", type=float, metavar="FRACTION", help="throttle reserve of closed_loop [-]")
     group.add_argument("--save-runs", action="store_true", help="write every run, re-flyable, to OUT/runs/")
-    group.add_argument("--show-run", type=integer, default=0, metavar="N", help="the run drawn in closed_loop_run.png")
+    group.add_argument(
+        "--only-runs",
+        type=lambda text: tuple(integer(part) for part in text.split(",") if part.strip()),
+        default=(),
+        metavar="I,J",
+        help="fly only these of the --runs draws (run indices, e.g. summary.json's missed_runs): a study's misses "
+        "re-flown with its own command",
+    )
+    group.add_argument(
+        "--show-run", type=integer, metavar="N", help="the run drawn in closed_loop_run.png (default: the first flown)"
+    )
     closed.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
     closed.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
     closed.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished runs")
@@ -120,7 +130,8 @@ def _study(case: Case, args: argparse.Namespace, plan):
     options = {"methods": args.methods, "evaluation": evaluation_of(args), "save_runs": args.save_runs,
                "batch": batch_of(args)}  # fmt: skip
     if plan is None:
-        return run_study(case, args.runs, args.seed, args.out, confidence=args.confidence, **options)
+        return run_study(case, args.runs, args.seed, args.out, confidence=args.confidence, only=args.only_runs,
+                         **options)  # fmt: skip
     print(plan_line(plan))
     return run_sequential_study(case, plan, args.seed, args.out, **options)
 
@@ -134,9 +145,16 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         raise InputError(f"--seed: {args.seed} is a tuning seed (0-1000, 424242); label the study --tuning or draw "
                          f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
     plan = plan_of(args)
+    if plan is not None and args.only_runs:
+        raise InputError("--only-runs: re-flies runs of a fixed-size study, not of a sequential one (--target-rate)")
     fewest = args.runs if plan is None else plan.looks[0]  # a sequential study flies at least its first look
-    if not 0 <= args.show_run < fewest:
-        raise InputError(f"--show-run: must be in 0..{fewest - 1}, got {args.show_run}")
+    for index in args.only_runs:
+        if not 0 <= index < args.runs:
+            raise InputError(f"--only-runs: run indices must be in 0..{args.runs - 1}, got {index}")
+    flown = args.only_runs or range(fewest)
+    show = flown[0] if args.show_run is None else args.show_run
+    if show not in flown:
+        raise InputError(f"--show-run: must be one of the runs flown ({_runs_text(flown)}), got {show}")
     try:  # the planner's nominal optimum must verify before anything is flown
         study = _study(case, args, plan)
     except RuntimeError as exc:
@@ -147,10 +165,25 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     from flipnlp.plots.closed_loop import plot_closed_loop, plot_closed_loop_run
 
     figures = [*plot_closed_loop(rows, case, args.out / "closed_loop", args.confidence)]
-    shown = fly_methods(study.specs[args.show_run], record_plans=True)
+    shown = fly_methods(next(s for s in study.specs if s.index == show), record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
     print_table(closed_loop_table(summary, case, len(study.specs), args.seed, is_tuning_seed(args.seed)))
     if study.sequential:
         print(sequential_line(study.sequential))
+    for method, entry in summary.items():
+        if 0 < len(entry["missed_runs"]) < entry["runs"]:  # some, not all, missed: those are worth a look
+            missed = entry["missed_runs"]
+            again = ",".join(map(str, missed)) if len(missed) <= 20 else "<summary.json's missed_runs>"
+            print(f"{method} missed runs {_runs_text(missed)}; re-fly them: the same draws with "
+                  f"--runs {max(args.runs, len(study.specs))} --only-runs {again}")  # fmt: skip
     print(f"wrote {args.out / 'rows.jsonl'}, {args.out / 'summary.json'}, " + ", ".join(str(f) for f in figures))
     return 1 if any("error" in r for r in rows) else 0
+
+
+def _runs_text(indices, most: int = 20) -> str:
+    """Run indices as ``0-4`` for a range, else comma-separated, the first ``most`` of a long list."""
+    indices = list(indices)
+    if len(indices) > 2 and indices == list(range(indices[0], indices[-1] + 1)):
+        return f"{indices[0]}-{indices[-1]}"
+    shown = ",".join(str(i) for i in indices[:most])
+    return shown + (f",... ({len(indices)} in summary.json)" if len(indices) > most else "")

@@ -377,7 +377,8 @@ def _ellipses(group: list[dict], probability: float = 0.9973) -> dict:
 def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
     """``summary.json``: per method, runs, landings with their exact ``confidence`` interval (of all draws,
     ``landing_rate_ci``, and of those the oracle judged landable, ``landable_rate_ci``), touchdown error and
-    fuel percentiles, the touchdowns' 99.73 % ellipses (position and velocity), re-solve times."""
+    fuel percentiles, the touchdowns' 99.73 % ellipses (position and velocity), re-solve times, and the runs
+    that did not land (``missed_runs``, their indices: re-flown with :func:`run_study`'s ``only``)."""
     out = {}
     for method in METHODS:
         group = [r for r in rows if r["method"] == method]
@@ -400,6 +401,7 @@ def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
             **{k: _percentiles([r.get(k) for r in group]) for k in ("position_m", "velocity_mps", "pitch_deg")},
             "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
             "errors": sum("error" in r for r in group),
+            "missed_runs": [r["run"] for r in group if not r.get("landed")],
         }
         if method in REPLANNING:
             walls = [w for r in group for w in r.get("resolve_times_s", [])]
@@ -434,20 +436,26 @@ def run_study(
     save_runs: bool = False,
     batch: Batch = LOCAL_POOL,
     confidence: float = 0.95,
+    only: tuple[int, ...] = (),
 ) -> Study:
-    """Draw ``runs`` from ``seed``, check the nominal optimum verifies, fly them into ``out`` and write
-    ``out/summary.json`` (with ``tuning``: whether ``seed`` is a tuning seed; rates with their exact
-    ``confidence`` intervals). ``batch`` says how (:class:`~flipnlp.studies.batch.Batch`).
+    """Draw ``runs`` from ``seed``, check the nominal optimum verifies, fly them (or of them only the run
+    indices ``only``: a study's misses re-flown) into ``out`` and write ``out/summary.json`` (with ``tuning``:
+    whether ``seed`` is a tuning seed; rates with their exact ``confidence`` intervals). ``batch`` says how
+    (:class:`~flipnlp.studies.batch.Batch`).
 
     Raises
     ------
     InputError
-        A bad number of runs, method (:func:`draw_runs`) or confidence.
+        A bad number of runs, method (:func:`draw_runs`), confidence or run index in ``only``.
     RuntimeError
         The planner's nominal optimum does not verify: nothing is flown.
     """
     check_confidence(confidence)
+    outside = [i for i in only if not 0 <= i < runs]
+    if outside:
+        raise InputError(f"`only`: run indices must be in 0..{runs - 1}, got {outside[0]}")
     specs = draw_checked_runs(case, runs, seed, out, methods=methods, evaluation=evaluation, save_runs=save_runs)
+    specs = [s for s in specs if s.index in only] if only else specs
     rows = run_batch(specs, out, batch)
     return write_study(out, seed, specs, rows, summarize(rows, case, confidence))
 
