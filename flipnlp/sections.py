@@ -202,6 +202,8 @@ class Guidance:
     ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
     free_time_fallback: bool
     retime_guess_s: float
+    final_box_s: float  # with less than this left [s], re-plans aim inside the envelope's box (0: off)
+    final_box_fraction: float  # that box's half-widths as a fraction of the [touchdown] envelope [-]
     engine_time_constant_s: float  # the guidance's model of the engine's throttle lag [s] (0: it follows at once)
     estimate: bool
     estimation_prior: float

@@ -576,6 +576,8 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.solver=snopt", "guidance.solver: expected one of ipopt, ptr, got 'snopt'"),
         ("guidance.ptr_iterations=0", "guidance.ptr_iterations: must be >= 1, got 0"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
+        ("guidance.final_box_fraction=0", "guidance.final_box_fraction: must be in (0, 1], got 0"),
+        ("guidance.final_box_s=-1", "guidance.final_box_s: must be >= 0"),
     ],
 )
 def test_bad_closed_loop_settings_get_one_line_and_exit_2(setting, fragment, tmp_path):
@@ -686,3 +688,35 @@ def test_bad_run_selections_get_one_line_and_exit_2(flags, fragment, tmp_path):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0], result.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_the_final_replans_aim_inside_the_envelopes_box_in_one_attempt(small_case, monkeypatch):
+    from flipnlp.studies.closed_loop.study import nominal_plan
+
+    plan, planner = nominal_plan(small_case)
+    real, calls = FlipNlp.solve, []
+    ts = planner.problem.scales.time_s
+
+    def recording(self, guess, **kwargs):
+        calls.append((guess.final_time * ts, kwargs["terminal_box"], kwargs["throttle_cap"], self.free_time))
+        return real(self, guess, **kwargs)
+
+    monkeypatch.setattr(FlipNlp, "solve", recording)
+    boxed = dataclasses.replace(small_case.guidance, final_box_s=3.5, final_box_fraction=0.5)
+    monkeypatch.setattr(planner, "guidance", boxed)
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
+    late = [c for c in calls if c[0] < 3.5]
+    assert late and all(c[1] is not None and c[2] is None and not c[3] for c in late)  # box, no reserve, fixed t_f
+    assert all(c[1] is None for c in calls if c[0] > 3.5)
+    assert [r["boxed"] for r in flight.resolves] == [left < 3.5 for left, *_ in calls]  # one attempt each: all converge
+    box = late[0][1] * planner.problem.scales.state_si[:6]  # SI: half the envelope, the height on the pad
+    td = small_case.touchdown
+    each = 0.5 * td.velocity_mps / math.sqrt(2)
+    angles = np.radians([0.5 * td.pitch_deg, 0.5 * td.pitch_rate_degps])
+    expected = [0.5 * td.position_m, 0.0, angles[0], each, each, angles[1]]
+    np.testing.assert_allclose(box, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_the_final_box_needs_ipopt_in_flight(small_case):
+    with pytest.raises(InputError, match=r"guidance\.final_box_s: needs guidance\.solver"):
+        with_settings(small_case, ["guidance.final_box_s=1", "guidance.solver=ptr"])

@@ -126,3 +126,21 @@ def test_the_active_set_comes_from_the_multipliers_and_agrees_with_the_values(pr
     assert active["throttle_max"] == list(throttle >= hi - 1e-4 * span[0])
     assert sum(active["throttle_min"]) > 5 and sum(active["throttle_max"]) > 5  # coast at 25 %, burn at 100 %
     assert not any(a and b for a, b in zip(active["throttle_min"], active["throttle_max"], strict=True))
+
+
+def test_a_terminal_box_is_a_relaxation_whose_optimum_ends_inside_it():
+    problem = small_problem(1.0)
+    nlp = FlipNlp(problem)
+    exact = nlp.solve(problem=problem)
+    box = np.array([0.5, 0.0, np.radians(1.0), 0.2, 0.2, np.radians(1.0)]) / problem.scales.state_si[:6]
+    boxed = nlp.solve(problem=problem, terminal_box=box)
+    assert exact.converged and boxed.converged
+    error = boxed.states[:6, -1] - problem.target
+    assert np.all(np.abs(error) <= box + 1e-8)  # Ipopt's constraint tolerance is 1e-8 (non-dimensional)
+    assert abs(error[1]) <= 1e-8 and np.max(np.abs(error) / np.maximum(box, 1e-300)) > 0.5  # the box is used
+    assert boxed.objective < exact.objective - 1e-6  # a relaxation with room in it: strictly less fuel
+    zero = nlp.solve(problem=problem, terminal_box=np.zeros(6))
+    assert zero.objective == pytest.approx(exact.objective, rel=1e-6)  # a zero box is the exact target
+    flip = dataclasses.replace(problem, flip_limit=2.4)
+    with pytest.raises(ValueError, match="terminal_box: not with a flip limit"):
+        nlp.solve(problem=flip, terminal_box=box)

@@ -139,6 +139,7 @@ class FlipNlp:
         p = ca.MX.sym("p", N_PARAMETERS)
         J, g, self.constraint_bounds = self._graph(sym, split_parameters(p))
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
+        self.constraint_rows = int(g.numel())
         self._derivatives = {}  # Ipopt's Hessian and Jacobian from per-interval blocks
         if transcription == "multiple-shooting" and derivatives == "blocks" and not self.phased:
             self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
@@ -306,6 +307,7 @@ class FlipNlp:
         max_iter: int = 3000,
         problem: Problem | None = None,
         throttle_cap: float | None = None,
+        terminal_box: np.ndarray | None = None,
     ) -> NlpResult:
         """Run Ipopt from ``guess`` (the simple cold start of ``problem`` when ``None``).
 
@@ -313,6 +315,8 @@ class FlipNlp:
         vehicle numbers) and the mass, height and t_f bounds; it defaults to the
         problem the NLP was built for and must share its structure
         (:func:`~flipnlp.problem.structure_key`). ``throttle_cap`` as in :meth:`bounds`.
+        ``terminal_box``: the terminal states (x, y, θ, v_x, v_y, ω) may end within these half-widths
+        of the target (non-dimensional) instead of on it.
         With ``problem.flip_limit`` set, the flip's start node is searched
         (:func:`flipnlp.transcription.flip_window.search`): the result is the best converged solve,
         its iterations and time summed over all of them.
@@ -320,6 +324,10 @@ class FlipNlp:
         problem = problem or self.problem
         if problem is not self.problem and structure_key(problem) != self.structure:
             raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
+        if terminal_box is not None:
+            if problem.flip_limit is not None:
+                raise ValueError("terminal_box: not with a flip limit (its window search keeps the exact target)")
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap, terminal_box=terminal_box)
         if problem.flip_limit is None:
             return self._solve(guess, verbose, max_iter, problem, throttle_cap)
         if self.free_time:
@@ -348,6 +356,7 @@ class FlipNlp:
         problem: Problem,
         throttle_cap: float | None,
         pitch_bounds: tuple | None = None,
+        terminal_box: np.ndarray | None = None,
     ) -> NlpResult:
         if guess is None:
             states, controls = simple_initial_guess(problem)
@@ -355,6 +364,10 @@ class FlipNlp:
         lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
         x0 = np.clip(self.initial_point(guess, problem), lbx, ubx)
         lbg, ubg = self.constraint_bounds
+        if terminal_box is not None:  # the boundary rows follow the defects: x_0 (all states), then the terminal ones
+            rows = self.defect_rows + N_STATES + np.arange(np.size(terminal_box))
+            lbg, ubg = (np.broadcast_to(b, (self.constraint_rows,)).astype(float) for b in (lbg, ubg))
+            lbg[rows], ubg[rows] = -np.asarray(terminal_box), np.asarray(terminal_box)
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         warm = guess.multipliers is not None
         if warm:

@@ -33,6 +33,7 @@ tries the estimate's alternative hypothesis (``guidance.alternative_sigmas``), t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 import time
@@ -151,7 +152,8 @@ class Attempt:
     """One re-solve's question to the :class:`Planner`: land at ``landing_s`` [s] from ``x`` (non-dimensional)
     measured at ``t_s`` [s], with the :data:`ESTIMATED` ``factors``, warm from the ``previous`` plan; ``cap`` a
     throttle reserve, ``free_time`` a free landing time, ``max_iter`` Ipopt's limit (None: the guidance's),
-    ``solver`` who solves it (None: ``guidance.solver``)."""
+    ``solver`` who solves it (None: ``guidance.solver``), ``box`` whether it may end inside
+    :attr:`Planner.terminal_box` instead of on the target."""
 
     x: np.ndarray
     t_s: float
@@ -162,6 +164,7 @@ class Attempt:
     free_time: bool = False
     max_iter: int | None = None
     solver: str | None = None
+    box: bool = False
 
 
 class Planner:
@@ -179,6 +182,16 @@ class Planner:
     @property
     def nominal_final_time_s(self) -> float:
         return self.problem.final_time * self.problem.scales.time_s
+
+    @functools.cached_property
+    def terminal_box(self) -> np.ndarray:
+        """The terminal box of the final re-plans (``guidance.final_box_s``), non-dimensional: half-widths
+        ``guidance.final_box_fraction`` of the [touchdown] envelope in x, θ, ω and each velocity component
+        (the speed's limit over √2); the height ends on the pad."""
+        td, scale = self.problem.case.touchdown, self.problem.scales.state_si[:6]
+        each = td.velocity_mps / math.sqrt(2.0)
+        si = [td.position_m, 0.0, math.radians(td.pitch_deg), each, each, math.radians(td.pitch_rate_degps)]
+        return self.guidance.final_box_fraction * np.array(si) / scale
 
     def problem_at(self, x: np.ndarray, t_s: float, final_time_s: float, estimate: np.ndarray) -> Problem:
         """The nominal problem from ``x`` at ``t_s`` to ``final_time_s``, with an :data:`ESTIMATED` vector applied."""
@@ -222,7 +235,8 @@ class Planner:
             flyable = result.converged or result.feasible
         else:
             max_iter = self.guidance.max_iterations if a.max_iter is None else a.max_iter
-            result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap)
+            box = self.terminal_box if a.box else None
+            result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap, terminal_box=box)
             flyable = result.converged
         if not flyable:
             return None, result.status, result.iterations
@@ -298,8 +312,9 @@ class Replanner:
         Fixed landing time: the estimate with the reserve, while it is kept;
         without the reserve (released for good by the first attempt with it that
         fails) the alternative, then the estimate; then a free landing time (the
-        next re-plan aims at the time it chose). Once a free landing time has been
-        needed, the next re-plan tries it first and the fixed time second: the
+        next re-plan aims at the time it chose). With less than ``guidance.final_box_s`` left, one
+        attempt only: the plan's landing time, no reserve, ending inside :attr:`Planner.terminal_box`.
+        Once a free landing time has been needed, the next re-plan tries it first and the fixed time second: the
         problem that just failed would most likely fail again. Each attempt may
         spend ``guidance.max_iterations`` Ipopt iterations, the one with the
         reserve at most one re-plan interval's. Every attempt starts from the
@@ -310,20 +325,23 @@ class Replanner:
         g, flight = self.guidance, self.flight
         stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
         later_s = g.retime_guess_s if stuck else 0.0
-        fixed, free, other = (None, False, False), (None, True, False), (None, False, True)  # cap, free, alternative
+        # cap, free time, alternative, box
+        fixed, free, other = (None, False, False, False), (None, True, False, False), (None, False, True, False)
         others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
-        if plan.free_time:
+        if plan.end_s - t_s < g.final_box_s - EPS_S:
+            attempts = [(None, False, False, True)]
+        elif plan.free_time:
             attempts = [free, fixed]
         else:
-            attempts = [(self.cap, False, False)] * (self.cap is not None) + [*others, fixed, *frees]
+            attempts = [(self.cap, False, False, False)] * (self.cap is not None) + [*others, fixed, *frees]
         reserve_limit = min(g.max_iterations, max(int(self.per_interval), 1)) if self.per_interval else g.max_iterations
         iterations, released, retimed = 0, False, False
-        for cap, free_time, on_alternative in attempts:
+        for cap, free_time, on_alternative, box in attempts:
             landing_s = plan.end_s + later_s if free_time else plan.end_s
             limit = reserve_limit if cap is not None else g.max_iterations
             factors = alternative if on_alternative else self.estimator.estimate
             x = initial(factors)
-            asked = Attempt(x, t_s, landing_s, factors, plan, cap=cap, free_time=free_time, max_iter=limit)
+            asked = Attempt(x, t_s, landing_s, factors, plan, cap=cap, free_time=free_time, max_iter=limit, box=box)
             new, status, more = self.planner.solve(asked)
             iterations, retimed = iterations + more, retimed or free_time
             if new is not None:
@@ -338,6 +356,7 @@ class Replanner:
             "released": released,
             "retimed": retimed,
             "alternative": new is not None and on_alternative,
+            "boxed": box,
         }
         return new, record
 
