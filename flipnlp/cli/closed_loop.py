@@ -20,7 +20,7 @@ from flipnlp.cli.common import (
     warn,
 )
 from flipnlp.errors import InputError
-from flipnlp.studies.closed_loop.study import DEFAULT_SEED, METHODS, is_tuning_seed
+from flipnlp.studies.closed_loop.study import DEFAULT_SEED, METHODS, check_run_indices, is_tuning_seed
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -148,9 +148,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     if plan is not None and args.only_runs:
         raise InputError("--only-runs: re-flies runs of a fixed-size study, not of a sequential one (--target-rate)")
     fewest = args.runs if plan is None else plan.looks[0]  # a sequential study flies at least its first look
-    for index in args.only_runs:
-        if not 0 <= index < args.runs:
-            raise InputError(f"--only-runs: run indices must be in 0..{args.runs - 1}, got {index}")
+    check_run_indices(args.only_runs, args.runs, "--only-runs")
     flown = args.only_runs or range(fewest)
     show = flown[0] if args.show_run is None else args.show_run
     if show not in flown:

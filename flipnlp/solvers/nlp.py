@@ -324,12 +324,10 @@ class FlipNlp:
         problem = problem or self.problem
         if problem is not self.problem and structure_key(problem) != self.structure:
             raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
-        if terminal_box is not None:
-            if problem.flip_limit is not None:
-                raise ValueError("terminal_box: not with a flip limit (its window search keeps the exact target)")
-            return self._solve(guess, verbose, max_iter, problem, throttle_cap, terminal_box=terminal_box)
         if problem.flip_limit is None:
-            return self._solve(guess, verbose, max_iter, problem, throttle_cap)
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap, terminal_box=terminal_box)
+        if terminal_box is not None:
+            raise ValueError("terminal_box: not with a flip limit (its window search keeps the exact target)")
         if self.free_time:
             raise ValueError("flip limit: needs a fixed t_f (the window is counted in nodes)")
         from flipnlp.transcription.flip_window import outlasts_horizon, pitch_bounds, search, start_nodes

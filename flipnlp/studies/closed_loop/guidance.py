@@ -327,9 +327,10 @@ class Replanner:
         later_s = g.retime_guess_s if stuck else 0.0
         # cap, free time, alternative, box
         fixed, free, other = (None, False, False, False), (None, True, False, False), (None, False, True, False)
+        boxed = (None, False, False, True)
         others, frees = [other] * (alternative is not None), [free] * g.free_time_fallback
         if plan.end_s - t_s < g.final_box_s - EPS_S:
-            attempts = [(None, False, False, True)]
+            attempts = [boxed]
         elif plan.free_time:
             attempts = [free, fixed]
         else:

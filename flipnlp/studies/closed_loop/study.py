@@ -451,13 +451,18 @@ def run_study(
         The planner's nominal optimum does not verify: nothing is flown.
     """
     check_confidence(confidence)
-    outside = [i for i in only if not 0 <= i < runs]
-    if outside:
-        raise InputError(f"`only`: run indices must be in 0..{runs - 1}, got {outside[0]}")
+    check_run_indices(only, runs)
     specs = draw_checked_runs(case, runs, seed, out, methods=methods, evaluation=evaluation, save_runs=save_runs)
     specs = [s for s in specs if s.index in only] if only else specs
     rows = run_batch(specs, out, batch)
     return write_study(out, seed, specs, rows, summarize(rows, case, confidence))
+
+
+def check_run_indices(indices, runs: int, name: str = "`only`") -> None:
+    """Raise :class:`InputError` (naming ``name``) unless every run index is one of ``runs`` draws."""
+    outside = [i for i in indices if not 0 <= i < runs]
+    if outside:
+        raise InputError(f"{name}: run indices must be in 0..{runs - 1}, got {outside[0]}")
 
 
 def draw_checked_runs(
