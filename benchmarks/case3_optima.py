@@ -5,7 +5,7 @@ nonconvex cost; different grids and starts can end in different local optima. Th
 (grid, guess) pair in CasADi's VM, verifies it by re-simulation and prints one row each, best objective
 first. ``docs/results.md`` records a run.
 
-    python benchmarks/case3_optima.py                    # 3 grids x 3 guesses, ~3 min
+    python benchmarks/case3_optima.py                    # 3 grids x 4 guesses, ~6 min
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from flipnlp import FlipNlp, build_problem, load_case
 from flipnlp.report import print_table
 from flipnlp.solution import Solution
 
-GUESSES = ((6.5, 10.0), (4.0, 8.0), (8.0, 20.0))  # flip and landing duration guesses [s]; the first is the case's
+# flip and landing duration guesses [s]: the case's first, then its earlier default and two others
+GUESSES = ((8.0, 25.0), (6.5, 10.0), (4.0, 8.0), (8.0, 20.0))
 
 
 def solve(intervals: int, guess: tuple[float, float]) -> dict:

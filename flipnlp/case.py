@@ -137,6 +137,9 @@ def _section(cls, table, prefix: str):
     return cls(**values)
 
 
+MAY_BE_ZERO = ("lqr.throttle_reserve", "vehicle.gimbal_rate_max_degps")
+"""The positive sections' keys that may also be 0 (no reserve; no servo limit)."""
+
 SCALE_RANGE = (1e-6, 1e12)
 """Reference values (``[scaling]``, SI) the non-dimensionalisation can take: 1e154 m would overflow its cube."""
 
@@ -154,8 +157,11 @@ def validate(case: Case) -> Case:
         section = getattr(case, prefix)
         for f in fields(section):
             value = getattr(section, f.name)
-            if not isinstance(value, bool) and f"{prefix}.{f.name}" != "lqr.throttle_reserve":
-                _check(value > 0, f"{prefix}.{f.name}", f"must be > 0, got {value}")
+            key = f"{prefix}.{f.name}"
+            if key in MAY_BE_ZERO:
+                _check(value >= 0, key, f"must be >= 0, got {value}")
+            elif not isinstance(value, bool):
+                _check(value > 0, key, f"must be > 0, got {value}")
     for name in ("length_m", "velocity_mps", "mass_kg"):  # their squares and cubes must stay floating-point numbers
         value = getattr(case.scaling, name)
         _check(SCALE_RANGE[0] <= value <= SCALE_RANGE[1], f"scaling.{name}", f"must lie in [1e-6, 1e12], got {value}")

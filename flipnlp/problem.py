@@ -208,6 +208,7 @@ def build_problem(case: Case) -> Problem:
         inertia=v.inertia_kgm2 / (s.mass_kg * L**2),
         engine_arm=(v.engine_from_nose_m - v.cg_from_nose_m) / L,
         gimbal_time_constant=v.gimbal_time_constant_s / scales.time_s,
+        gimbal_rate_max=math.radians(v.gimbal_rate_max_degps) * scales.time_s if v.gimbal_rate_max_degps else math.inf,
         aero=aero_from_case(case, scales),
     )
     ini, tgt = case.initial, case.target

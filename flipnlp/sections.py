@@ -25,6 +25,7 @@ class Vehicle:
     throttle_max: float
     gimbal_max_deg: float
     gimbal_time_constant_s: float
+    gimbal_rate_max_degps: float  # the actuator's slew rate: a saturating servo (0: a linear lag)
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flipnlp.model.backends import scalar_ops
-from flipnlp.model.dynamics import STATE_NAMES, ModelParams, dynamics
+from flipnlp.model.backends import numpy_ops, scalar_ops
+from flipnlp.model.dynamics import STATE_NAMES, ModelParams, dynamics, gimbal_rate
 from flipnlp.problem import Problem, interval_bounds, interval_params, node_times, phase_nodes, uniform_grid
 
 RTOL, ATOL = 1e-10, 1e-12
@@ -147,7 +147,7 @@ def phase_excess(problem: Problem, nodes: np.ndarray, controls: np.ndarray) -> d
     if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(controls))):
         return dict.fromkeys(("gimbal_rate_degps", "tilt_deg", "glide_slope_m"), math.inf)
     rate = tilt = cone = 0.0
-    rates = np.abs(controls[1] - nodes[7, :-1]) / problem.params.gimbal_time_constant
+    rates = np.abs(gimbal_rate(controls[1] - nodes[7, :-1], problem.params, numpy_ops))
     for ph, index in zip(problem.phases, phase_nodes(problem), strict=True):
         rate = max(rate, float(np.max(rates[index[:-1]] - ph.gimbal_rate_max, initial=0.0)))
         tilt = max(tilt, float(np.max(np.abs(nodes[2, index] - ph.tilt_about) - ph.tilt_max, initial=0.0)))

@@ -1,10 +1,13 @@
 """Sign conventions and physics of the model, checked on hand-computable states."""
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
 from flipnlp.model.backends import numpy_ops
-from flipnlp.model.dynamics import dynamics, engine_torque
+from flipnlp.model.dynamics import dynamics, engine_torque, gimbal_error_at_rate, gimbal_rate
 
 
 def state(problem, theta_deg, vx=0.0, vy=0.0, gimbal_deg=0.0):
@@ -66,3 +69,14 @@ def test_gimbal_lag_relaxes_with_time_constant(problem1):
     xdot = dynamics(x, np.array([0.5, 0.1]), problem1.params, numpy_ops)
     rate_per_s = xdot[7] / problem1.scales.time_s
     assert rate_per_s == pytest.approx(0.1 / 0.1, rel=1e-12)  # (δ − δ_d)/T_d with T_d = 0.1 s
+
+
+def test_the_servo_reaches_a_rate_at_the_error_computed_for_it(problem1):
+    p = dataclasses.replace(problem1.params, gimbal_rate_max=2.0)
+    for rate in (0.1, 1.0, 1.9):
+        assert gimbal_rate(gimbal_error_at_rate(rate, p), p, numpy_ops) == pytest.approx(rate, rel=1e-12)
+    assert gimbal_error_at_rate(2.0, p) == math.inf  # the servo never slews faster than its limit
+    lag = problem1.params.gimbal_time_constant
+    assert gimbal_error_at_rate(3.0, problem1.params) == pytest.approx(3.0 * lag, rel=1e-15)  # the lag alone
+    small = 1e-4  # a small error: the servo is the lag, to (error / (T_d r))^2 / 3
+    assert gimbal_rate(small, p, numpy_ops) == pytest.approx(small / lag, rel=(small / lag / 2.0) ** 2)

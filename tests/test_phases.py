@@ -21,7 +21,10 @@ from helpers import case1_table, case3_table, run_cli, write_case
     [
         (lambda t: t["phase"][0].update(intervals=0), "phase[1].intervals: must be >= 1, got 0"),
         (lambda t: t["phase"][1].update(duration_min_s=-1.0), "phase[2].duration_min_s: must be > 0, got -1.0"),
-        (lambda t: t["phase"][0].update(duration_min_s=8.0), "phase[1].duration_s: need duration_min_s <= duration_s"),
+        (
+            lambda t: t["phase"][0].update(duration_min_s=t["phase"][0]["duration_s"] + 1.0),
+            "phase[1].duration_s: need duration_min_s <= duration_s",
+        ),
         (lambda t: t["phase"][0].update(glide_slope=27.0), "phase[1].glide_slope: unknown key"),
         (lambda t: t["phase"][1].pop("engines"), "phase[2].engines: missing key"),
         (lambda t: t["time"].update(nodes=13), "time.nodes: must equal the phases' intervals (12), got 13"),
@@ -31,6 +34,10 @@ from helpers import case1_table, case3_table, run_cli, write_case
             "phase[1].tilt_max_deg: the initial pitch is 90 deg from tilt_about_deg",
         ),
         (lambda t: t.update(phase={"name": "x"}), "phase: expected an array of tables [[phase]]"),
+        (
+            lambda t: t["vehicle"].update(gimbal_rate_max_degps=-20.0),
+            "vehicle.gimbal_rate_max_degps: must be >= 0, got -20.0",
+        ),
     ],
     ids=[
         "zero intervals",
@@ -42,6 +49,7 @@ from helpers import case1_table, case3_table, run_cli, write_case
         "names",
         "tilt at the start",
         "not an array",
+        "negative servo rate",
     ],
 )
 def test_bad_phase_tables_get_one_line_errors(tmp_path, edit, message):
@@ -72,8 +80,7 @@ def test_one_phase_table_through_the_phase_machinery_equals_todays_problem(tmp_p
 
 @pytest.fixture(scope="module")
 def case3_small():
-    """Case 3 as shipped (30 + 30 intervals: coarser grids do not converge from the library's cold start,
-    docs/results.md), solved in the VM (~10 s): ``(problem, result, solution)``."""
+    """Case 3 as shipped (30 + 30 intervals), solved in the VM (~20 s): ``(problem, result, solution)``."""
     problem = build_problem(load_case(3))
     result = FlipNlp(problem).solve()
     return problem, result, Solution.from_result(problem, result, "ipopt")
@@ -110,8 +117,13 @@ def test_every_phase_limit_is_caught_when_violated(case3_small):
     assert all(v < 1e-3 for v in phase_excess(solved, nodes, controls).values())
     s, landing = problem.scales, phase_nodes(problem)[1]
     bad = controls.copy()
-    bad[1, 10] = nodes[7, 10] + math.radians(2.0)  # a 2° step against a 1° reach (20 °/s × 0.05 s): 40 °/s
-    assert phase_excess(solved, nodes, bad)["gimbal_rate_degps"] == pytest.approx(20.0, abs=0.05 * 20)
+    bad[1] = nodes[7, :-1]  # every command where its gimbal is (no motion) but one 2° step, at which the servo
+    bad[1, 10] += math.radians(2.0)  # slews at 20 tanh(2) °/s ...
+    slow = [dataclasses.replace(ph, gimbal_rate_max=ph.gimbal_rate_max / 2) for ph in problem.phases]
+    slow_phases = dataclasses.replace(solved, phases=tuple(slow))  # ... over a phase limit of 10 °/s
+    expected = 20.0 * math.tanh(2.0 / (0.05 * 20.0)) - 10.0  # °/s: the servo's rate by hand, T_d = 0.05 s
+    assert phase_excess(slow_phases, nodes, bad)["gimbal_rate_degps"] == pytest.approx(expected, rel=1e-6)
+    assert phase_excess(solved, nodes, bad)["gimbal_rate_degps"] == 0.0  # the servo never exceeds its 20 °/s
     tilted = nodes.copy()
     tilted[2, landing[3]] = problem.target[2] + math.radians(17.0)  # 2° past the landing phase's 15°
     assert phase_excess(solved, tilted, controls)["tilt_deg"] == pytest.approx(2.0, rel=1e-9)
@@ -119,7 +131,7 @@ def test_every_phase_limit_is_caught_when_violated(case3_small):
     outside[0, 40], outside[1, 40] = 100.0 / s.length_m, 100.0 / s.length_m  # 45° off the vertical at 100 m
     expected = 100.0 - math.tan(math.radians(27.0)) * 100.0  # m outside the 27° cone
     assert phase_excess(solved, outside, controls)["glide_slope_m"] == pytest.approx(expected, rel=1e-9)
-    check = verify(solved, bad, result.final_time)  # the verdict reports it
+    check = verify(slow_phases, bad, result.final_time)  # the verdict reports it
     assert not check.passed and any(f.startswith("gimbal_rate_degps") for f in check.failures)
 
 
@@ -132,11 +144,11 @@ def test_case3_solves_from_the_case_file_and_other_commands_refuse_it(tmp_path):
     assert data["success"] and [p["name"] for p in data["phases"]] == ["flip", "landing"]
     limits = data["verification"]["phase_limits"]
     assert limits["tilt_deg"] <= 0.1 and limits["glide_slope_m"] <= 0.5 and limits["gimbal_rate_degps"] <= 0.5
-    # the best optimum found (docs/results.md): 14.2 t of propellant, the switch at 306 m; a local solver's
+    # the best optimum found (docs/results.md): 9.8 t of propellant, the switch at 303 m; a local solver's
     # answer from the same start moves in the last digits between CPUs, so 1 % and 5 m
-    assert data["verification"]["fuel_kg"] == pytest.approx(14231.5, rel=0.01)
+    assert data["verification"]["fuel_kg"] == pytest.approx(9809.3, rel=0.01)
     switch = data["phases"][1]["first_node"]
-    assert data["y"][switch] == pytest.approx(305.5, abs=5.0)
+    assert data["y"][switch] == pytest.approx(303.3, abs=5.0)
     for command in (("closed-loop", "--runs", "1"), ("sweep", "--dispersions", "1"), ("warmstart",)):
         refused = run_cli(*command, "--case", "3", "--out", str(tmp_path / "x"))
         assert refused.returncode == 2 and "case3 has 2 phases" in refused.stderr, refused.stderr
@@ -168,3 +180,40 @@ def test_a_refined_phase_keeps_its_unequal_intervals_in_the_solved_grid():
     np.testing.assert_allclose(out[:30] / out[:30].sum(), grid[:30] / grid[:30].sum(), rtol=1e-13)
     np.testing.assert_allclose(out[30:], 0.8 / 30, rtol=1e-13)  # the landing's equal intervals: 20 of 25 s
     assert out[:30].sum() == pytest.approx(0.2, rel=1e-13)
+
+
+@pytest.mark.parametrize("servo_degps", [20.0, 0.0])
+def test_the_gimbal_servo_slews_at_its_rate_by_hand(tmp_path, servo_degps):
+    # a 10° command held from a centred gimbal, nodes every 0.1 s. The servo's error e = command − actual obeys
+    # e' = −r tanh(e / (T r)), solved by sinh(e / (T r)) = sinh(e0 / (T r)) exp(−t / T): it slews at about
+    # 20 °/s for 0.45 s; without the limit (0) the lag alone, e = e0 exp(−t / T), is there in 0.25 s
+    table = case3_table()
+    table["vehicle"]["gimbal_rate_max_degps"] = servo_degps
+    table["phase"][0].update(duration_s=0.6, duration_min_s=0.5)
+    table["time"]["final_time_s"] = 0.6 + table["phase"][1]["duration_s"]  # the phases' durations
+    problem = build_problem(load_case(write_case(tmp_path, table)))
+    controls = np.vstack([np.full(12, 0.5), np.full(12, math.radians(10.0))])
+    t = np.r_[0.0, np.cumsum(problem.grid)][:7] * problem.final_time * problem.scales.time_s
+    actual = np.degrees(resimulate(problem, controls, problem.final_time)[7, :7])
+    np.testing.assert_allclose(t, np.arange(7) * 0.1, atol=1e-12)
+    lag, e0 = 0.05, 10.0  # s, deg
+    if servo_degps:
+        reach = lag * servo_degps  # 1°: the error at which the servo's lag and its slew meet
+        expected = e0 - reach * np.arcsinh(np.sinh(e0 / reach) * np.exp(-t / lag))
+        assert actual[1] == pytest.approx(2.0, abs=0.01)  # 0.1 s at 20 °/s
+    else:
+        expected = e0 * (1.0 - np.exp(-t / lag))
+    np.testing.assert_allclose(actual, expected, atol=1e-4)  # the re-simulation's tolerance, in degrees
+
+
+def test_case3s_optimum_is_the_same_on_a_coarser_grid(case3_small):
+    # the rate limit is the actuator's own (a servo), not a bound on each held command's step, so 20 + 20
+    # intervals reach the optimum of 30 + 30 (docs/results.md); the two grids' discretisations differ by
+    # ~0.1 % in the objective, so 0.5 %
+    _, fine, _ = case3_small
+    case = load_case(3)
+    phases = tuple(dataclasses.replace(ph, intervals=20) for ph in case.phase)
+    coarse = build_problem(dataclasses.replace(case, phase=phases, time=dataclasses.replace(case.time, nodes=40)))
+    result = FlipNlp(coarse).solve()
+    assert result.converged and Solution.from_result(coarse, result, "ipopt").success
+    assert result.objective == pytest.approx(fine.objective, rel=5e-3)

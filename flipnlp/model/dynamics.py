@@ -12,6 +12,7 @@ positive gimbal deflection gives a counter-clockwise (positive) torque.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Protocol
@@ -71,6 +72,7 @@ class ModelParams:
     engine_arm: float
     gimbal_time_constant: float
     aero: AeroModel
+    gimbal_rate_max: float = math.inf  # the servo's slew rate (inf: a linear lag), see :func:`gimbal_rate`
     wind_x: float = 0.0  # air velocity over the ground; the aerodynamics see x' - wind
     wind_y: float = 0.0
 
@@ -120,9 +122,30 @@ def dynamics(x, u, p: ModelParams, ops=None):
             ay,
             (moment_engine + moment_aero) / p.inertia,
             -thrust / p.exhaust_velocity,
-            (u[1] - delta) / p.gimbal_time_constant,
+            gimbal_rate(u[1] - delta, p, ops),
         ]
     )
+
+
+def gimbal_rate(error, p: ModelParams, ops):
+    """The actual gimbal's rate for a command ``error`` = command − actual [rad per time unit].
+
+    A first-order lag, ``error / T_d``; with a finite ``gimbal_rate_max`` r a saturating servo,
+    ``r tanh(error / (T_d r))``: the same lag for small errors, never faster than r (docs/model.md).
+    """
+    lag_rate = error / p.gimbal_time_constant
+    if math.isinf(p.gimbal_rate_max):
+        return lag_rate  # the lag alone: the same graph as a model without a servo limit
+    return p.gimbal_rate_max * ops.tanh(lag_rate / p.gimbal_rate_max)
+
+
+def gimbal_error_at_rate(rate: float, p: ModelParams) -> float:
+    """The command error at which :func:`gimbal_rate` reaches ``rate`` (inf: the servo never does)."""
+    if math.isinf(p.gimbal_rate_max):
+        return rate * p.gimbal_time_constant
+    if rate >= p.gimbal_rate_max:
+        return math.inf
+    return p.gimbal_time_constant * p.gimbal_rate_max * math.atanh(rate / p.gimbal_rate_max)
 
 
 def air_relative(x, p: ModelParams, ops):

@@ -4,8 +4,10 @@ With ``[[phase]]`` tables every phase's duration ``T_p`` is a decision variable 
 ``duration_min_s..max_s``; equal bounds fix it) and their sum lies within ``[time]``'s bounds. The
 path limits are linear in the NLP's variables, so they stay exact:
 
-- **gimbal rate**: the actual gimbal moves at ``(δ_cmd − δ) / T_d``, fastest at an interval's start
-  (it then decays towards the held command), so ``|u_k − δ_k| ≤ rate · T_d`` bounds the whole interval;
+- **gimbal rate**: the actual gimbal moves at :func:`~flipnlp.model.dynamics.gimbal_rate` of the command
+  error ``δ_cmd − δ``, fastest at an interval's start (it then decays towards the held command), so
+  ``|u_k − δ_k| ≤`` the error at that rate (``rate · T_d`` for the linear lag) bounds the whole interval;
+  none where the vehicle's servo is never faster than the phase allows;
 - **glide slope**: ``|x − x_pad| ≤ tan γ · (y − y_pad)`` at the phase's nodes (two rows per node);
 - **tilt**: ``|θ − θ_about| ≤ tilt`` at the phase's nodes (variable bounds, in :meth:`FlipNlp.bounds`).
 """
@@ -17,7 +19,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from flipnlp.model.dynamics import MODEL_PARAMETERS
+from flipnlp.model.dynamics import MODEL_PARAMETERS, gimbal_error_at_rate
 from flipnlp.problem import Problem, exhaust_factors, interval_bounds, phase_nodes, phase_of, phase_shares
 
 
@@ -38,14 +40,14 @@ def path_constraints(problem: Problem, X, U, phase_durations, target) -> tuple[l
     """Rows of the phases' constraints and their lower and upper bounds: the total duration, the gimbal rate
     per interval, the glide slope per node (``target``: the non-dimensional target, a parameter)."""
     rows, lower, upper = [ca.sum1(phase_durations)], [problem.final_time_bounds[0]], [problem.final_time_bounds[1]]
-    lag = problem.params.gimbal_time_constant
     start = 0
     for ph, nodes in zip(problem.phases, phase_nodes(problem), strict=True):
-        if math.isfinite(ph.gimbal_rate_max):
+        reach = gimbal_error_at_rate(ph.gimbal_rate_max, problem.params)
+        if math.isfinite(reach):
             k = np.arange(start, start + ph.intervals)
             rows.append(ca.vec(U[1, k.tolist()] - X[7, k.tolist()]))
-            lower += [-ph.gimbal_rate_max * lag] * k.size
-            upper += [ph.gimbal_rate_max * lag] * k.size
+            lower += [-reach] * k.size
+            upper += [reach] * k.size
         if math.isfinite(ph.glide_slope):
             across, height = X[0, nodes.tolist()] - target[0], X[1, nodes.tolist()] - target[1]
             rows += [ca.vec(across - ph.glide_slope * height), ca.vec(-across - ph.glide_slope * height)]
