@@ -1,6 +1,6 @@
 """Compiled C against CasADi's VM, side by side in one run: Ipopt, Adam, compile, cache, the main job.
 
-Usage: python benchmarks/bench_compiled.py [--repeats 5] [--skip-1440] [--skip-main]
+Usage: python benchmarks/bench_compiled.py [--repeats 5] [--skip-1440] [--skip-case3] [--skip-main]
 
 Every row times the same work twice in this process, once evaluated in CasADi's
 virtual machine and once from generated C, and prints the ratio. Compile times
@@ -101,6 +101,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-1440", action="store_true", help="leave out the K = 1440 row")
+    parser.add_argument("--skip-case3", action="store_true", help="leave out case 3's rows (two phases, ~5 min)")
     parser.add_argument("--skip-main", action="store_true", help="leave out the main-job subprocess timings")
     args = parser.parse_args()
     cache = Path(tempfile.mkdtemp(prefix="flipnlp-bench-cache-"))
@@ -119,6 +120,11 @@ def main() -> None:
     table.add_row(*ipopt_row("Ipopt cold, case 2, K = 90", case2, cache, args.repeats))
     generic = "Ipopt cold, case 2, K = 90, CasADi's generic derivatives"
     table.add_row(*ipopt_row(generic, case2, cache, args.repeats, derivatives="generic"))
+    if not args.skip_case3:
+        case3 = build_problem(load_case(3))
+        table.add_row(*ipopt_row("Ipopt cold, case 3, 30 + 30 intervals", case3, cache, args.repeats))
+        generic = "Ipopt cold, case 3, 30 + 30 intervals, CasADi's generic derivatives"
+        table.add_row(*ipopt_row(generic, case3, cache, args.repeats, derivatives="generic"))
     table.add_row(*adam_row("Adam 5000 iterations, case 1", case1, cache, max(1, args.repeats // 2)))
     table.add_row(*adam_row("Adam 5000 iterations, case 2", case2, cache, max(1, args.repeats // 2)))
     console = Console(width=160)

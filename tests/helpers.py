@@ -29,14 +29,22 @@ REFINED_GRID = (0.1, 0.25, 0.1, 0.3, 0.15, 0.1)
 
 
 def block_and_generic(case_number: int, free_time: bool, name: str, option: str, grid=None) -> tuple:
-    """A K = 6 NLP of the case (on ``grid``, shares of t_f; default uniform), its block-assembled ``option``
-    function and CasADi's generic ``name`` one: ``(problem, nlp, blocks, generic)``."""
+    """A K = 6 NLP of the case (on ``grid``, shares of t_f; default uniform; case 3: two phases of 3 intervals),
+    its block-assembled ``option`` function and CasADi's generic ``name`` one: ``(problem, nlp, blocks, generic)``."""
     import casadi as ca
     import numpy as np
 
     from flipnlp import FlipNlp
 
-    problem = build_problem(with_overrides(load_case(case_number), nodes=6))
+    case = load_case(case_number)
+    if case.phase:  # two phases of 3 intervals each, the second's I_sp 10 % higher (its own exhaust velocity)
+        phases = tuple(
+            dataclasses.replace(ph, intervals=3, isp_s=ph.isp_s * (1 + 0.1 * i)) for i, ph in enumerate(case.phase)
+        )
+        case = dataclasses.replace(case, phase=phases, time=dataclasses.replace(case.time, nodes=6))
+    else:
+        case = with_overrides(case, nodes=6)
+    problem = build_problem(case)
     if grid is not None:
         problem = dataclasses.replace(problem, grid=np.array(grid))
     nlp = FlipNlp(problem, free_time=free_time)

@@ -12,8 +12,11 @@ from helpers import REFINED_GRID, block_and_generic, small_problem
 
 
 @pytest.mark.parametrize("grid", [None, REFINED_GRID], ids=["uniform", "refined"])
-@pytest.mark.parametrize("free_time", [False, True])
-@pytest.mark.parametrize("case_number", [1, 2])
+@pytest.mark.parametrize(
+    ("case_number", "free_time"),
+    [(1, False), (1, True), (2, False), (2, True), (3, False)],  # case 3: two phases, durations always free
+    ids=["case1", "case1-free", "case2", "case2-free", "case3-phases"],
+)
 def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time, grid):
     problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_hess_l", "hess_lag", grid)
     pattern = blocks.sparsity_out(0)
@@ -28,8 +31,8 @@ def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time, gr
 
 
 def test_small_blocks_are_expanded_and_the_surrogates_are_calls():
-    kinds = {n: interval_hessian(build_problem(load_case(n)), False).class_name() for n in (1, 2)}
-    assert kinds == {1: "SXFunction", 2: "MXFunction"}
+    kinds = {n: interval_hessian(build_problem(load_case(n)), n == 3).class_name() for n in (1, 2, 3)}
+    assert kinds == {1: "SXFunction", 2: "MXFunction", 3: "SXFunction"}  # case 3: 48 600 instructions
 
 
 def test_generic_and_block_derivatives_reach_the_same_optimum():

@@ -10,8 +10,11 @@ from helpers import REFINED_GRID, block_and_generic
 
 
 @pytest.mark.parametrize("grid", [None, REFINED_GRID], ids=["uniform", "refined"])
-@pytest.mark.parametrize("free_time", [False, True])
-@pytest.mark.parametrize("case_number", [1, 2])
+@pytest.mark.parametrize(
+    ("case_number", "free_time"),
+    [(1, False), (1, True), (2, False), (2, True), (3, False)],  # case 3: two phases, durations always free
+    ids=["case1", "case1-free", "case2", "case2-free", "case3-phases"],
+)
 def test_block_jacobian_equals_casadis_generic_jacobian(case_number, free_time, grid):
     problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_jac_g", "jac_g", grid)
     assert blocks.name_out() == generic.name_out() == ["g", "jac_g_x"]
@@ -20,8 +23,9 @@ def test_block_jacobian_equals_casadis_generic_jacobian(case_number, free_time, 
     rng = np.random.default_rng(case_number)
     for _ in range(3):  # around the cold start: states and controls of flight, with t_f when free
         parts = {"X": states * (1 + 0.05 * rng.normal(size=states.shape)), "U": controls}
-        if free_time:
-            parts["tf"] = np.array([[problem.final_time * rng.uniform(0.8, 1.2)]])
+        if "tf" in nlp.shapes:  # t_f when free, or each phase's duration
+            count = nlp.shapes["tf"][0]
+            parts["tf"] = problem.final_time / count * rng.uniform(0.8, 1.2, size=(count, 1))
         args = (nlp.flatten(parts), parameter_vector(problem))
         (g_generic, jac_generic), (g_blocks, jac_blocks) = generic(*args), blocks(*args)
         np.testing.assert_array_equal(np.array(g_blocks), np.array(g_generic))  # the very same expression

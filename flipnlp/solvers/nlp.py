@@ -39,8 +39,8 @@ from flipnlp.problem import (
 from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError, Evaluation, cached_library, generate
 from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
-from flipnlp.transcription.phase_constraints import durations_row, interval_factors, path_constraints, phase_bounds
-from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations
+from flipnlp.transcription.phase_constraints import durations_row, path_constraints, phase_bounds
+from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations, interval_factors
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVES = ("blocks", "generic")
@@ -141,9 +141,9 @@ class FlipNlp:
         self._nlp = {"x": ca.veccat(*sym.values()), "p": p, "f": J, "g": g}
         self.constraint_rows = int(g.numel())
         self._derivatives = {}  # Ipopt's Hessian and Jacobian from per-interval blocks
-        if transcription == "multiple-shooting" and derivatives == "blocks" and not self.phased:
-            self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, free_time)
-            self._derivatives["jac_g"] = constraint_jacobian(problem, self._nlp, free_time)
+        if transcription == "multiple-shooting" and derivatives == "blocks":
+            self._derivatives["hess_lag"] = lagrangian_hessian(problem, self._nlp, self.free_time)
+            self._derivatives["jac_g"] = constraint_jacobian(problem, self._nlp, self.free_time)
         self._solvers: dict = {}
         self._library = None
         self.build = BuildInfo(VM)

@@ -2,8 +2,9 @@
 
 Ipopt needs ``∇²(λ_f J + λ_gᵀ g)``. In multiple shooting the defect of interval
 ``k``, ``x_{k+1} − F(x_k, u_k)``, is nonlinear only in that interval's
-``(x_k, u_k)`` (and in t_f when it is free), and the boundary conditions are
-linear, so the constraints' part is block diagonal: the Hessian of
+``(x_k, u_k)`` (and in t_f, or with phases its phase's duration, when free), and
+the boundary conditions and the phases' path limits are linear, so the
+constraints' part is block diagonal: the Hessian of
 ``−λ_kᵀ F(x, u)`` over ``(x, u[, t_f])``, one small SX function, mapped over
 the K intervals and scattered into the NLP's pattern by a constant 0/1 matrix
 (which also sums the intervals' shares of the t_f entries). The objective's
@@ -27,6 +28,7 @@ from flipnlp.problem import Problem
 from flipnlp.transcription.schemes import (
     decision_index,
     discrete_map,
+    horizon_positions,
     interval_arguments,
     interval_expression,
     interval_step,
@@ -37,11 +39,13 @@ from flipnlp.transcription.schemes import (
 NAMES_IN, NAMES_OUT = ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]  # Ipopt's nlp_hess_l signature
 
 
-EXPANDED_LIMIT = 20_000
+EXPANDED_LIMIT = 50_000
 """SX instructions up to which an interval's block is expanded into one graph. Measured at K = 90
 (both cores busy): case 1's block (8 400) compiles in 4 s instead of 11 s as calls and Ipopt runs
 17 % faster; case 2's (77 000, the MLP) compiles in 50 s expanded against 27 s as calls, and
-runs at the same speed."""
+runs at the same speed. Case 3's (48 600: 8 RK4 substeps through the gimbal servo) solves in
+1.4-1.6 s expanded against 1.8-2.2 s as calls, building in 126 s against 84 s (one run each, the
+test suite beside it)."""
 
 
 def _block(interval_map, x, u, horizon, share, theta, lam, free_time: bool):
@@ -80,8 +84,9 @@ def lagrangian_hessian(problem: Problem, nlp: dict, free_time: bool) -> ca.Funct
     block = interval_hessian(problem, free_time)
     local = block.sparsity_out(0)
     rows_local, cols_local = np.array(local.row()), np.array(local.get_col())
-    rows = np.concatenate([decision_index(rows_local, k, K, size) for k in range(K)])
-    cols = np.concatenate([decision_index(cols_local, k, K, size) for k in range(K)])
+    horizons = horizon_positions(problem, size)
+    rows = np.concatenate([decision_index(rows_local, k, K, horizons[k]) for k in range(K)])
+    cols = np.concatenate([decision_index(cols_local, k, K, horizons[k]) for k in range(K)])
     keys, position = np.unique(cols * size + rows, return_inverse=True)  # column-major order: CasADi's
     counts = np.bincount(keys // size, minlength=size)
     pattern = ca.Sparsity(size, size, np.concatenate([[0], np.cumsum(counts)]).tolist(), (keys % size).tolist())

@@ -19,21 +19,13 @@ import math
 import casadi as ca
 import numpy as np
 
-from flipnlp.model.dynamics import MODEL_PARAMETERS, gimbal_error_at_rate
-from flipnlp.problem import Problem, exhaust_factors, interval_bounds, phase_nodes, phase_of, phase_shares
+from flipnlp.model.dynamics import gimbal_error_at_rate
+from flipnlp.problem import Problem, interval_bounds, phase_nodes, phase_of, phase_shares
 
 
 def durations_row(problem: Problem, phase_durations) -> ca.MX:
     """The K intervals' Δt (1, K): each phase's duration shared by its intervals (:func:`phase_shares`)."""
     return ca.DM(phase_shares(problem)).T * ca.vec(phase_durations[phase_of(problem).tolist()]).T
-
-
-def interval_factors(problem: Problem) -> np.ndarray:
-    """Factors (len(MODEL_PARAMETERS), K) on the model parameters of each interval: its phase's I_sp on the
-    exhaust velocity, ones elsewhere."""
-    factors = np.ones((len(MODEL_PARAMETERS), problem.nodes))
-    factors[MODEL_PARAMETERS.index("exhaust_velocity")] = exhaust_factors(problem)
-    return factors
 
 
 def path_constraints(problem: Problem, X, U, phase_durations, target) -> tuple[list, np.ndarray, np.ndarray]:

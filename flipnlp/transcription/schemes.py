@@ -14,7 +14,7 @@ import numpy as np
 
 from flipnlp.model.backends import casadi_ops
 from flipnlp.model.dynamics import MODEL_PARAMETERS, N_CONTROLS, N_STATES, dynamics, rk4_step, with_model_parameters
-from flipnlp.problem import Problem, split_parameters
+from flipnlp.problem import Problem, exhaust_factors, phase_of, phase_shares, split_parameters
 
 
 def continuous_rhs(problem: Problem) -> ca.Function:
@@ -62,26 +62,45 @@ def interval_durations(problem: Problem, horizon):
     return horizon * ca.DM(problem.grid).T
 
 
-def decision_index(local: np.ndarray, k: int, nodes: int, size: int) -> np.ndarray:
-    """Position in the multiple-shooting decision vector ``[vec X, vec U, t_f]`` (of ``size``) of
-    interval ``k``'s local variable ``local`` (:func:`interval_variables` order)."""
+def horizon_positions(problem: Problem, size: int) -> np.ndarray:
+    """Position in the decision vector (of ``size``) of each interval's t_f (K,): the last entry, or with
+    phases its own phase's duration (the vector's last ``len(phases)`` entries)."""
+    return size - max(len(problem.phases), 1) + phase_of(problem)
+
+
+def decision_index(local: np.ndarray, k: int, nodes: int, horizon: int) -> np.ndarray:
+    """Position in the multiple-shooting decision vector ``[vec X, vec U, t_f]`` of interval ``k``'s local
+    variable ``local`` (:func:`interval_variables` order); ``horizon``: the position of its t_f."""
     controls_start = N_STATES * (nodes + 1)
     return np.where(
         local < N_STATES,
         local + N_STATES * k,
-        np.where(local < N_STATES + N_CONTROLS, controls_start + (local - N_STATES) + N_CONTROLS * k, size - 1),
+        np.where(local < N_STATES + N_CONTROLS, controls_start + (local - N_STATES) + N_CONTROLS * k, horizon),
     )
 
 
 def interval_arguments(w, p, problem: Problem, free_time: bool) -> tuple:
     """The K intervals' ``(x_k, u_k, t_f, share_k, θ)`` from the decision vector ``w`` and parameters ``p``, for
-    a mapped interval function (t_f and θ shared by every interval)."""
+    a mapped interval function. Without phases t_f and θ are shared by every interval; with phases each
+    interval's t_f is its phase's duration, its share that of the phase, and θ carries the phase's I_sp."""
     nodes = problem.nodes
     X = ca.reshape(w[: N_STATES * (nodes + 1)], N_STATES, nodes + 1)
     U = ca.reshape(w[N_STATES * (nodes + 1) : N_STATES * (nodes + 1) + N_CONTROLS * nodes], N_CONTROLS, nodes)
     P = split_parameters(p)
+    if problem.phases:
+        horizon = w[horizon_positions(problem, w.numel()).tolist()].T
+        theta = ca.repmat(P["model"], 1, nodes) * ca.DM(interval_factors(problem))
+        return X[:, :-1], U, horizon, ca.DM(phase_shares(problem)).T, theta
     horizon = w[w.numel() - 1] if free_time else P["final_time"]
     return X[:, :-1], U, horizon, ca.DM(problem.grid).T, P["model"]
+
+
+def interval_factors(problem: Problem) -> np.ndarray:
+    """Factors (len(MODEL_PARAMETERS), K) on the model parameters of each interval: its phase's I_sp on the
+    exhaust velocity, ones elsewhere."""
+    factors = np.ones((len(MODEL_PARAMETERS), problem.nodes))
+    factors[MODEL_PARAMETERS.index("exhaust_velocity")] = exhaust_factors(problem)
+    return factors
 
 
 class MultipleShooting:
