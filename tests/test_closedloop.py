@@ -406,6 +406,29 @@ def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_c
             assert gimbal_deg == pytest.approx(math.degrees(1e-3 * (int(t0 // 3.0))))
 
 
+def test_a_plan_arriving_in_the_fly_out_is_not_flown(calm, small_case):
+    """No re-solve starts in the fly-out (the last ``guidance.flyout_s``), and the plan of the one still
+    computing when it began is not flown: the plan flying then is flown out to the end (docs/model.md)."""
+    g, flight = small_case.guidance, calm[1]["closed_loop"]
+    flown_last, dropped = flight.plans[-2:]
+    assert flight.resolves[-1]["accepted"] and not flight.resolves[-1]["late"]
+    assert dropped.start_s == pytest.approx(flight.resolves[-1]["t_s"] + g.latency_intervals * g.replan_every_s)
+    assert dropped.end_s - dropped.start_s < g.flyout_s  # it arrived inside the fly-out
+    starts = np.asarray(flight.segments["t_start_s"])
+    after = np.flatnonzero(starts > flown_last.start_s - 1e-9)
+    assert after.size and starts[after[0]] == pytest.approx(flown_last.start_s)
+    throttles = np.asarray(flight.segments["throttle"])[after]
+    gimbals = np.asarray(flight.segments["gimbal_cmd_deg"])[after]
+    sent = np.array([flown_last.command(t + 1e-6) for t in starts[after]])
+    # the same function of time, to the last bit: the plan that was flying when the fly-out began ...
+    np.testing.assert_array_equal(throttles, sent[:, 0])
+    np.testing.assert_array_equal(gimbals, np.degrees(sent[:, 1]))
+    # ... not the dropped one, which differs (a re-solve a second later; the calm truth is not the RK4 model)
+    late = starts[after] > dropped.start_s - 1e-9
+    other = np.array([dropped.command(t + 1e-6)[0] for t in starts[after][late]])
+    assert np.max(np.abs(other - throttles[late])) > 1e-3
+
+
 def test_with_latency_a_plan_from_the_predicted_state_lands_where_one_from_the_measured_state_misses(small_case):
     """One interval (1 s here) from measurement to command: a plan solved from the stale measured state is a
     second behind the vehicle; predicted to its application time it lands (a fixed full-size draw)."""

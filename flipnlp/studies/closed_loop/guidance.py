@@ -16,7 +16,8 @@ current estimate, under the commands already committed. A plan that arrives
 later still is flown from its arrival, on its own time grid; until then the
 previous plan is flown on and no re-solve starts. ``latency_intervals = 0`` is the
 zero-latency convention (a plan flown from the instant of its measurement), kept
-as an ablation. With less than ``guidance.flyout_s`` left the last plan is flown out.
+as an ablation. With less than ``guidance.flyout_s`` left no re-solve starts and the plan flying
+is flown out: a plan still computing when the fly-out begins is not flown (docs/model.md says why).
 
 **The engine's lag.** With ``guidance.engine_time_constant_s`` the filters and the
 predictor fly the throttle the engine delivered (:mod:`~flipnlp.studies.closed_loop.engine`)
@@ -395,6 +396,7 @@ def fly_closed_loop(
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
             plan, arrival = _arrived(plan, replanner.replan(plan, measured, t, throttle), t)
         tf = plan.end_s
+        # less than the fly-out left after this interval: to the end on this plan, whatever arrives meanwhile
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
         z, flown = fly(truth, flight, z, t, t_next, plan, replanner.throttle_lead_s)
         flown, throttle = replanner.delivered(flown, throttle)
