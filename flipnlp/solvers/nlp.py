@@ -40,7 +40,7 @@ from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError
 from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
 from flipnlp.transcription.phase_constraints import durations_row, path_constraints, phase_bounds
-from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations, interval_factors
+from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations, phase_parameters
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVES = ("blocks", "generic")
@@ -164,8 +164,7 @@ class FlipNlp:
             J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
             return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
         durations = durations_row(problem, sym["tf"])
-        theta = ca.repmat(P["model"], 1, K) * ca.DM(interval_factors(problem))  # each phase's I_sp
-        defects = self.method.defects(X, U, durations, theta, sym)
+        defects = self.method.defects(X, U, durations, phase_parameters(problem, P["model"]), sym)
         self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
         J = objective(X[6, 0], X[6, K], U, ca.sum1(sym["tf"]), problem, durations=durations)
         if problem.switch_weight:  # reward the height above the pad where the first phase ends

@@ -89,18 +89,17 @@ def interval_arguments(w, p, problem: Problem, free_time: bool) -> tuple:
     P = split_parameters(p)
     if problem.phases:
         horizon = w[horizon_positions(problem, w.numel()).tolist()].T
-        theta = ca.repmat(P["model"], 1, nodes) * ca.DM(interval_factors(problem))
-        return X[:, :-1], U, horizon, ca.DM(phase_shares(problem)).T, theta
+        return X[:, :-1], U, horizon, ca.DM(phase_shares(problem)).T, phase_parameters(problem, P["model"])
     horizon = w[w.numel() - 1] if free_time else P["final_time"]
     return X[:, :-1], U, horizon, ca.DM(problem.grid).T, P["model"]
 
 
-def interval_factors(problem: Problem) -> np.ndarray:
-    """Factors (len(MODEL_PARAMETERS), K) on the model parameters of each interval: its phase's I_sp on the
-    exhaust velocity, ones elsewhere."""
+def phase_parameters(problem: Problem, model: ca.MX) -> ca.MX:
+    """Each interval's model parameters (len(MODEL_PARAMETERS), K): ``model``'s, with its phase's I_sp on the
+    exhaust velocity."""
     factors = np.ones((len(MODEL_PARAMETERS), problem.nodes))
     factors[MODEL_PARAMETERS.index("exhaust_velocity")] = exhaust_factors(problem)
-    return factors
+    return ca.repmat(model, 1, problem.nodes) * ca.DM(factors)
 
 
 class MultipleShooting:
