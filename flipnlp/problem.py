@@ -102,6 +102,7 @@ class Problem:
     flip_limit: float | None = None  # non-dimensional maximum flip duration Ipopt enforces (None: free)
     upright: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Ipopt's last stretch before t_f: duration and the
     # largest pitch error [rad] and rate there (non-dimensional); a closed-loop planner's choice, 0 s = off
+    throttle_rate_max: float = math.inf  # the plans' throttle slew (non-dimensional; a closed-loop planner's choice)
     phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
     fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
     switch_weight: float = 0.0  # J subtracts this x the height at the end of the first phase (non-dimensional)

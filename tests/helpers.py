@@ -28,9 +28,10 @@ REFINED_GRID = (0.1, 0.25, 0.1, 0.3, 0.15, 0.1)
 """Shares of t_f of a K = 6 grid as refinement makes them: short intervals beside long ones."""
 
 
-def block_and_generic(case_number: int, free_time: bool, name: str, option: str, grid=None) -> tuple:
-    """A K = 6 NLP of the case (on ``grid``, shares of t_f; default uniform; case 3: two phases of 3 intervals),
-    its block-assembled ``option`` function and CasADi's generic ``name`` one: ``(problem, nlp, blocks, generic)``."""
+def block_and_generic(case_number: int, free_time: bool, name: str, option: str, grid=None, **changes) -> tuple:
+    """A K = 6 NLP of the case (on ``grid``, shares of t_f; default uniform; case 3: two phases of 3 intervals;
+    ``changes`` to the problem's fields), its block-assembled ``option`` function and CasADi's generic ``name``
+    one: ``(problem, nlp, blocks, generic)``."""
     import casadi as ca
     import numpy as np
 
@@ -47,6 +48,7 @@ def block_and_generic(case_number: int, free_time: bool, name: str, option: str,
     problem = build_problem(case)
     if grid is not None:
         problem = dataclasses.replace(problem, grid=np.array(grid))
+    problem = dataclasses.replace(problem, **changes)
     nlp = FlipNlp(problem, free_time=free_time)
     options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
     generic = ca.nlpsol("generic", "ipopt", nlp._nlp, options).get_function(name)

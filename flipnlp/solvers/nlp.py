@@ -15,6 +15,7 @@ every re-plan. :func:`shared_nlp` keeps one solver per structure in a process;
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
 from flipnlp.transcription.phase_constraints import durations_row, path_constraints, phase_bounds
 from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations, phase_parameters
+from flipnlp.transcription.throttle_rate import first_throttle_bounds, throttle_rate_rows
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVES = ("blocks", "generic")
@@ -152,7 +154,7 @@ class FlipNlp:
         self.build.build_time_s = time.perf_counter() - t0
 
     def _graph(self, sym: dict, P: dict) -> tuple:
-        """The objective, the constraints and the constraints' bounds (``(0, 0)`` without phases)."""
+        """The objective, the constraints and the constraints' bounds (``(0, 0)`` with none but equalities)."""
         problem, K = self.problem, self.problem.nodes
         X, U = sym["X"], sym["U"]
         boundary = [X[:, 0] - P["x0"], X[TERMINAL_STATES, K] - P["target"]]
@@ -162,14 +164,19 @@ class FlipNlp:
             defects = self.method.defects(X, U, durations, P["model"], sym)
             self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
             J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
-            return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
-        durations = durations_row(problem, sym["tf"])
-        defects = self.method.defects(X, U, durations, phase_parameters(problem, P["model"]), sym)
-        self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
-        J = objective(X[6, 0], X[6, K], U, ca.sum1(sym["tf"]), problem, durations=durations)
-        if problem.switch_weight:  # reward the height above the pad where the first phase ends
-            J = J - problem.switch_weight * (X[1, switch_node(problem)] - P["target"][1])
-        rows, lower, upper = path_constraints(problem, X, U, sym["tf"], P["target"])
+            rows, lower, upper = throttle_rate_rows(problem, U, durations)
+            if not rows:
+                return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
+        else:
+            durations = durations_row(problem, sym["tf"])
+            defects = self.method.defects(X, U, durations, phase_parameters(problem, P["model"]), sym)
+            self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
+            J = objective(X[6, 0], X[6, K], U, ca.sum1(sym["tf"]), problem, durations=durations)
+            if problem.switch_weight:  # reward the height above the pad where the first phase ends
+                J = J - problem.switch_weight * (X[1, switch_node(problem)] - P["target"][1])
+            rows, lower, upper = path_constraints(problem, X, U, sym["tf"], P["target"])
+            more, more_lower, more_upper = throttle_rate_rows(problem, U, durations)
+            rows, lower, upper = rows + more, np.r_[lower, more_lower], np.r_[upper, more_upper]
         zeros = np.zeros(sum(int(np.prod(d.shape)) for d in (*defects, *boundary)))
         g = ca.veccat(*defects, *boundary, *rows)
         return J, g, (np.concatenate([zeros, lower]), np.concatenate([zeros, upper]))
@@ -239,13 +246,18 @@ class FlipNlp:
         return {**multipliers, "lam_x": np.concatenate([lam_x, np.zeros(max(size - lam_x.size, 0))])[:size]}
 
     def bounds(
-        self, p: Problem, throttle_cap: float | None = None, pitch_bounds: tuple | None = None
+        self,
+        p: Problem,
+        throttle_cap: float | None = None,
+        pitch_bounds: tuple | None = None,
+        throttle_now: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds of the decision vector for ``p``'s mass, height, control and t_f limits.
 
         ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) and ``pitch_bounds``
         (two (K+1,) arrays [rad]) bound the pitch at the nodes (:mod:`flipnlp.transcription.flip_window`),
-        without a rebuild.
+        without a rebuild. ``throttle_now``: the engine's throttle at the start [-], from which the first
+        interval's may differ by the plans' slew limit (:mod:`flipnlp.transcription.throttle_rate`).
         """
         lo = {n: np.full(s, -np.inf) for n, s in self.shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self.shapes.items()}
@@ -270,6 +282,8 @@ class FlipNlp:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
         if throttle_cap is not None:
             hi["U"][0, :] = np.minimum(throttle_cap, hi["U"][0, :])
+        if throttle_now is not None and math.isfinite(p.throttle_rate_max):
+            lo["U"][0, 0], hi["U"][0, 0] = first_throttle_bounds(p, lo["U"][0, 0], hi["U"][0, 0], throttle_now)
         return self.flatten(lo), self.flatten(hi)
 
     def initial_point(self, guess: Guess, problem: Problem) -> np.ndarray:
@@ -307,13 +321,14 @@ class FlipNlp:
         problem: Problem | None = None,
         throttle_cap: float | None = None,
         terminal_box: np.ndarray | None = None,
+        throttle_now: float | None = None,
     ) -> NlpResult:
         """Run Ipopt from ``guess`` (the simple cold start of ``problem`` when ``None``).
 
         ``problem`` supplies the parameter values (initial state, target, t_f,
         vehicle numbers) and the mass, height and t_f bounds; it defaults to the
         problem the NLP was built for and must share its structure
-        (:func:`~flipnlp.problem.structure_key`). ``throttle_cap`` as in :meth:`bounds`.
+        (:func:`~flipnlp.problem.structure_key`). ``throttle_cap`` and ``throttle_now`` as in :meth:`bounds`.
         ``terminal_box``: the terminal states (x, y, θ, v_x, v_y, ω) may end within these half-widths
         of the target (non-dimensional) instead of on it.
         With ``problem.flip_limit`` set, the flip's start node is searched
@@ -324,7 +339,7 @@ class FlipNlp:
         if problem is not self.problem and structure_key(problem) != self.structure:
             raise ValueError("problem: its structure differs from the one this NLP was built for; build another")
         if problem.flip_limit is None:
-            return self._solve(guess, verbose, max_iter, problem, throttle_cap, terminal_box=terminal_box)
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap, None, terminal_box, throttle_now)
         if terminal_box is not None:
             raise ValueError("terminal_box: not with a flip limit (its window search keeps the exact target)")
         if self.free_time:
@@ -332,11 +347,13 @@ class FlipNlp:
         from flipnlp.transcription.flip_window import outlasts_horizon, pitch_bounds, search, start_nodes
 
         if outlasts_horizon(problem):
-            return self._solve(guess, verbose, max_iter, problem, throttle_cap)
+            return self._solve(guess, verbose, max_iter, problem, throttle_cap, throttle_now=throttle_now)
         if not start_nodes(problem):
             raise ValueError("flip limit: shorter than one control interval (refine the grid: more nodes)")
         best, tried = search(
-            lambda start: self._solve(guess, verbose, max_iter, problem, throttle_cap, pitch_bounds(problem, start)),
+            lambda start: self._solve(
+                guess, verbose, max_iter, problem, throttle_cap, pitch_bounds(problem, start), throttle_now=throttle_now
+            ),
             problem,
         )
         if best is None:  # no start node admits a solution: report the last attempt (not converged)
@@ -354,11 +371,12 @@ class FlipNlp:
         throttle_cap: float | None,
         pitch_bounds: tuple | None = None,
         terminal_box: np.ndarray | None = None,
+        throttle_now: float | None = None,
     ) -> NlpResult:
         if guess is None:
             states, controls = simple_initial_guess(problem)
             guess = Guess(states, controls, problem.final_time)
-        lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds)
+        lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds, throttle_now)
         x0 = np.clip(self.initial_point(guess, problem), lbx, ubx)
         lbg, ubg = self.constraint_bounds
         if terminal_box is not None:  # the boundary rows follow the defects: x_0 (all states), then the terminal ones

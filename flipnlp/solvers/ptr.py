@@ -238,12 +238,14 @@ def solve_ptr(
     problem: Problem | None = None,
     settings: Ptr | None = None,
     throttle_cap: float | None = None,
+    throttle_now: float | None = None,
 ) -> PtrResult:
     """PTR from ``guess`` (the simple cold start when ``None``) on ``nlp``'s model and constraints.
 
     ``problem`` supplies parameter values and bounds, as in :meth:`FlipNlp.solve`; ``settings`` default to
-    its case's ``[ptr]`` table, ``throttle_cap`` as in :meth:`FlipNlp.bounds`. Each iteration's cost,
-    defect, virtual control, step, subproblem time and Clarabel status are in the result's ``history``.
+    its case's ``[ptr]`` table, ``throttle_cap`` and ``throttle_now`` as in :meth:`FlipNlp.bounds`. Each
+    iteration's cost, defect, virtual control, step, subproblem time and Clarabel status are in the result's
+    ``history``.
     """
     problem = problem or nlp.problem
     settings = settings or problem.case.ptr
@@ -253,7 +255,7 @@ def solve_ptr(
         raise ValueError("flip limit: PTR does not search the flip window; solve it with Ipopt")
     if guess is None:
         guess = Guess(*simple_initial_guess(problem), problem.final_time)
-    lbx, ubx = nlp.bounds(problem, throttle_cap)
+    lbx, ubx = nlp.bounds(problem, throttle_cap, throttle_now=throttle_now)
     z = np.clip(nlp.initial_point(guess, problem), lbx, ubx)
     p = parameter_vector(problem)
     sub = convex_subproblem(nlp, lbx, ubx)

@@ -154,7 +154,8 @@ class Attempt:
     measured at ``t_s`` [s], with the :data:`ESTIMATED` ``factors``, warm from the ``previous`` plan; ``cap`` a
     throttle reserve, ``free_time`` a free landing time, ``max_iter`` Ipopt's limit (None: the guidance's),
     ``solver`` who solves it (None: ``guidance.solver``), ``box`` whether it may end inside
-    :attr:`Planner.terminal_box` instead of on the target."""
+    :attr:`Planner.terminal_box` instead of on the target; ``throttle_now`` the engine's modelled throttle when
+    the plan starts [-] (NaN: unknown), from which the plan's first throttle moves at the plans' slew limit."""
 
     x: np.ndarray
     t_s: float
@@ -166,6 +167,7 @@ class Attempt:
     max_iter: int | None = None
     solver: str | None = None
     box: bool = False
+    throttle_now: float = math.nan
 
 
 class Planner:
@@ -230,14 +232,17 @@ class Planner:
         guess = self.guess(a.previous, a.x, a.t_s, a.landing_s)
         nlp = self.free_nlp if a.free_time else self.nlp
         guess.multipliers = nlp.fitted_multipliers(guess.multipliers)
+        now = None if math.isnan(a.throttle_now) else a.throttle_now
         if (a.solver or self.guidance.solver) == "ptr":
             settings = dataclasses.replace(problem.case.ptr, max_iterations=self.guidance.ptr_iterations)
-            result = solve_ptr(nlp, guess, problem, settings, throttle_cap=a.cap)
+            result = solve_ptr(nlp, guess, problem, settings, throttle_cap=a.cap, throttle_now=now)
             flyable = result.converged or result.feasible
         else:
             max_iter = self.guidance.max_iterations if a.max_iter is None else a.max_iter
             box = self.terminal_box if a.box else None
-            result = nlp.solve(guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap, terminal_box=box)
+            result = nlp.solve(
+                guess, max_iter=max_iter, problem=problem, throttle_cap=a.cap, terminal_box=box, throttle_now=now
+            )
             flyable = result.converged
         if not flyable:
             return None, result.status, result.iterations
@@ -283,7 +288,7 @@ class Replanner:
         predicting = g.predict and start_s > t_s
         time_s = self.planner.problem.scales.time_s
         commanded = plan.pieces(t_s, start_s, time_s, self.throttle_lead_s) if predicting else []
-        pieces = self.delivered(commanded, throttle)[0]
+        pieces, throttle_then = self.delivered(commanded, throttle)
         predicted: dict = {}  # per hypothesis: the attempts with the same factors share one prediction
 
         def initial(factors: np.ndarray) -> np.ndarray:  # where the plan starts, under these factors
@@ -295,7 +300,7 @@ class Replanner:
             return predicted[key]
 
         alternative = self.estimator.alternative(measured, g.alternative_sigmas) if self.use_alternative else None
-        new, record = self._attempts(plan, initial, start_s if predicting else t_s, alternative)
+        new, record = self._attempts(plan, initial, start_s if predicting else t_s, alternative, throttle_then)
         intervals = math.ceil(record["iterations"] / self.per_interval) if self.per_interval else 1
         extra_s = g.replan_every_s * max(intervals - 1, 0)
         latency_s = start_s - t_s + extra_s
@@ -305,10 +310,11 @@ class Replanner:
             self.flight.plans.append(new)
         return t_s + latency_s, new
 
-    def _attempts(self, plan: Plan, initial, t_s: float, alternative) -> tuple[Plan | None, dict]:
+    def _attempts(self, plan: Plan, initial, t_s: float, alternative, throttle: float) -> tuple[Plan | None, dict]:
         """Ask the planner in turn until one attempt converges: ``(the plan or None, the re-solve's record)``.
 
-        Each attempt plans from ``initial(factors)``, the state at ``t_s`` [s] under its hypothesis.
+        Each attempt plans from ``initial(factors)``, the state at ``t_s`` [s] under its hypothesis, with the
+        engine's modelled ``throttle`` then [-].
 
         Fixed landing time: the estimate with the reserve, while it is kept;
         without the reserve (released for good by the first attempt with it that
@@ -343,7 +349,7 @@ class Replanner:
             limit = reserve_limit if cap is not None else g.max_iterations
             factors = alternative if on_alternative else self.estimator.estimate
             x = initial(factors)
-            asked = Attempt(x, t_s, landing_s, factors, plan, cap=cap, free_time=free_time, max_iter=limit, box=box)
+            asked = Attempt(x, t_s, landing_s, factors, plan, cap, free_time, limit, box=box, throttle_now=throttle)
             new, status, more = self.planner.solve(asked)
             iterations, retimed = iterations + more, retimed or free_time
             if new is not None:

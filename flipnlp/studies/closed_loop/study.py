@@ -118,13 +118,15 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 
 
 def planner_problem(case: Case):
-    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f."""
+    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f and its
+    throttle slew limit."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
     rate = math.radians(g.upright_pitch_rate_degps) / problem.scales.state_si[5]
     upright = (g.upright_final_s / problem.scales.time_s, math.radians(g.upright_pitch_deg), rate)
-    return dataclasses.replace(problem, upright=upright)
+    slew = g.throttle_rate_max_per_s * problem.scales.time_s if g.throttle_rate_max_per_s else math.inf
+    return dataclasses.replace(problem, upright=upright, throttle_rate_max=slew)
 
 
 def verified_plan(nlp, problem, what: str, throttle_cap: float | None = None):
