@@ -281,14 +281,12 @@ def _validate_closed_loop(case: Case) -> None:
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s", "upright_cone_deg_per_m",
-                                        "descent_cone_per_s", "descent_floor_mps", "descent_final_s",
+                                        "descent_cone_per_s", "descent_floor_mps",
                                         "final_box_s"))  # fmt: skip
     fraction = g.final_box_fraction
     _check(0 < fraction <= 1, "guidance.final_box_fraction", f"must be in (0, 1], got {fraction}")
     _check(g.final_box_s == 0 or g.solver == "ipopt", "guidance.final_box_s",
            'needs guidance.solver = "ipopt" (PTR aims at the exact target)')  # fmt: skip
-    _check(g.descent_cone_per_s == 0 or g.solver == "ipopt", "guidance.descent_cone_per_s",
-           'needs guidance.solver = "ipopt" (PTR keeps its rows\' bounds as built)')  # fmt: skip
     lead_s = g.latency_intervals * g.replan_every_s
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",

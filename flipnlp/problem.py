@@ -105,8 +105,7 @@ class Problem:
     throttle_rate_max: float = math.inf  # the plans' throttle slew (non-dimensional; a closed-loop planner's choice)
     tilt_cone: tuple[float, float] = (0.0, 0.0)  # |θ − θ_t| ≤ floor + slope × height: slope [rad per length unit]
     # (0: off) and floor [rad], a closed-loop planner's choice (flipnlp.transcription.planner_rows)
-    descent_cone: tuple[float, float, float] = (0.0, 0.0, math.inf)  # sink ≤ floor + rate × height over the last
-    # stretch: rate (0: off), floor, the stretch's duration (non-dimensional; inf: the whole horizon)
+    descent_cone: tuple[float, float] = (0.0, 0.0)  # sink speed ≤ floor + rate × height: rate (0: off), floor
     phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
     fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
     switch_weight: float = 0.0  # J subtracts this x the height at the end of the first phase (non-dimensional)
@@ -324,12 +323,7 @@ def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 def upright_nodes(problem: Problem, skip: int = 2) -> int:
     """The first node bounded upright before t_f (``problem.upright``), never one of the first ``skip`` after the
     start (a re-plan starts wherever the vehicle is); K + 1 when the stretch is off."""
-    return last_stretch_node(problem, problem.upright[0], skip)
-
-
-def last_stretch_node(problem: Problem, duration: float, skip: int = 2) -> int:
-    """The first node of the last ``duration`` (non-dimensional; inf: the whole horizon) before t_f, never one of
-    the first ``skip`` after the start; K + 1 when ``duration`` is 0."""
+    duration = problem.upright[0]
     if duration <= 0.0:
         return problem.nodes + 1
     start = problem.final_time - duration

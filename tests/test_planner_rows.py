@@ -67,12 +67,12 @@ def test_without_a_limit_the_nlp_and_its_bounds_are_unchanged():
     )
 
 
-def cones(problem, tilt_deg_per_m: float = 2.0, sink_per_s: float = 1.0, stretch_s: float = math.inf):
-    """``problem`` with a tilt cone (floor 1°) and a descent cone (floor 0.25 m/s) over its last ``stretch_s``."""
-    scale, time_s = problem.scales.state_si, problem.scales.time_s
+def cones(problem, tilt_deg_per_m: float = 2.0, sink_per_s: float = 1.0):
+    """``problem`` with a tilt cone (floor 1°) and a descent cone (floor 0.25 m/s), non-dimensional."""
+    scale = problem.scales.state_si
     tilt = (math.radians(tilt_deg_per_m) * scale[1], math.radians(1.0))
     return dataclasses.replace(
-        problem, tilt_cone=tilt, descent_cone=(sink_per_s * time_s, 0.25 / scale[4], stretch_s / time_s)
+        problem, tilt_cone=tilt, descent_cone=(sink_per_s * problem.scales.time_s, 0.25 / scale[4])
     )
 
 
@@ -101,30 +101,13 @@ def test_an_optimum_keeps_inside_the_tilt_and_descent_cones():
     assert coned.objective > free.objective  # they cost fuel
 
 
-def test_the_descent_cone_binds_only_over_its_last_stretch():
-    """Over the last 3 s of K = 20 (1 s intervals: the nodes at 17–20 s, the first on the stretch's edge) and
-    there alone: the rows' bounds move with the problem's t_f, the built NLP unchanged."""
-    problem = cones(small_problem(nodes=20), tilt_deg_per_m=0.0, stretch_s=3.0)
-    problem = dataclasses.replace(problem, tilt_cone=(0.0, 0.0))
-    nlp = FlipNlp(problem)
-    upper = nlp.row_bounds(problem)[1][-(problem.nodes - CONE_SKIP) :]
-    assert np.isinf(upper[:-4]).all() and np.isfinite(upper[-4:]).all()
-    result, free = nlp.solve(problem=problem), FlipNlp(small_problem(nodes=20)).solve()
-    assert result.converged and free.converged
-    assert cone_excess(problem, free)[1][-4:].max() > 1.0  # the fuel optimum sinks too fast in the stretch
-    assert cone_excess(problem, result)[1][-4:].max() < 1e-5  # (Ipopt's tolerance, as above)
-    later = dataclasses.replace(problem, final_time=problem.final_time * 0.5)  # a re-plan half-way: 1 s nodes → 0.5 s
-    upper = nlp.row_bounds(later)[1][-(problem.nodes - CONE_SKIP) :]
-    assert np.isfinite(upper).sum() == 7  # the nodes at 7, 7.5, ..., 10 s: within 3 s of the end (7 s on its edge)
-
-
 @pytest.mark.parametrize("free_time", [False, True], ids=["fixed", "free"])
 def test_the_block_derivatives_carry_the_slew_rows(free_time):
     """The rows are linear (CasADi's Jacobian of the non-defect rows, no Hessian term): with all three on, the
     same numbers as the generic derivatives of the whole graph."""
     rng = np.random.default_rng(7)
     for name, option in (("nlp_jac_g", "jac_g"), ("nlp_hess_l", "hess_lag")):
-        tilt, descent = (0.05, 0.02), (0.3, 0.01, math.inf)  # non-dimensional slopes, floors
+        tilt, descent = (0.05, 0.02), (0.3, 0.01)  # non-dimensional slopes and floors
         changes = dict(throttle_rate_max=0.01, tilt_cone=tilt, descent_cone=descent)
         problem, nlp, blocks, generic = block_and_generic(1, free_time, name, option, **changes)
         K, coned = problem.nodes, problem.nodes - CONE_SKIP  # nodes 3..K

@@ -41,7 +41,7 @@ from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError
 from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
 from flipnlp.transcription.phase_constraints import durations_row, path_constraints, phase_bounds
-from flipnlp.transcription.planner_rows import descent_upper_bounds, first_throttle_bounds, planner_rows
+from flipnlp.transcription.planner_rows import first_throttle_bounds, planner_rows
 from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations, phase_parameters
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -362,21 +362,6 @@ class FlipNlp:
         best.solve_time_s = sum(r.solve_time_s for r in tried.values())
         return best
 
-    def row_bounds(self, problem: Problem, terminal_box: np.ndarray | None = None) -> tuple:
-        """The constraint rows' bounds for ``problem``: as built, with the descent cone's stretch at its t_f
-        (:func:`~flipnlp.transcription.planner_rows.descent_upper_bounds`) and a ``terminal_box`` (:meth:`solve`)."""
-        lbg, ubg = self.constraint_bounds
-        if terminal_box is None and problem.descent_cone[0] <= 0.0:
-            return lbg, ubg
-        lbg, ubg = (np.broadcast_to(b, (self.constraint_rows,)).astype(float) for b in (lbg, ubg))
-        if terminal_box is not None:  # the boundary rows follow the defects: x_0 (all states), then the terminal ones
-            rows = self.defect_rows + N_STATES + np.arange(np.size(terminal_box))
-            lbg[rows], ubg[rows] = -np.asarray(terminal_box), np.asarray(terminal_box)
-        if problem.descent_cone[0] > 0.0:  # the descent rows are the last ones
-            upper = descent_upper_bounds(problem)
-            ubg[self.constraint_rows - upper.size :] = upper
-        return lbg, ubg
-
     def _solve(
         self,
         guess: Guess | None,
@@ -393,7 +378,11 @@ class FlipNlp:
             guess = Guess(states, controls, problem.final_time)
         lbx, ubx = self.bounds(problem, throttle_cap, pitch_bounds, throttle_now)
         x0 = np.clip(self.initial_point(guess, problem), lbx, ubx)
-        lbg, ubg = self.row_bounds(problem, terminal_box)
+        lbg, ubg = self.constraint_bounds
+        if terminal_box is not None:  # the boundary rows follow the defects: x_0 (all states), then the terminal ones
+            rows = self.defect_rows + N_STATES + np.arange(np.size(terminal_box))
+            lbg, ubg = (np.broadcast_to(b, (self.constraint_rows,)).astype(float) for b in (lbg, ubg))
+            lbg[rows], ubg[rows] = -np.asarray(terminal_box), np.asarray(terminal_box)
         args = dict(x0=x0, p=parameter_vector(problem), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         warm = guess.multipliers is not None
         if warm:

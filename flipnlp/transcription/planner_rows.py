@@ -12,11 +12,9 @@ variables), so they hold at every iterate of Ipopt and PTR and add nothing to th
   target's by at most ``floor + slope × height``: a plan does not skim the ground mid-flip, so a height
   error of the navigation (or thrust that runs short) meets the ground with the vehicle nearly upright.
   Two rows per node from the third on (a re-plan starts wherever the vehicle is).
-- **Descent cone** (``problem.descent_cone``: a rate, a floor and a stretch). Over the plan's last stretch
-  the sink speed (beyond the target's) is at most ``floor + rate × height``: the last metres are flown
-  slowly, so a ground contact earlier than the plan's (a height error) comes at nearly the touchdown speed.
-  One row per node from the third on, bounded only in the stretch (:func:`descent_upper_bounds`, per solve:
-  the stretch moves with a shrinking horizon, no rebuild).
+- **Descent cone** (``problem.descent_cone``: a rate and a floor). The sink speed is at most
+  ``floor + rate × height``: the last metres are flown slowly, so a ground contact earlier than the plan's
+  (a height error) comes at nearly the touchdown speed. One row per node from the third on.
 """
 
 from __future__ import annotations
@@ -26,7 +24,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from flipnlp.problem import Problem, last_stretch_node
+from flipnlp.problem import Problem
 
 CONE_SKIP = 2  # nodes after the start that the tilt cone leaves free (as the upright stretch does)
 
@@ -78,19 +76,12 @@ def tilt_cone_rows(problem: Problem, X, target) -> tuple[list, np.ndarray, np.nd
 
 def descent_cone_rows(problem: Problem, X, target) -> tuple[list, np.ndarray, np.ndarray]:
     """Rows ``−(v_y − v_y,t) − rate (y − y_t) ≤ floor`` at the nodes from :data:`CONE_SKIP` + 1 on; none when off."""
-    rate = problem.descent_cone[0]
+    rate, floor = problem.descent_cone
     if rate <= 0.0:
         return [], np.zeros(0), np.zeros(0)
     nodes = list(range(CONE_SKIP + 1, problem.nodes + 1))
     sink, height = target[4] - X[4, nodes], X[1, nodes] - target[1]
-    return [ca.vec(sink - rate * height)], np.full(len(nodes), -np.inf), descent_upper_bounds(problem)
-
-
-def descent_upper_bounds(problem: Problem) -> np.ndarray:
-    """The descent rows' upper bounds for ``problem``'s t_f: the floor over the last stretch, inf before it."""
-    _, floor, stretch = problem.descent_cone
-    nodes = np.arange(CONE_SKIP + 1, problem.nodes + 1)
-    return np.where(nodes >= last_stretch_node(problem, stretch, CONE_SKIP + 1), floor, np.inf)
+    return [ca.vec(sink - rate * height)], np.full(len(nodes), -np.inf), np.full(len(nodes), floor)
 
 
 def first_throttle_bounds(problem: Problem, lower: float, upper: float, throttle_now: float) -> tuple[float, float]:

@@ -129,7 +129,6 @@ def planner_problem(case: Case):
     cone = (math.radians(g.upright_cone_deg_per_m) * problem.scales.state_si[1], math.radians(g.upright_pitch_deg))
     scale = problem.scales.state_si
     descent = (g.descent_cone_per_s * problem.scales.time_s, g.descent_floor_mps / scale[4])
-    descent += (g.descent_final_s / problem.scales.time_s,)
     return dataclasses.replace(problem, upright=upright, throttle_rate_max=slew, tilt_cone=cone, descent_cone=descent)
 
 
