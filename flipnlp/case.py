@@ -280,8 +280,7 @@ def _validate_closed_loop(case: Case) -> None:
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
-                                        "engine_time_constant_s", "throttle_rate_max_per_s", "upright_cone_deg_per_m",
-                                        "descent_cone_per_s", "descent_floor_mps",
+                                        "engine_time_constant_s", "throttle_rate_max_per_s",
                                         "final_box_s"))  # fmt: skip
     fraction = g.final_box_fraction
     _check(0 < fraction <= 1, "guidance.final_box_fraction", f"must be in (0, 1], got {fraction}")

@@ -103,9 +103,6 @@ class Problem:
     upright: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Ipopt's last stretch before t_f: duration and the
     # largest pitch error [rad] and rate there (non-dimensional); a closed-loop planner's choice, 0 s = off
     throttle_rate_max: float = math.inf  # the plans' throttle slew (non-dimensional; a closed-loop planner's choice)
-    tilt_cone: tuple[float, float] = (0.0, 0.0)  # |θ − θ_t| ≤ floor + slope × height: slope [rad per length unit]
-    # (0: off) and floor [rad], a closed-loop planner's choice (flipnlp.transcription.planner_rows)
-    descent_cone: tuple[float, float] = (0.0, 0.0)  # sink speed ≤ floor + rate × height: rate (0: off), floor
     phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
     fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
     switch_weight: float = 0.0  # J subtracts this x the height at the end of the first phase (non-dimensional)

@@ -222,9 +222,6 @@ class Guidance:
     upright_final_s: float
     upright_pitch_deg: float
     upright_pitch_rate_degps: float
-    upright_cone_deg_per_m: float  # plans tilt at most upright_pitch_deg + this x the height above the pad (0: off)
-    descent_cone_per_s: float  # plans sink at most descent_floor_mps + this x the height above the pad (0: off)
-    descent_floor_mps: float
 
 
 @dataclass(frozen=True)

@@ -41,8 +41,8 @@ from flipnlp.solvers.codegen import COMPILED, IN_VM, VM, BuildInfo, CompileError
 from flipnlp.transcription.hessian import lagrangian_hessian
 from flipnlp.transcription.jacobian import constraint_jacobian
 from flipnlp.transcription.phase_constraints import durations_row, path_constraints, phase_bounds
-from flipnlp.transcription.planner_rows import first_throttle_bounds, planner_rows
 from flipnlp.transcription.schemes import TRANSCRIPTIONS, interval_durations, phase_parameters
+from flipnlp.transcription.throttle_rate import first_throttle_bounds, throttle_rate_rows
 
 CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVES = ("blocks", "generic")
@@ -164,7 +164,7 @@ class FlipNlp:
             defects = self.method.defects(X, U, durations, P["model"], sym)
             self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
             J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
-            rows, lower, upper = planner_rows(problem, X, U, durations, P["target"])
+            rows, lower, upper = throttle_rate_rows(problem, U, durations)
             if not rows:
                 return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
         else:
@@ -175,7 +175,7 @@ class FlipNlp:
             if problem.switch_weight:  # reward the height above the pad where the first phase ends
                 J = J - problem.switch_weight * (X[1, switch_node(problem)] - P["target"][1])
             rows, lower, upper = path_constraints(problem, X, U, sym["tf"], P["target"])
-            more, more_lower, more_upper = planner_rows(problem, X, U, durations, P["target"])
+            more, more_lower, more_upper = throttle_rate_rows(problem, U, durations)
             rows, lower, upper = rows + more, np.r_[lower, more_lower], np.r_[upper, more_upper]
         zeros = np.zeros(sum(int(np.prod(d.shape)) for d in (*defects, *boundary)))
         g = ca.veccat(*defects, *boundary, *rows)
@@ -257,7 +257,7 @@ class FlipNlp:
         ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) and ``pitch_bounds``
         (two (K+1,) arrays [rad]) bound the pitch at the nodes (:mod:`flipnlp.transcription.flip_window`),
         without a rebuild. ``throttle_now``: the engine's throttle at the start [-], from which the first
-        interval's may differ by the plans' slew limit (:mod:`flipnlp.transcription.planner_rows`).
+        interval's may differ by the plans' slew limit (:mod:`flipnlp.transcription.throttle_rate`).
         """
         lo = {n: np.full(s, -np.inf) for n, s in self.shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self.shapes.items()}

@@ -118,18 +118,15 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 
 
 def planner_problem(case: Case):
-    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its
-    throttle slew limit and its tilt and descent cones above the pad."""
+    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f and its
+    throttle slew limit."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
     rate = math.radians(g.upright_pitch_rate_degps) / problem.scales.state_si[5]
     upright = (g.upright_final_s / problem.scales.time_s, math.radians(g.upright_pitch_deg), rate)
     slew = g.throttle_rate_max_per_s * problem.scales.time_s if g.throttle_rate_max_per_s else math.inf
-    cone = (math.radians(g.upright_cone_deg_per_m) * problem.scales.state_si[1], math.radians(g.upright_pitch_deg))
-    scale = problem.scales.state_si
-    descent = (g.descent_cone_per_s * problem.scales.time_s, g.descent_floor_mps / scale[4])
-    return dataclasses.replace(problem, upright=upright, throttle_rate_max=slew, tilt_cone=cone, descent_cone=descent)
+    return dataclasses.replace(problem, upright=upright, throttle_rate_max=slew)
 
 
 def verified_plan(nlp, problem, what: str, throttle_cap: float | None = None):

@@ -1,9 +1,8 @@
-"""What a closed-loop planner adds to the NLP (flipnlp.transcription.planner_rows): the throttle slew limit
-(consecutive throttles of an optimum, the first interval's distance from the engine's throttle), the tilt and
-descent cones above the pad, and the same derivatives from the blocks as from CasADi's generic ones."""
+"""The plans' throttle slew limit (``problem.throttle_rate_max``, ``guidance.throttle_rate_max_per_s``):
+consecutive throttles of an optimum, the first interval's distance from the engine's throttle, and the same
+derivatives from the blocks as from CasADi's generic ones."""
 
 import dataclasses
-import math
 
 import casadi as ca
 import numpy as np
@@ -11,7 +10,7 @@ import pytest
 
 from flipnlp import FlipNlp
 from flipnlp.problem import parameter_vector
-from flipnlp.transcription.planner_rows import CONE_SKIP, first_throttle_bounds
+from flipnlp.transcription.throttle_rate import first_throttle_bounds
 
 from helpers import block_and_generic, small_problem
 
@@ -67,52 +66,14 @@ def test_without_a_limit_the_nlp_and_its_bounds_are_unchanged():
     )
 
 
-def cones(problem, tilt_deg_per_m: float = 2.0, sink_per_s: float = 1.0):
-    """``problem`` with a tilt cone (floor 1°) and a descent cone (floor 0.25 m/s), non-dimensional."""
-    scale = problem.scales.state_si
-    tilt = (math.radians(tilt_deg_per_m) * scale[1], math.radians(1.0))
-    return dataclasses.replace(
-        problem, tilt_cone=tilt, descent_cone=(sink_per_s * problem.scales.time_s, 0.25 / scale[4])
-    )
-
-
-def cone_excess(problem, result) -> tuple[np.ndarray, np.ndarray]:
-    """How far each node from the third on exceeds the tilt cone [°] and the descent cone [m/s] (SI)."""
-    scale, nodes = problem.scales.state_si, slice(CONE_SKIP + 1, None)
-    height = (result.states[1, nodes] - problem.target[1]) * scale[1]
-    tilt = np.degrees(np.abs(result.states[2, nodes] - problem.target[2]))
-    sink = (problem.target[4] - result.states[4, nodes]) * scale[4]  # beyond the target's (-0.1 m/s)
-    return tilt - (1.0 + 2.0 * height), sink - (0.25 + 1.0 * height)
-
-
-def test_an_optimum_keeps_inside_the_tilt_and_descent_cones():
-    problem = small_problem(nodes=20)
-    free = FlipNlp(problem).solve()
-    coned_problem = cones(problem)
-    coned = FlipNlp(coned_problem).solve()
-    assert free.converged and coned.converged
-    tilt, sink = cone_excess(coned_problem, free)
-    # the fuel optimum skims the pad mid-flip (K = 20): 11° outside the tilt cone, 2.3 m/s outside the descent's
-    assert tilt.max() > 5.0 and sink.max() > 1.0
-    tilt, sink = cone_excess(coned_problem, coned)
-    # Ipopt meets its rows to ~1e-7 non-dimensional: 3e-6 m/s on the velocity scale (22 m/s), less in °
-    assert tilt.max() < 1e-5 and sink.max() < 1e-5
-    assert tilt.max() > -1e-3 and sink.max() > -1e-3  # both active somewhere
-    assert coned.objective > free.objective  # they cost fuel
-
-
 @pytest.mark.parametrize("free_time", [False, True], ids=["fixed", "free"])
 def test_the_block_derivatives_carry_the_slew_rows(free_time):
-    """The rows are linear (CasADi's Jacobian of the non-defect rows, no Hessian term): with all three on, the
-    same numbers as the generic derivatives of the whole graph."""
+    """The rows are linear (CasADi's Jacobian of the non-defect rows, no Hessian term): the same numbers as the
+    generic derivatives of the whole graph."""
     rng = np.random.default_rng(7)
     for name, option in (("nlp_jac_g", "jac_g"), ("nlp_hess_l", "hess_lag")):
-        tilt, descent = (0.05, 0.02), (0.3, 0.01)  # non-dimensional slopes and floors
-        changes = dict(throttle_rate_max=0.01, tilt_cone=tilt, descent_cone=descent)
-        problem, nlp, blocks, generic = block_and_generic(1, free_time, name, option, **changes)
-        K, coned = problem.nodes, problem.nodes - CONE_SKIP  # nodes 3..K
-        # x0, target, two rows per throttle pair, two per node for the tilt, one for the descent
-        assert nlp.constraint_rows == nlp.defect_rows + 8 + 6 + 2 * (K - 1) + 3 * coned
+        problem, nlp, blocks, generic = block_and_generic(1, free_time, name, option, throttle_rate_max=0.01)
+        assert nlp.constraint_rows == nlp.defect_rows + 8 + 6 + 2 * (problem.nodes - 1)  # x0, target, 2 per pair
         n, m = nlp._nlp["x"].numel(), nlp.constraint_rows
         w, p = 0.5 + 0.1 * rng.normal(size=n), parameter_vector(problem)
         args = (w, p) if name == "nlp_jac_g" else (w, p, 1.3, rng.normal(size=m))
