@@ -3,13 +3,17 @@ consecutive throttles of an optimum, the first interval's distance from the engi
 derivatives from the blocks as from CasADi's generic ones."""
 
 import dataclasses
+import math
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from flipnlp import FlipNlp
+from flipnlp.case import with_settings
 from flipnlp.problem import parameter_vector
+from flipnlp.studies.closed_loop.study import RunSpec, fly_methods
+from flipnlp.studies.closed_loop.truth import zero_draw
 from flipnlp.transcription.throttle_rate import first_throttle_bounds
 
 from helpers import block_and_generic, small_problem
@@ -81,3 +85,25 @@ def test_the_block_derivatives_carry_the_slew_rows(free_time):
             np.array(ca.densify(f(*args)[-1] if name == "nlp_jac_g" else f(*args))) for f in (generic, blocks)
         )
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+
+
+def test_in_flight_every_plan_starts_at_the_engines_throttle_and_keeps_the_slew(small_case):
+    """A calm truth but for the engine's 0.2 s lag, the guidance with its engine model and a 0.2/s slew limit:
+    each accepted plan's first throttle lies within the limit's reach of the throttle the engine model says the
+    engine delivers when the plan starts, and its steps within the limit (Ipopt's tolerance)."""
+    lag = ["truth.throttle_time_constant_s=0.2", "guidance.engine_time_constant_s=0.2"]
+    case = with_settings(small_case, [*lag, "guidance.throttle_rate_max_per_s=0.2"])
+    flight = fly_methods(RunSpec(0, case, zero_draw(case), methods=("closed_loop",)), record_plans=True)["closed_loop"]
+    segments = flight.segments
+    t0, t1, sent = (np.array(segments[k]) for k in ("t_start_s", "t_end_s", "throttle"))
+    engine = [sent[0]]  # the engine model's delivered throttle at each segment's end (the first-order lag)
+    for a, b, u in zip(t0, t1, sent, strict=True):
+        engine.append(u + (engine[-1] - u) * math.exp(-(b - a) / 0.2))
+    plans = flight.plans[1:]  # the first plan is solved at t = 0, before any command
+    assert len(plans) > 5
+    for plan in plans:
+        dt = plan.duration_s / plan.controls.shape[1]
+        i = int(np.searchsorted(t1, plan.start_s - 1e-9))  # the segment that ends where the plan starts
+        reach = 0.2 * 0.5 * dt
+        assert abs(plan.controls[0, 0] - engine[i + 1]) <= reach + 1e-6
+        assert np.abs(np.diff(plan.controls[0])).max() <= 0.2 * dt + 1e-6
