@@ -106,8 +106,10 @@ def test_trajectory_marks_start_pad_and_flip(run_dir):
     ipopt = runs[Method.IPOPT_WARM]
     start = _line(fig, "start")
     assert (start.get_xdata()[0], start.get_ydata()[0]) == (ipopt["x"][0], ipopt["y"][0])
-    pad = _line(fig, "pad")
-    assert set(pad.get_ydata()) == {ipopt["case"]["target"]["position_m"][1]}
+    pad, target = _line(fig, "pad"), ipopt["case"]["target"]["position_m"]
+    # the CG ends on the target, the upright vehicle's base 50 - 30 = 20 m under it on the pad
+    np.testing.assert_allclose(pad.get_ydata(), target[1] - 20.0, rtol=0, atol=1e-9)
+    assert (_line(fig, "target").get_xdata()[0], _line(fig, "target").get_ydata()[0]) == tuple(target)
     k0, k1 = flip_interval(ipopt)
     np.testing.assert_allclose(_line(fig, "flip-ipopt_warm").get_xdata(), ipopt["x"][k0 : k1 + 1])
     flip_s, dt_s = ipopt["t"][k1] - ipopt["t"][k0], ipopt["t"][1] - ipopt["t"][0]

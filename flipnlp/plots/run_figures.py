@@ -7,6 +7,7 @@ notebook keep working); the CLI selects the headless Agg backend itself.
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -204,6 +205,14 @@ def figure_controls(runs: dict):
     return fig
 
 
+def pad_height(case: dict) -> float:
+    """Where the pad is drawn [m]: under the base of the vehicle in the target's attitude, its CG on the target
+    (positions are the CG's, docs/model.md "Conventions")."""
+    v, target = case["vehicle"], case["target"]
+    base = v["length_m"] - v["cg_from_nose_m"]
+    return target["position_m"][1] - base * math.sin(math.radians(target["pitch_deg"]))
+
+
 def _poses(x: np.ndarray, y: np.ndarray, count: int) -> np.ndarray:
     """Node indices about evenly spaced along the path (not in time: no pile-up near touchdown)."""
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
@@ -236,8 +245,9 @@ def figure_trajectory(runs: dict, poses: int = 16):
     first = next(iter(runs.values()))
     (tx, ty), (sx, sy) = first["case"]["target"]["position_m"], (first["x"][0], first["y"][0])
     ax.plot(sx, sy, marker="o", mfc="white", mec="k", ms=9, ls="none", label="start", gid="start")
-    half = 0.6 * first["case"]["vehicle"]["length_m"]
-    ax.plot([tx - half, tx + half], [ty, ty], color="k", lw=3, label="landing pad", gid="pad")
+    half, ground = 0.6 * first["case"]["vehicle"]["length_m"], pad_height(first["case"])
+    ax.plot([tx - half, tx + half], [ground, ground], color="k", lw=3, label="landing pad", gid="pad")
+    ax.plot(tx, ty, marker="+", color="k", ms=9, ls="none", label="target (the CG's)", gid="target")
     _glide_slope_and_switches(ax, runs, (tx, ty))
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
@@ -411,7 +421,8 @@ def animate_run(run_dir: Path, out: Path, fps: int = 15) -> Path:
     ratio = (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
     fig, ax = plt.subplots(figsize=(max(4.5, 7.5 * ratio + 1.5), 8), layout="constrained")
     ax.plot(x, y, color="0.8", lw=1)
-    ax.plot([tx - 0.6 * v["length_m"], tx + 0.6 * v["length_m"]], [ty, ty], color="k", lw=3)
+    ground = pad_height(d["case"])
+    ax.plot([tx - 0.6 * v["length_m"], tx + 0.6 * v["length_m"]], [ground, ground], color="k", lw=3)
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal")
