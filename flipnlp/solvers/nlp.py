@@ -164,9 +164,7 @@ class FlipNlp:
             defects = self.method.defects(X, U, durations, P["model"], sym)
             self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
             J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
-            rows, lower, upper = throttle_rate_rows(problem, U, durations)
-            if not rows:
-                return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
+            rows, lower, upper = [], np.zeros(0), np.zeros(0)
         else:
             durations = durations_row(problem, sym["tf"])
             defects = self.method.defects(X, U, durations, phase_parameters(problem, P["model"]), sym)
@@ -175,8 +173,10 @@ class FlipNlp:
             if problem.switch_weight:  # reward the height above the pad where the first phase ends
                 J = J - problem.switch_weight * (X[1, switch_node(problem)] - P["target"][1])
             rows, lower, upper = path_constraints(problem, X, U, sym["tf"], P["target"])
-            more, more_lower, more_upper = throttle_rate_rows(problem, U, durations)
-            rows, lower, upper = rows + more, np.r_[lower, more_lower], np.r_[upper, more_upper]
+        slew, slew_lower, slew_upper = throttle_rate_rows(problem, U, durations)
+        rows, lower, upper = rows + slew, np.r_[lower, slew_lower], np.r_[upper, slew_upper]
+        if not rows:
+            return J, ca.veccat(*defects, *boundary), (0.0, 0.0)
         zeros = np.zeros(sum(int(np.prod(d.shape)) for d in (*defects, *boundary)))
         g = ca.veccat(*defects, *boundary, *rows)
         return J, g, (np.concatenate([zeros, lower]), np.concatenate([zeros, upper]))
