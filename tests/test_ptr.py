@@ -131,6 +131,20 @@ def test_ptr_stops_at_once_from_ipopts_optimum(small_optima):
     assert abs(again.objective - ipopt.objective) <= 1e-6 * ipopt.objective
 
 
+def test_an_iterate_is_feasible_by_its_own_defect_not_by_its_last_steps_virtual_control(small_optima):
+    """The closed loop flies an unconverged iterate that meets the dynamics. Whether it does is its RK4 defect
+    (numpy, here), not the virtual control of the step that reached it (that step's linear model's)."""
+    problem, nlp, ipopt, _ = small_optima
+    # no step's virtual control is below 1e-30 (rounding leaves ~1e-12), so PTR never converges here
+    settings = dataclasses.replace(problem.case.ptr, virtual_control_tolerance=1e-30, max_iterations=2)
+    result = solve_ptr(nlp, Guess(ipopt.states, ipopt.controls, ipopt.final_time), settings=settings)
+    assert not result.converged and result.history["virtual_control"][-1] > settings.virtual_control_tolerance
+    defects = rk4_defects(problem, result.states, result.controls, problem.final_time * problem.grid)
+    assert np.abs(defects).max() <= settings.feasibility_tolerance and result.feasible
+    tight = dataclasses.replace(settings, feasibility_tolerance=np.abs(defects).max() / 2)
+    assert not solve_ptr(nlp, Guess(ipopt.states, ipopt.controls, ipopt.final_time), settings=tight).feasible
+
+
 def test_the_virtual_control_penalty_is_exact_at_the_optimum(small_optima):
     """An l1 penalty reproduces the constrained optimum when its weight exceeds every defect multiplier."""
     problem, nlp, ipopt, _ = small_optima

@@ -304,9 +304,9 @@ def solve_ptr(
 
 
 def _meets_dynamics(history: dict, settings: Ptr) -> bool:
-    """Whether the last iterate's defect and virtual control are within ``settings``' tolerances."""
-    if not history["defect"]:
-        return False
-    return history["defect"][-1] <= settings.feasibility_tolerance and (
-        history["virtual_control"][-1] <= settings.virtual_control_tolerance
-    )
+    """Whether the last iterate's largest defect is within ``settings.feasibility_tolerance``.
+
+    The virtual control is the last *step's* (its linear model's), not the iterate's: a step that needed some
+    still lands on an iterate whose nonlinear defect says how well it meets the dynamics.
+    """
+    return bool(history["defect"]) and history["defect"][-1] <= settings.feasibility_tolerance
