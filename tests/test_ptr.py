@@ -80,6 +80,12 @@ def test_the_subproblem_linearises_the_nlps_own_rk4_map(tmp_path, case):
         durations = parts["tf"][0, 0] * problem.grid
     by_hand = rk4_defects(problem, parts["X"], parts["U"], durations)
     np.testing.assert_allclose(lin["g"][: sub.nd], by_hand, rtol=0, atol=1e-12 * np.abs(parts["X"]).max())
+    # the QP's ∇²J is Ipopt's Lagrangian Hessian (the per-interval blocks) at zero multipliers, to rounding
+    lagrangian = nlp.oracle("nlp_hess_l")(z, p, 1.0, np.zeros(lin["g"].size)).full()
+    objective = np.zeros((z.size, z.size))
+    rows, cols = (np.asarray(a) for a in nlp.objective_hessian.sparsity_out(0).get_triplet())
+    objective[rows, cols] = lin["hess"]
+    np.testing.assert_allclose(objective, np.triu(lagrangian), rtol=0, atol=1e-14 * np.abs(lagrangian).max())
 
     jacobian = np.zeros((lin["g"].size, z.size))
     rows, cols = (np.asarray(a) for a in sub._jac.sparsity_out(1).get_triplet())

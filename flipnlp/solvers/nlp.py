@@ -189,6 +189,14 @@ class FlipNlp:
         return self._oracle_base.get_function(name)
 
     @functools.cached_property
+    def objective_hessian(self) -> ca.Function:
+        """``(x, p) -> ∇²J`` (upper triangle), the objective's own Hessian in CasADi's SX VM: the Lagrangian's
+        at zero multipliers without the dynamics' second derivatives (PTR's QP needs only this)."""
+        x, p = self._nlp["x"], self._nlp["p"]
+        hessian = ca.triu(ca.hessian(self._nlp["f"], x)[0])
+        return ca.Function("objective_hessian", [x, p], [hessian]).expand()
+
+    @functools.cached_property
     def _oracle_base(self):
         return ca.nlpsol("oracle", "ipopt", self._nlp, dict(self._derivatives))
 

@@ -82,7 +82,8 @@ class ConvexSubproblem:
     its values (Jacobian, Hessian, gradient, right-hand sides) in the Clarabel solver it keeps."""
 
     def __init__(self, nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray):
-        self._jac, self._grad, self._hess = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
+        self._jac, self._grad = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f"))
+        self._hess = nlp.objective_hessian
         lbg, ubg = (np.broadcast_to(b, self._jac.sparsity_out(0).shape[0]).astype(float) for b in nlp.constraint_bounds)
         n, nd, m = lbx.size, nlp.defect_rows, lbg.size
         self.n, self.nd, self.size = n, nd, n + 2 * nd
@@ -128,18 +129,15 @@ class ConvexSubproblem:
             *(np.concatenate(a) for a in (rows, cols, srcs, coefs)), (start + 2 * nd, self.size), one + 1
         )
         # the objective's matrix: ∇²J's upper triangle, then the trust region's diagonal
-        upper = hrows <= hcols
-        self._hess_keep = np.flatnonzero(upper)
-        h = self._hess_keep.size
+        h = hrows.size
         self._P = _Assembly(
-            np.concatenate([hrows[upper], np.arange(n)]),
-            np.concatenate([hcols[upper], np.arange(n)]),
+            np.concatenate([hrows, np.arange(n)]),
+            np.concatenate([hcols, np.arange(n)]),
             np.arange(h + n),
             np.ones(h + n),
             (self.size, self.size),
             h + n,
         )
-        self._lam_g = np.zeros(m)
         self._solver = None
 
     def bind(self, lbx: np.ndarray, ubx: np.ndarray) -> None:
@@ -150,13 +148,13 @@ class ConvexSubproblem:
         """The NLP's values and derivatives at ``z``: constraints, Jacobian, objective, gradient, Hessian."""
         g, jac = self._jac(z, p)
         f, grad = self._grad(z, p)
-        hess = self._hess(z, p, 1.0, self._lam_g)
+        hess = self._hess(z, p)
         return {
             "g": np.asarray(g).ravel(),
             "jac": np.asarray(jac.nonzeros()),
             "f": float(f),
             "grad": np.asarray(grad).ravel(),
-            "hess": np.asarray(hess.nonzeros())[self._hess_keep],
+            "hess": np.asarray(hess.nonzeros()),
         }
 
     def solve(self, z: np.ndarray, lin: dict, trust: np.ndarray, weight: float) -> tuple:
