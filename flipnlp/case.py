@@ -277,6 +277,8 @@ def _validate_closed_loop(case: Case) -> None:
     )
     _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
+    weight = g.ptr_trust_region_weight
+    _check(weight > 0, "guidance.ptr_trust_region_weight", f"must be > 0, got {weight}")
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",

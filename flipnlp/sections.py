@@ -201,6 +201,7 @@ class Guidance:
     solver: str  # "ipopt" or "ptr": who re-solves in flight
     ptr_iterations: int  # PTR: convex subproblems per attempt (a real-time iteration scheme)
     ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
+    ptr_trust_region_weight: float  # PTR: the re-plans' trust-region weight w_tr (the cold solve's is [ptr]'s)
     free_time_fallback: bool
     retime_guess_s: float
     final_box_s: float  # with less than this left [s], re-plans aim inside the envelope's box (0: off)

@@ -494,14 +494,25 @@ def test_landable_says_whether_any_guidance_could_land(small_case):
     assert landable(Truth(other, zero_draw(other)), planner, plan) is None  # the planner cannot model it
 
 
-def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_case):
-    """The disturbed run above, re-planned by PTR (three subproblems per attempt): it lands, flying plans
-    that met the dynamics without converging; at a slow PTR speed the same iterations make re-solves late."""
+def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_case, monkeypatch):
+    """The disturbed run above, re-planned by PTR (three subproblems per attempt, the guidance's trust-region
+    weight): it lands, flying plans that met the dynamics without converging; at a slow PTR speed the same
+    iterations make re-solves late."""
+    from flipnlp.studies.closed_loop import guidance
     from flipnlp.studies.closed_loop.study import touchdown
 
-    case = with_settings(small_case, ["guidance.solver=ptr"])
+    case = with_settings(small_case, ["guidance.solver=ptr", "guidance.ptr_trust_region_weight=0.2"])
+    weights = []
+
+    def solve_ptr(nlp, guess, problem, settings, **bounds):
+        weights.append((settings.trust_region_weight, settings.max_iterations))
+        return original(nlp, guess, problem, settings, **bounds)
+
+    original = guidance.solve_ptr
+    monkeypatch.setattr(guidance, "solve_ptr", solve_ptr)
     draw = dataclasses.replace(zero_draw(case), thrust_bias=-0.03, wind_mps=4.0)
     flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
+    assert set(weights) == {(0.2, 3)} and case.ptr.trust_region_weight != 0.2  # the re-plans' own weight
     flight = flights["closed_loop"]
     assert touchdown(flights["truth"], flight, case)["landed"]
     accepted = [r for r in flight.resolves if r["accepted"]]
@@ -598,6 +609,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, truth, guidance, touchdown"),
         ("guidance.solver=snopt", "guidance.solver: expected one of ipopt, ptr, got 'snopt'"),
         ("guidance.ptr_iterations=0", "guidance.ptr_iterations: must be >= 1, got 0"),
+        ("guidance.ptr_trust_region_weight=0", "guidance.ptr_trust_region_weight: must be > 0, got 0"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
         ("guidance.final_box_fraction=0", "guidance.final_box_fraction: must be in (0, 1], got 0"),
         ("guidance.final_box_s=-1", "guidance.final_box_s: must be >= 0"),

@@ -223,7 +223,8 @@ class Planner:
         """One re-solve: ``(plan or None, the solver's status, iterations)``.
 
         Ipopt's plan is flown when it converged; PTR's (``guidance.solver = "ptr"``: at most
-        ``guidance.ptr_iterations`` subproblems from the previous plan, a real-time iteration) when it
+        ``guidance.ptr_iterations`` subproblems from the previous plan with the trust-region weight
+        ``guidance.ptr_trust_region_weight``, a real-time iteration) when it
         converged or its last iterate meets the dynamics (``ptr.feasibility_tolerance``): every other
         constraint holds at every PTR iterate.
         """
@@ -234,7 +235,10 @@ class Planner:
         guess.multipliers = nlp.fitted_multipliers(guess.multipliers)
         now = None if math.isnan(a.throttle_now) else a.throttle_now
         if (a.solver or self.guidance.solver) == "ptr":
-            settings = dataclasses.replace(problem.case.ptr, max_iterations=self.guidance.ptr_iterations)
+            g = self.guidance
+            settings = dataclasses.replace(
+                problem.case.ptr, max_iterations=g.ptr_iterations, trust_region_weight=g.ptr_trust_region_weight
+            )
             result = solve_ptr(nlp, guess, problem, settings, throttle_cap=a.cap, throttle_now=now)
             flyable = result.converged or result.feasible
         else:
