@@ -4,7 +4,8 @@ Usage: python benchmarks/bench_ptr.py [--repeats 5] [--subproblems 20] [--no-cvx
 
 Part 1, per case (case 1 at C_D 0.5 / 1.0 / 1.5, case 2, case 3; compiled C, warm cache): Ipopt cold and PTR
 cold on the same NLP (median solve time over the repeats, iterations, verified fuel, their difference), PTR
-from Ipopt's optimum (iterations) and PTR's median subproblem time.
+from Ipopt's optimum (iterations), PTR's median subproblem time, and one linearisation at Ipopt's optimum
+(median of 20) with the objective's own Hessian beside the same with the Lagrangian's at zero multipliers.
 
 Part 2, case 1 C_D 1.0, K = 90: one PTR subproblem at a fixed linearisation (PTR's fifth iterate from the cold
 start), solved repeatedly (a) by Clarabel through its Python API with the values updated in place and (b) by
@@ -38,7 +39,8 @@ CASES = (("1", 0.5), ("1", 1.0), ("1", 1.5), ("2", None), ("3", None))
 def compare_methods(repeats: int) -> Table:
     table = Table(title=f"PTR and Ipopt on the same NLP (compiled C; medians of {repeats})", title_justify="left")
     columns = ("case", "Ipopt [s]", "it", "PTR [s]", "it", "PTR / Ipopt", "fuel Ipopt [kg]", "fuel PTR [kg]",
-               "Δ fuel [%]", "PTR from Ipopt: it", "subproblem [ms]", "verified")  # fmt: skip
+               "Δ fuel [%]", "PTR from Ipopt: it", "subproblem [ms]", "linearise [ms]", "… Lagrangian's ∇² [ms]",
+               "verified")  # fmt: skip
     for col in columns:
         table.add_column(escape(col), justify="right")
     for name, cd in CASES:
@@ -54,13 +56,36 @@ def compare_methods(repeats: int) -> Table:
         t_i = statistics.median(r.solve_time_s for r in ipopt)
         t_p = statistics.median(r.solve_time_s for r in ptr)
         sub_ms = 1e3 * statistics.median(s for r in ptr for s in r.history["subproblem_s"])
+        own, lagrangian = linearise_ms(nlp, problem, best.decision)
         label = f"case {name}" + (f", C_D {cd:g}" if cd is not None else "")
         table.add_row(label, f"{t_i:.3f}", str(best.iterations), f"{t_p:.3f}", str(ptr[-1].iterations),
                       f"{t_p / t_i:.1f}", f"{fuel_i.fuel_kg:.1f}", f"{fuel_p.fuel_kg:.1f}",
                       f"{100 * (fuel_p.fuel_kg - fuel_i.fuel_kg) / fuel_i.fuel_kg:+.4f}",
-                      str(again.iterations), f"{sub_ms:.1f}",
+                      str(again.iterations), f"{sub_ms:.1f}", f"{own:.2f}", f"{lagrangian:.2f}",
                       f"{fuel_i.passed and best.converged} / {fuel_p.passed and ptr[-1].converged}")  # fmt: skip
     return table
+
+
+def linearise_ms(nlp, problem, z, count: int = 20) -> tuple[float, float]:
+    """Median [ms] of PTR's linearisation at ``z``, and of the same with the Lagrangian's Hessian at zero
+    multipliers (the compiled ``nlp_hess_l``) in place of the objective's own."""
+    lbx, ubx = nlp.bounds(problem)
+    sub, p = convex_subproblem(nlp, lbx, ubx), parameter_vector(problem)
+    jac, grad, hess = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
+    zeros = np.zeros(nlp.constraint_rows)
+
+    def lagrangian():
+        jac(z, p), grad(z, p), hess(z, p, 1.0, zeros)
+
+    medians = []
+    for call in (lambda: sub.linearise(z, p), lagrangian):
+        times = []
+        for _ in range(count):
+            t0 = time.perf_counter()
+            call()
+            times.append(time.perf_counter() - t0)
+        medians.append(1e3 * statistics.median(times))
+    return medians[0], medians[1]
 
 
 def one_subproblem(problem, nlp):

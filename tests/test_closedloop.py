@@ -501,7 +501,7 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
     from flipnlp.studies.closed_loop import guidance
     from flipnlp.studies.closed_loop.study import touchdown
 
-    case = with_settings(small_case, ["guidance.solver=ptr", "guidance.ptr_trust_region_weight=0.2"])
+    case = with_settings(small_case, ["guidance.solver=ptr"])
     weights = []
 
     def solve_ptr(nlp, guess, problem, settings, **bounds):
@@ -512,11 +512,12 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
     monkeypatch.setattr(guidance, "solve_ptr", solve_ptr)
     draw = dataclasses.replace(zero_draw(case), thrust_bias=-0.03, wind_mps=4.0)
     flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
-    assert set(weights) == {(0.2, 3)} and case.ptr.trust_region_weight != 0.2  # the re-plans' own weight
+    own = case.guidance.ptr_trust_region_weight
+    assert set(weights) == {(own, 3)} and case.ptr.trust_region_weight != own  # the re-plans' own weight
     flight = flights["closed_loop"]
     assert touchdown(flights["truth"], flight, case)["landed"]
     accepted = [r for r in flight.resolves if r["accepted"]]
-    assert len(accepted) >= 0.8 * len(flight.resolves)  # 18 of 19 here: the last, at 18 s, failed every attempt
+    assert len(accepted) >= 0.8 * len(flight.resolves)  # all 19 here (solver rounding may cost one or two)
     assert all(r["iterations"] <= 4 * 3 for r in flight.resolves)  # at most four attempts of at most 3 each
     assert {r["status"] for r in accepted} <= {"Converged", "Max_Iterations"}  # flown when feasible, converged or not
     assert not any(r["late"] for r in flight.resolves)  # 3 subproblems at 50/s fit a 1 s re-plan interval
