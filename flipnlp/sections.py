@@ -98,6 +98,7 @@ class Ptr:
     max_iterations: int
     virtual_control_weight: float  # w_vc on the virtual control's l1 norm (exact penalty: above every multiplier)
     trust_region_weight: float  # w_tr on the squared step in units of each variable's range
+    gimbal_trust_scale: float  # the gimbal's (state and command) trust-region unit, a fraction of its limit
     step_tolerance: float  # converged when the largest step is below this share of its variable's range...
     virtual_control_tolerance: float  # ...and the virtual control's l1 norm below this
     feasibility_tolerance: float  # a closed-loop re-plan is flown once its largest defect is below this

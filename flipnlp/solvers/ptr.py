@@ -216,17 +216,29 @@ def trust_scales(nlp: FlipNlp, problem: Problem) -> np.ndarray:
     Positions: the larger distance from the start to the pad; velocities: the larger of the initial speed
     and the free-fall speed over the drop; mass: the propellant; gimbal: its limit; controls: their ranges;
     durations: t_f. The attitude, on which thrust and drag directions depend through sin and cos, gets a
-    tighter region: pitch 0.25 rad, pitch rate 0.25 rad per tenth of t_f (tuned on case 1, docs/benchmarks.md).
+    tighter region: pitch 0.25 rad, pitch rate 0.25 rad per tenth of t_f (tuned on case 1, docs/benchmarks.md);
+    the gimbal, state and command, ``ptr.gimbal_trust_scale`` of its limit (docs/model.md).
     """
     x0, target, p = problem.x0, problem.target, problem.params
     distance = max(abs(x0[0] - target[0]), abs(x0[1] - target[1]))
     speed = max(math.hypot(x0[3], x0[4]), math.sqrt(2.0 * p.gravity * abs(x0[1] - target[1])))
     m_dry, m_wet = problem.mass_bounds
     pitch = ATTITUDE_SCALE_RAD
+    gimbal = problem.case.ptr.gimbal_trust_scale
     state = np.array(
-        [distance, distance, pitch, speed, speed, 10.0 * pitch / problem.final_time, m_wet - m_dry, problem.gimbal_max]
+        [
+            distance,
+            distance,
+            pitch,
+            speed,
+            speed,
+            10.0 * pitch / problem.final_time,
+            m_wet - m_dry,
+            gimbal * problem.gimbal_max,
+        ]
     )
-    blocks = {"X": state[:, None], "Xc": state[:, None], "U": problem.control_range[:, None], "tf": problem.final_time}
+    controls = problem.control_range * np.array([1.0, gimbal])
+    blocks = {"X": state[:, None], "Xc": state[:, None], "U": controls[:, None], "tf": problem.final_time}
     return nlp.flatten({name: np.broadcast_to(blocks[name], shape) for name, shape in nlp.shapes.items()})
 
 
