@@ -207,17 +207,17 @@ def test_the_gimbal_servo_slews_at_its_rate_by_hand(tmp_path, servo_degps):
 
 
 def test_ptr_from_the_cold_start_reaches_ipopts_case3_optimum(case3_small):
-    """Case 3's [ptr] (the gimbal's trust unit a tenth of its limit, w_tr 0.1): PTR from the library's cold
+    """Case 3's [ptr] (the gimbal's trust unit 0.3 of its limit, w_tr 0.1): PTR from the library's cold
     start reaches the point Ipopt reaches, through the saturating servo, and it verifies."""
     from flipnlp.solvers.ptr import solve_ptr
 
     problem, ipopt, reference = case3_small
     ptr = solve_ptr(FlipNlp(problem))
-    assert ptr.converged, (ptr.status, ptr.iterations)  # ~1000 subproblems (docs/results.md)
+    assert ptr.converged, (ptr.status, ptr.iterations)  # 164 subproblems (docs/results.md)
     solution = Solution.from_result(problem, ptr, "ptr")
     assert solution.success
-    # both stop at their own tolerances (PTR: steps below 0.1 % of each range, a tenth of that for the gimbal);
-    # their objectives agree to 5e-6 here, so 1e-4; the fuel to 0.001 %, so #31's 0.1 %
+    # both stop at their own tolerances (PTR: steps below 0.1 % of each range, 0.3 of that for the gimbal);
+    # their objectives agree to 2e-7 here, so 1e-4; the fuel to 1e-7, so #31's 0.1 %
     assert ptr.objective == pytest.approx(ipopt.objective, rel=1e-4)
     assert solution.verification.fuel_kg == pytest.approx(reference.verification.fuel_kg, rel=1e-3)
 
