@@ -210,34 +210,26 @@ def convex_subproblem(nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray) -> ConvexS
     return sub
 
 
-def trust_scales(nlp: FlipNlp, problem: Problem) -> np.ndarray:
+def trust_scales(nlp: FlipNlp, problem: Problem, settings: Ptr | None = None) -> np.ndarray:
     """Each decision variable's expected range ``S`` (n,): the trust region's units (docs/model.md).
 
     Positions: the larger distance from the start to the pad; velocities: the larger of the initial speed
-    and the free-fall speed over the drop; mass: the propellant; gimbal: its limit; controls: their ranges;
-    durations: t_f. The attitude, on which thrust and drag directions depend through sin and cos, gets a
-    tighter region: pitch 0.25 rad, pitch rate 0.25 rad per tenth of t_f (tuned on case 1, docs/benchmarks.md);
-    the gimbal, state and command, ``ptr.gimbal_trust_scale`` of its limit (docs/model.md).
+    and the free-fall speed over the drop; mass: the propellant; throttle: its range; durations: t_f. The
+    attitude, on which thrust and drag directions depend through sin and cos, gets a tighter region: pitch
+    0.25 rad, pitch rate 0.25 rad per tenth of t_f (tuned on case 1, docs/benchmarks.md); the gimbal, state
+    and command, ``settings.gimbal_trust_scale`` of its limit (``settings`` default to the case's ``[ptr]``).
     """
+    settings = settings or problem.case.ptr
     x0, target, p = problem.x0, problem.target, problem.params
     distance = max(abs(x0[0] - target[0]), abs(x0[1] - target[1]))
     speed = max(math.hypot(x0[3], x0[4]), math.sqrt(2.0 * p.gravity * abs(x0[1] - target[1])))
     m_dry, m_wet = problem.mass_bounds
-    pitch = ATTITUDE_SCALE_RAD
-    gimbal = problem.case.ptr.gimbal_trust_scale
+    pitch, fraction = ATTITUDE_SCALE_RAD, settings.gimbal_trust_scale
+    gimbal = fraction * problem.gimbal_max
     state = np.array(
-        [
-            distance,
-            distance,
-            pitch,
-            speed,
-            speed,
-            10.0 * pitch / problem.final_time,
-            m_wet - m_dry,
-            gimbal * problem.gimbal_max,
-        ]
+        [distance, distance, pitch, speed, speed, 10.0 * pitch / problem.final_time, m_wet - m_dry, gimbal]
     )
-    controls = problem.control_range * np.array([1.0, gimbal])
+    controls = problem.control_range * np.array([1.0, fraction])
     blocks = {"X": state[:, None], "Xc": state[:, None], "U": controls[:, None], "tf": problem.final_time}
     return nlp.flatten({name: np.broadcast_to(blocks[name], shape) for name, shape in nlp.shapes.items()})
 
@@ -269,7 +261,7 @@ def solve_ptr(
     z = np.clip(nlp.initial_point(guess, problem), lbx, ubx)
     p = parameter_vector(problem)
     sub = convex_subproblem(nlp, lbx, ubx)
-    scale = trust_scales(nlp, problem)
+    scale = trust_scales(nlp, problem, settings)
     trust = 2.0 * settings.trust_region_weight / (problem.nodes * scale**2)  # a mean over the grid
     history = {k: [] for k in ("cost", "defect", "virtual_control", "step", "subproblem_s", "status")}
     status, t0 = "Max_Iterations", time.perf_counter()
