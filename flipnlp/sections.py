@@ -224,6 +224,9 @@ class Guidance:
     upright_final_s: float
     upright_pitch_deg: float
     upright_pitch_rate_degps: float
+    gate_height_m: float  # plans end this high above the pad [m] (0: on it) ...
+    gate_speed_mps: float  # ... sinking this fast [m/s]: from there the terminal descent holds that speed ...
+    descent_hold_s: float  # ... until contact, for at most this long [s] (0: none, the flight ends with its plan)
 
 
 @dataclass(frozen=True)

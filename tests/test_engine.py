@@ -9,7 +9,7 @@ import pytest
 from flipnlp.case import with_settings
 from flipnlp.studies.closed_loop.engine import PIECE_SHARE, delivered
 from flipnlp.studies.closed_loop.estimation import propagate
-from flipnlp.studies.closed_loop.guidance import Flight, Plan, fly
+from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 

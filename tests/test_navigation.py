@@ -64,7 +64,7 @@ def test_without_a_mass_reading_the_mass_follows_the_commanded_thrust(small_case
     case = with_settings(small_case, REALISTIC)
     plan, planner = nominal_plan(small_case)
     truth = Truth(small_case, zero_draw(small_case))
-    from flipnlp.studies.closed_loop.guidance import Flight, fly
+    from flipnlp.studies.closed_loop.flight import Flight, fly
 
     navigation = Navigation(Truth(case, zero_draw(case)), planner.problem, case.guidance)
     navigation.sensors.sigma = np.full(6, 1e-9)  # exact readings, the filter unchanged

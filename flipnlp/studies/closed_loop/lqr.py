@@ -10,10 +10,21 @@ clipped to the hard throttle and gimbal bounds and held over the interval.
 The weights follow Bryson's rule from the case's ``[lqr]`` table:
 ``Q = diag(1 / dx_max^2)`` on position, pitch, velocity and pitch rate (the
 mass and the gimbal's own state are not tracked), ``R = diag(1 / du_max^2)``.
+
+**The terminal descent** (:func:`descend`), flown by LQR and by the re-planning guidance alike: with
+``guidance.gate_height_m`` the plans end that high above the pad, upright and sinking at
+``guidance.gate_speed_mps`` (:func:`~flipnlp.studies.closed_loop.study.planner_problem`), so that a
+navigation error in height does not meet the ground fast. From the plan's end the flight computer
+sinks on at the plan's final sink rate until the truth reaches the pad, for at most
+``guidance.descent_hold_s``: it tracks a hover sinking above the target (the planner's model with the
+current estimate, the throttle that holds the estimated weight) with the same feedback, once per
+re-plan interval. That nominal continues below the pad: where the ground really is, the truth's
+contact event ends the flight.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -23,10 +34,13 @@ from flipnlp.model.dynamics import model_parameter_values
 from flipnlp.problem import Problem
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
-from flipnlp.studies.closed_loop.guidance import Flight, Plan, fly
+from flipnlp.studies.closed_loop.estimation import planner_parameters, propagate
+from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
 from flipnlp.transcription.schemes import interval_expression, interval_symbols
+
+NOMINAL_FACTORS = np.array([1.0, 1.0, 0.0])  # LQR's filter flies the planner's model as it is (no estimation)
 
 
 def linearise(problem: Problem, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
@@ -70,21 +84,71 @@ def tracking_gains(problem: Problem, plan: Plan, lqr: Lqr) -> np.ndarray:
 
 def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) -> Flight:
     """Fly ``nominal`` in the truth with the LQR feedback of ``gains`` on the measured state, once per interval."""
-    g = truth.case.guidance
-    navigation, nominal_factors = Navigation(truth, problem, g), np.array([1.0, 1.0, 0.0])
-    engine_time_constant = g.engine_time_constant_s / problem.scales.time_s  # the filter flies the delivered throttle
-    flight = Flight("lqr")
+    navigation, flight = Navigation(truth, problem, truth.case.guidance), Flight("lqr")
     z = flight.start(truth)
-    estimate, flown, throttle = navigation.start(z), None, math.nan
-    times = nominal.node_times_s
+    end = track(truth, flight, navigation, problem, nominal, gains, (z, navigation.start(z), math.nan))
+    if flight.contact_s is None and truth.case.guidance.descent_hold_s > 0:
+        descend(truth, flight, navigation, problem, end, NOMINAL_FACTORS, nominal.end_s)
+    return flight
+
+
+def track(
+    truth: Truth,
+    flight: Flight,
+    navigation: Navigation,
+    problem: Problem,
+    nominal: Plan,
+    gains: np.ndarray,
+    start: tuple,
+    factors: np.ndarray = NOMINAL_FACTORS,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Fly ``nominal`` from ``start`` = (the truth's state, its estimate, the engine model's throttle [-]) with
+    the feedback ``gains`` (K, 2, 8) on ``navigation``'s estimate, once per node, until contact or its end; the
+    filter predicts with the :data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED` ``factors``. Returns
+    the same triple at the end."""
+    engine_time_constant = truth.case.guidance.engine_time_constant_s / problem.scales.time_s
+    z, estimate, throttle = start
+    times, flown = nominal.node_times_s, None
     for k in range(gains.shape[0]):
         if flight.contact_s is not None:
             break
         if flown is not None:
-            estimate = navigation.step(z, flown, nominal_factors)
+            estimate = navigation.step(z, flown, factors)
         deviation = estimate - nominal.states[:, k]
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
         z, flown = fly(truth, flight, z, times[k], times[k + 1], held)
         flown, throttle = delivered(flown, throttle, engine_time_constant)
-    return flight
+    if flown is not None and flight.contact_s is None:
+        estimate = navigation.step(z, flown, factors)
+    return z, estimate, throttle
+
+
+def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, start_s: float) -> Plan:
+    """The descent's nominal from ``start_s`` [s]: above the target at the estimate's height and mass, upright,
+    at rest but for the target's sink (``problem.target``), each interval's throttle holding that interval's
+    weight; in calm air (the estimated wind is left to the feedback: no trim tilt)."""
+    g = problem.case.guidance
+    steps = max(1, math.ceil(g.descent_hold_s / g.replan_every_s - 1e-9))
+    calm = np.array([factors[0], factors[1], 0.0])
+    params, h = planner_parameters(problem, calm), g.replan_every_s / problem.scales.time_s
+    x = estimate.copy()
+    x[[0, 2, 3, 4, 5]] = problem.target[[0, 2, 3, 4, 5]]
+    x[7] = 0.0
+    states, controls = [x], []
+    for _ in range(steps):
+        hover = float(np.clip(states[-1][6] * params.gravity / params.thrust_max, *problem.throttle_bounds))
+        controls.append([hover, 0.0])
+        states.append(propagate(problem, calm, states[-1], [(h, np.array(controls[-1]))]))
+    return Plan(start_s, steps * g.replan_every_s, np.array(states).T, np.array(controls).T)
+
+
+def descend(
+    truth: Truth, flight: Flight, navigation: Navigation, problem: Problem, start: tuple, factors, t_s: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Fly the terminal descent from ``t_s`` [s] (the module docstring) with the estimate's ``factors``
+    (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`); ``start`` and the result as :func:`track`'s."""
+    nominal = sinking_hover(problem, factors, start[1], t_s)
+    estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
+    gains = tracking_gains(estimated, nominal, problem.case.lqr)
+    return track(truth, flight, navigation, problem, nominal, gains, start, factors)

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from flipnlp.studies.closed_loop.guidance import Attempt, Plan, Planner
+from flipnlp.studies.closed_loop.flight import Plan
+from flipnlp.studies.closed_loop.guidance import Attempt, Planner
 from flipnlp.studies.closed_loop.truth import Truth
 
 ORACLE_ITERATIONS = 500  # generous: the question is whether a solution exists, not how fast

@@ -118,15 +118,23 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 
 
 def planner_problem(case: Case):
-    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f and its
-    throttle slew limit."""
+    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its
+    throttle slew limit and its gate (the plans end ``gate_height_m`` above the pad, sinking at
+    ``gate_speed_mps``, where the terminal descent takes over)."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
-    rate = math.radians(g.upright_pitch_rate_degps) / problem.scales.state_si[5]
-    upright = (g.upright_final_s / problem.scales.time_s, math.radians(g.upright_pitch_deg), rate)
-    slew = g.throttle_rate_max_per_s * problem.scales.time_s if g.throttle_rate_max_per_s else math.inf
-    return dataclasses.replace(problem, upright=upright, throttle_rate_max=slew)
+    s = problem.scales
+    rate = math.radians(g.upright_pitch_rate_degps) / s.state_si[5]
+    upright = (g.upright_final_s / s.time_s, math.radians(g.upright_pitch_deg), rate)
+    slew = g.throttle_rate_max_per_s * s.time_s if g.throttle_rate_max_per_s else math.inf
+    problem = dataclasses.replace(problem, upright=upright, throttle_rate_max=slew)
+    if not g.gate_height_m:
+        return problem
+    target = problem.target.copy()
+    target[1] += g.gate_height_m / s.length_m
+    target[4] = -g.gate_speed_mps / s.velocity_mps
+    return dataclasses.replace(problem, target=target)
 
 
 def verified_plan(nlp, problem, what: str, throttle_cap: float | None = None):
@@ -137,7 +145,7 @@ def verified_plan(nlp, problem, what: str, throttle_cap: float | None = None):
     RuntimeError
         It does not converge or does not verify (the message starts with ``what``).
     """
-    from flipnlp.studies.closed_loop.guidance import Plan
+    from flipnlp.studies.closed_loop.flight import Plan
     from flipnlp.verification import verify
 
     result = nlp.solve(problem=problem, throttle_cap=throttle_cap)
@@ -186,7 +194,8 @@ def lqr_tracking(case: Case, evaluation: Evaluation = IN_VM) -> tuple:
 
 def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     """The flights of one run by ``spec.methods``, and its truth (key ``truth``)."""
-    from flipnlp.studies.closed_loop.guidance import fly_closed_loop, fly_open_loop
+    from flipnlp.studies.closed_loop.flight import fly_open_loop
+    from flipnlp.studies.closed_loop.guidance import fly_closed_loop
     from flipnlp.studies.closed_loop.lqr import fly_lqr
     from flipnlp.studies.closed_loop.truth import Truth
 
@@ -213,8 +222,9 @@ TOUCHDOWN_COMPONENTS = ("touchdown_x_m", "touchdown_y_m", "touchdown_vx_mps", "t
 def touchdown(truth, flight, case: Case) -> dict:
     """Touchdown errors at the flight's end [SI, deg], fuel, depth below the pad, and the verdict.
 
-    The flight ends at ground contact (the path reaching the pad's height), or at its last plan's end
-    when it never reached the pad: its height above the pad is then part of the position error.
+    The flight ends at ground contact (the path reaching the pad's height), or at its last plan's end (or its
+    terminal descent's, ``guidance.descent_hold_s``) when it never reached the pad: its height above the pad
+    is then part of the position error.
     """
     from flipnlp.verification import terminal_errors
 
