@@ -283,10 +283,7 @@ def _validate_closed_loop(case: Case) -> None:
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s",
-                                        "final_box_s", "gate_height_m", "descent_hold_s",
-                                        "descent_handover_s"))  # fmt: skip
-    handover = g.descent_handover_s == 0 or g.descent_hold_s > 0
-    _check(handover, "guidance.descent_handover_s", "needs guidance.descent_hold_s > 0 (the descent it hands over to)")
+                                        "final_box_s", "gate_height_m", "descent_hold_s"))  # fmt: skip
     speed = g.gate_speed_mps
     _check(speed > 0, "guidance.gate_speed_mps", f"must be > 0, got {speed}")
     fraction = g.final_box_fraction

@@ -227,7 +227,6 @@ class Guidance:
     gate_height_m: float  # plans end this high above the pad [m] (0: on it) ...
     gate_speed_mps: float  # ... sinking this fast [m/s]: from there the terminal descent holds that speed ...
     descent_hold_s: float  # ... until contact, for at most this long [s] (0: none, the flight ends with its plan)
-    descent_handover_s: float  # a re-solve failing with less than this left hands over to the descent [s] (0: never)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,6 @@ import pytest
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
 from flipnlp.studies.closed_loop.flight import Flight
-from flipnlp.studies.closed_loop.guidance import Planner
 from flipnlp.studies.closed_loop.lqr import descend
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, nominal_plan, touchdown
@@ -50,7 +49,7 @@ def test_from_the_gate_the_descent_sinks_to_contact_at_the_gates_speed(small_cas
     z[:8] = p.x0
     z[[0, 1, 2, 3, 4, 5, 7]] = [*p.target[:2], math.pi / 2, 0.0, p.target[4], 0.0, 0.0]
     flight, navigation = Flight("closed_loop"), Navigation(truth, p, case.guidance)
-    descend(truth, flight, navigation, p, (z, z[:8].copy(), math.nan), np.array([1.0, 1.0, 0.0]), (0.0, 4.0))
+    descend(truth, flight, navigation, p, (z, z[:8].copy(), math.nan), np.array([1.0, 1.0, 0.0]), 0.0)
     assert flight.contact_s is not None
     t_hand, speed_hand, drift = hand_contact(case, 0.5, 0.3, z[6] * s.mass_kg)
     end = flight.states[-1]
@@ -75,36 +74,8 @@ def test_without_disturbances_the_closed_loop_touches_down_after_its_gate(small_
     assert final_s + t_hand - 0.01 < flight.contact_s < final_s + t_hand * speed_hand / (speed_hand - drift - 0.03)
 
 
-def test_a_late_failed_re_solve_hands_the_flight_to_the_descent(small_case, monkeypatch):
-    final_s, every = small_case.time.final_time_s, small_case.guidance.replan_every_s
-    solve = Planner.solve
-
-    def failing_late(planner, attempt):  # every re-solve planned to start from 18 s on fails
-        return (None, "forced", 0) if attempt.t_s >= final_s - 2.0 else solve(planner, attempt)
-
-    monkeypatch.setattr(Planner, "solve", failing_late)
-    flights = {}
-    for handover in (2.5, 0.0):
-        case = with_settings(small_case, [*GATE, f"guidance.descent_handover_s={handover}"])
-        flights[handover] = fly_methods(RunSpec(0, case, zero_draw(case), methods=("closed_loop",)))["closed_loop"]
-    handed, flown_out = flights[2.5], flights[0.0]
-    # the failure, measured at 17 s and known at 18 s (one interval's latency), leaves 2 s < 2.5 s: the descent
-    # takes over at 18 s; without the handover the stale plan is flown out to the gate (20 s) first
-    assert [r["accepted"] for r in handed.resolves if r["t_s"] >= final_s - 2.0 - every] == [False]
-    assert handed.descent_s == pytest.approx(final_s - 2.0, abs=1e-9)
-    assert flown_out.descent_s == pytest.approx(final_s, abs=1e-9)
-    # the same commands until 18 s, the descent's feedback from there (what the handover buys under navigation
-    # errors is measured in docs/results.md, not asserted here)
-    before = [i for i, t in enumerate(handed.segments["t_end_s"]) if t <= final_s - 2.0 + 1e-9]
-    np.testing.assert_array_equal(*(np.array(f.segments["throttle"])[before] for f in (handed, flown_out)))
-    after = handed.segments["throttle"][len(before)]
-    assert abs(after - flown_out.segments["throttle"][len(before)]) > 1e-3 and handed.contact_s is not None
-
-
 def test_a_gate_speed_must_be_positive(small_case):
     with pytest.raises(InputError, match=r"guidance\.gate_speed_mps"):
         with_settings(small_case, ["guidance.gate_speed_mps=0"])
     with pytest.raises(InputError, match=r"guidance\.descent_hold_s"):
         with_settings(small_case, ["guidance.descent_hold_s=-1"])
-    with pytest.raises(InputError, match=r"guidance\.descent_handover_s: needs guidance\.descent_hold_s > 0"):
-        with_settings(small_case, ["guidance.descent_handover_s=1"])

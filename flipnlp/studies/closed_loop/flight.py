@@ -73,7 +73,6 @@ class Flight:
     estimates: list = field(default_factory=list)
     plans: list = field(default_factory=list)
     contact_s: float | None = None  # when the path reached the pad's height: the flight ended there
-    descent_s: float | None = None  # when the terminal descent took over (None: it did not)
 
     def start(self, truth: Truth) -> np.ndarray:
         """Record and return the truth's initial state."""

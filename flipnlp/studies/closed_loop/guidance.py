@@ -20,9 +20,7 @@ as an ablation. With less than ``guidance.flyout_s`` left no re-solve starts and
 is flown out: a plan still computing when the fly-out begins is not flown (docs/model.md says why).
 
 **The terminal descent.** With ``guidance.descent_hold_s`` a flight that has not reached the pad
-when its last plan ends sinks on to ground contact (:func:`~flipnlp.studies.closed_loop.lqr.descend`);
-with ``guidance.descent_handover_s`` a re-solve that fails with less than that left hands the flight
-to the descent at once instead of flying the stale plan on.
+when its last plan ends sinks on to ground contact (:func:`~flipnlp.studies.closed_loop.lqr.descend`).
 
 **The engine's lag.** With ``guidance.engine_time_constant_s`` the filters and the
 predictor fly the throttle the engine delivered (:mod:`~flipnlp.studies.closed_loop.engine`)
@@ -313,8 +311,6 @@ def fly_closed_loop(
     measured = navigation.start(z)
     while t < plan.end_s - EPS_S and flight.contact_s is None:
         plan, arrival = _arrived(plan, arrival, t)
-        if arrival is None and _hands_over(flight, plan, t, g):
-            break
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
             plan, arrival = _arrived(plan, replanner.replan(plan, measured, t, throttle), t)
         tf = plan.end_s
@@ -328,16 +324,8 @@ def fly_closed_loop(
             flight.estimates.append((t_next, *factors.tolist()))
         t = t_next
     if flight.contact_s is None and g.descent_hold_s > 0:
-        window = (t, plan.end_s + g.descent_hold_s)
-        descend(truth, flight, navigation, p, (z, measured, throttle), estimator.estimate, window)
+        descend(truth, flight, navigation, p, (z, measured, throttle), estimator.estimate, t)
     return flight
-
-
-def _hands_over(flight: Flight, plan: Plan, t_s: float, guidance: Guidance) -> bool:
-    """Whether the re-solve that has just arrived at ``t_s`` [s] failed with less than
-    ``guidance.descent_handover_s`` left: the terminal descent then takes the flight from ``t_s``."""
-    late = plan.end_s - t_s < guidance.descent_handover_s - EPS_S
-    return late and bool(flight.resolves) and not flight.resolves[-1]["accepted"]
 
 
 def _arrived(plan: Plan, arrival: tuple | None, t_s: float) -> tuple[Plan, tuple | None]:

@@ -88,8 +88,7 @@ def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) ->
     z = flight.start(truth)
     end = track(truth, flight, navigation, problem, nominal, gains, (z, navigation.start(z), math.nan))
     if flight.contact_s is None and truth.case.guidance.descent_hold_s > 0:
-        window = (nominal.end_s, nominal.end_s + truth.case.guidance.descent_hold_s)
-        descend(truth, flight, navigation, problem, end, NOMINAL_FACTORS, window)
+        descend(truth, flight, navigation, problem, end, NOMINAL_FACTORS, nominal.end_s)
     return flight
 
 
@@ -125,12 +124,12 @@ def track(
     return z, estimate, throttle
 
 
-def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, start_s: float, end_s: float) -> Plan:
-    """The descent's nominal from ``start_s`` to ``end_s`` [s]: above the target at the estimate's height and mass,
-    upright, at rest but for the target's sink (``problem.target``), each interval's throttle holding that
-    interval's weight; in calm air (the estimated wind is left to the feedback: no trim tilt)."""
+def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, start_s: float) -> Plan:
+    """The descent's nominal from ``start_s`` [s]: above the target at the estimate's height and mass, upright,
+    at rest but for the target's sink (``problem.target``), each interval's throttle holding that interval's
+    weight; in calm air (the estimated wind is left to the feedback: no trim tilt)."""
     g = problem.case.guidance
-    steps = max(1, math.ceil((end_s - start_s) / g.replan_every_s - 1e-9))
+    steps = max(1, math.ceil(g.descent_hold_s / g.replan_every_s - 1e-9))
     calm = np.array([factors[0], factors[1], 0.0])
     params, h = planner_parameters(problem, calm), g.replan_every_s / problem.scales.time_s
     x = estimate.copy()
@@ -145,13 +144,11 @@ def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, s
 
 
 def descend(
-    truth: Truth, flight: Flight, navigation: Navigation, problem: Problem, start: tuple, factors, window: tuple
+    truth: Truth, flight: Flight, navigation: Navigation, problem: Problem, start: tuple, factors, t_s: float
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Fly the terminal descent over ``window`` = (from, at the latest until) [s] (the module docstring) with the
-    estimate's ``factors`` (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`); ``start`` and the result
-    as :func:`track`'s."""
-    nominal = sinking_hover(problem, factors, start[1], *window)
-    flight.descent_s = window[0]
+    """Fly the terminal descent from ``t_s`` [s] (the module docstring) with the estimate's ``factors``
+    (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`); ``start`` and the result as :func:`track`'s."""
+    nominal = sinking_hover(problem, factors, start[1], t_s)
     estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
     gains = tracking_gains(estimated, nominal, problem.case.lqr)
     return track(truth, flight, navigation, problem, nominal, gains, start, factors)
