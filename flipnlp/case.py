@@ -284,8 +284,8 @@ def _validate_closed_loop(case: Case) -> None:
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s",
                                         "final_box_s", "gate_height_m", "descent_hold_s"))  # fmt: skip
-    speed = g.gate_speed_mps
-    _check(speed > 0, "guidance.gate_speed_mps", f"must be > 0, got {speed}")
+    for name in ("gate_speed_mps", "descent_velocity_mps", "descent_gimbal_deg"):
+        _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
     fraction = g.final_box_fraction
     _check(0 < fraction <= 1, "guidance.final_box_fraction", f"must be in (0, 1], got {fraction}")
     _check(g.final_box_s == 0 or g.solver == "ipopt", "guidance.final_box_s",

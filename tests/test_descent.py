@@ -14,7 +14,7 @@ from flipnlp.errors import InputError
 from flipnlp.studies.closed_loop.flight import Flight
 from flipnlp.studies.closed_loop.lqr import descend
 from flipnlp.studies.closed_loop.navigation import Navigation
-from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, nominal_plan, touchdown
+from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, nominal_plan, planner_problem, touchdown
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 
 GATE = ["guidance.gate_height_m=0.5", "guidance.gate_speed_mps=0.3", "guidance.descent_hold_s=4"]
@@ -41,22 +41,45 @@ def test_the_plans_end_at_the_gate(small_case):
     assert plan.states[2, -1] == pytest.approx(math.pi / 2, abs=1e-6)  # upright
 
 
+def sink_from_the_gate(case, pitch_deg: float = 0.0, rate_degps: float = 0.0) -> tuple[Flight, np.ndarray]:
+    """The terminal descent flown in the calm truth from the gate of ``case``'s planner, ``pitch_deg`` from
+    upright and turning at ``rate_degps``, navigation perfect: the flight and its start (9,)."""
+    truth, problem = Truth(case, zero_draw(case)), planner_problem(case)
+    z = truth.z0.copy()
+    z[:8] = problem.x0
+    rate = math.radians(rate_degps) / problem.scales.state_si[5]
+    pitch = math.pi / 2 + math.radians(pitch_deg)
+    z[[0, 1, 2, 3, 4, 5, 7]] = [*problem.target[:2], pitch, 0.0, problem.target[4], rate, 0.0]
+    flight, navigation = Flight("closed_loop"), Navigation(truth, problem, case.guidance)
+    descend(truth, flight, navigation, problem, (z, z[:8].copy(), math.nan), np.array([1.0, 1.0, 0.0]), 0.0)
+    return flight, z
+
+
 def test_from_the_gate_the_descent_sinks_to_contact_at_the_gates_speed(small_case):
     case = with_settings(small_case, GATE)
-    truth, (_plan, planner) = Truth(case, zero_draw(case)), nominal_plan(case)
-    p, s = planner.problem, planner.problem.scales
-    z = truth.z0.copy()
-    z[:8] = p.x0
-    z[[0, 1, 2, 3, 4, 5, 7]] = [*p.target[:2], math.pi / 2, 0.0, p.target[4], 0.0, 0.0]
-    flight, navigation = Flight("closed_loop"), Navigation(truth, p, case.guidance)
-    descend(truth, flight, navigation, p, (z, z[:8].copy(), math.nan), np.array([1.0, 1.0, 0.0]), 0.0)
+    flight, z = sink_from_the_gate(case)
     assert flight.contact_s is not None
-    t_hand, speed_hand, drift = hand_contact(case, 0.5, 0.3, z[6] * s.mass_kg)
+    t_hand, speed_hand, drift = hand_contact(case, 0.5, 0.3, z[6] * planner_problem(case).scales.mass_kg)
     end = flight.states[-1]
-    # the truth (DOP853) and the nominal (RK4, 0.25 s) differ by rounding: the feedback stays at zero
-    assert -end[4] == pytest.approx(speed_hand, abs=drift)  # drift 0.006 m/s
+    # the truth (DOP853) and the nominal (RK4, one interval) differ by rounding: the feedback stays at zero
+    assert -end[4] == pytest.approx(speed_hand, abs=drift)  # drift 0.02 m/s at the small case's 1 s interval
     assert flight.contact_s == pytest.approx(t_hand, abs=t_hand * drift / (speed_hand - drift))
     assert abs(end[3]) < 1e-3 and abs(math.degrees(end[2]) - 90.0) < 1e-2
+
+
+@pytest.mark.parametrize(("weights", "sideways_max"), [([], 0.1), (["velocity_mps=0.5", "gimbal_deg=0.5"], None)])
+def test_the_descents_own_weights_take_out_the_gates_allowed_tilt(small_case, weights, sideways_max):
+    """From the upright stretch's worst allowed gate state (1° off, 1 °/s), sinking 0.5 m at 0.3 m/s, one
+    command per 0.25 s: the descent's weights (velocity 0.1 m/s, gimbal 2°) leave 0.06 m/s sideways at
+    contact (measured), the ``[lqr]`` baseline's (0.5 m/s, 0.5°) 0.29 m/s."""
+    settings = [*GATE, "guidance.replan_every_s=0.25", *(f"guidance.descent_{w}" for w in weights)]
+    flight, _ = sink_from_the_gate(with_settings(small_case, settings), 1.0, 1.0)
+    sideways = abs(flight.states[-1][3])
+    assert flight.contact_s is not None
+    if sideways_max is not None:
+        assert sideways < sideways_max
+    else:
+        assert sideways > 0.2  # the baseline's weights: the tilt is taken out too late
 
 
 def test_without_disturbances_the_closed_loop_touches_down_after_its_gate(small_case):

@@ -17,8 +17,9 @@ mass and the gimbal's own state are not tracked), ``R = diag(1 / du_max^2)``.
 navigation error in height does not meet the ground fast. From the plan's end the flight computer
 sinks on at the plan's final sink rate until the truth reaches the pad, for at most
 ``guidance.descent_hold_s``: it tracks a hover sinking above the target (the planner's model with the
-current estimate, the throttle that holds the estimated weight) with the same feedback, once per
-re-plan interval. That nominal continues below the pad: where the ground really is, the truth's
+current estimate, the throttle that holds the estimated weight) with LQR feedback of its own
+velocity and gimbal weights (``guidance.descent_velocity_mps``, ``descent_gimbal_deg``; the rest
+``[lqr]``'s), once per re-plan interval. That nominal continues below the pad: where the ground really is, the truth's
 contact event ends the flight.
 """
 
@@ -150,5 +151,7 @@ def descend(
     (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`); ``start`` and the result as :func:`track`'s."""
     nominal = sinking_hover(problem, factors, start[1], t_s)
     estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
-    gains = tracking_gains(estimated, nominal, problem.case.lqr)
+    g, lqr = problem.case.guidance, problem.case.lqr
+    weights = dataclasses.replace(lqr, velocity_mps=g.descent_velocity_mps, gimbal_deg=g.descent_gimbal_deg)
+    gains = tracking_gains(estimated, nominal, weights)
     return track(truth, flight, navigation, problem, nominal, gains, start, factors)
