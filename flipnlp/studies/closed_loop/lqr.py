@@ -15,12 +15,12 @@ mass and the gimbal's own state are not tracked), ``R = diag(1 / du_max^2)``.
 ``guidance.gate_height_m`` the plans end that high above the pad, upright and sinking at
 ``guidance.gate_speed_mps`` (:func:`~flipnlp.studies.closed_loop.study.planner_problem`), so that a
 navigation error in height does not meet the ground fast. From the plan's end the flight computer
-sinks on at the plan's final sink rate until the truth reaches the pad, for at most
+sinks on at the target's sink rate until the truth reaches the pad, for at most
 ``guidance.descent_hold_s``: it tracks a hover sinking above the target (the planner's model with the
-current estimate, the throttle that holds the estimated weight) with LQR feedback of its own
-velocity and gimbal weights (``guidance.descent_velocity_mps``, ``descent_gimbal_deg``; the rest
-``[lqr]``'s), once per re-plan interval. That nominal continues below the pad: where the ground really is, the truth's
-contact event ends the flight.
+current estimate, each interval's throttle holding the estimated weight) with LQR feedback of its
+own velocity and gimbal weights (``guidance.descent_velocity_mps``, ``descent_gimbal_deg``; the rest
+``[lqr]``'s), once per re-plan interval. That nominal continues below the pad: where the ground
+really is, the truth's contact event ends the flight.
 """
 
 from __future__ import annotations
