@@ -284,8 +284,6 @@ def _validate_closed_loop(case: Case) -> None:
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s",
                                         "final_box_s", "gate_height_m", "descent_hold_s"))  # fmt: skip
-    for name in ("gate_speed_mps", "descent_velocity_mps", "descent_gimbal_deg"):
-        _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
     fraction = g.final_box_fraction
     _check(0 < fraction <= 1, "guidance.final_box_fraction", f"must be in (0, 1], got {fraction}")
     _check(g.final_box_s == 0 or g.solver == "ipopt", "guidance.final_box_s",
@@ -293,7 +291,8 @@ def _validate_closed_loop(case: Case) -> None:
     lead_s = g.latency_intervals * g.replan_every_s
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",
-                 "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps"):  # fmt: skip
+                 "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps",
+                 "gate_speed_mps", "descent_velocity_mps", "descent_gimbal_deg"):  # fmt: skip
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
     for key, reserve in (
         ("guidance.thrust_reserve", g.thrust_reserve),

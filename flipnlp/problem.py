@@ -311,10 +311,15 @@ def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     end[6] = 0.5 * (m_dry + m_wet)
     end[7] = 0.0
     states = problem.x0[:, None] + (end - problem.x0)[:, None] * s[None, :]
-    p = problem.params
-    hover = np.clip(problem.x0[6] * p.gravity / p.thrust_max, *problem.throttle_bounds)
-    controls = np.vstack([np.full(K, hover), np.zeros(K)])
+    controls = np.vstack([np.full(K, hover_throttle(problem, problem.x0[6])), np.zeros(K)])
     return states, controls
+
+
+def hover_throttle(problem: Problem, mass: float, params: ModelParams | None = None) -> float:
+    """The throttle [-] whose thrust equals the weight of ``mass`` (non-dimensional) in ``params`` (default the
+    problem's), clipped to the throttle bounds."""
+    p = problem.params if params is None else params
+    return float(np.clip(mass * p.gravity / p.thrust_max, *problem.throttle_bounds))
 
 
 def upright_nodes(problem: Problem, skip: int = 2) -> int:

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.model.dynamics import model_parameter_values
-from flipnlp.problem import Problem
+from flipnlp.problem import Problem, hover_throttle
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.estimation import planner_parameters, propagate
@@ -109,18 +109,15 @@ def track(
     the same triple at the end."""
     engine_time_constant = truth.case.guidance.engine_time_constant_s / problem.scales.time_s
     z, estimate, throttle = start
-    times, flown = nominal.node_times_s, None
+    times = nominal.node_times_s
     for k in range(gains.shape[0]):
-        if flight.contact_s is not None:
-            break
-        if flown is not None:
-            estimate = navigation.step(z, flown, factors)
         deviation = estimate - nominal.states[:, k]
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
         z, flown = fly(truth, flight, z, times[k], times[k + 1], held)
         flown, throttle = delivered(flown, throttle, engine_time_constant)
-    if flown is not None and flight.contact_s is None:
+        if flight.contact_s is not None:
+            break
         estimate = navigation.step(z, flown, factors)
     return z, estimate, throttle
 
@@ -138,8 +135,7 @@ def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, s
     x[7] = 0.0
     states, controls = [x], []
     for _ in range(steps):
-        hover = float(np.clip(states[-1][6] * params.gravity / params.thrust_max, *problem.throttle_bounds))
-        controls.append([hover, 0.0])
+        controls.append([hover_throttle(problem, states[-1][6], params), 0.0])
         states.append(propagate(problem, calm, states[-1], [(h, np.array(controls[-1]))]))
     return Plan(start_s, steps * g.replan_every_s, np.array(states).T, np.array(controls).T)
 
