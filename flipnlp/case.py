@@ -275,6 +275,11 @@ def _validate_closed_loop(case: Case) -> None:
         "guidance.solver",
         f"expected one of {', '.join(GUIDANCE_SOLVERS)}, got {g.solver!r}",
     )
+    _check(
+        g.tracking in TRACKING_MODES,
+        "guidance.tracking",
+        f"expected one of {', '.join(TRACKING_MODES)}, got {g.tracking!r}",
+    )
     _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
     weight = g.ptr_trust_region_weight
@@ -368,6 +373,7 @@ def load_case(case: str | Path) -> Case:
 
 
 GUIDANCE_SOLVERS = ("ipopt", "ptr")
+TRACKING_MODES = ("off", "stale", "always")
 """Who re-solves in flight (``guidance.solver``): the NLP by Ipopt, or by successive convexification."""
 
 SETTABLE = ("disturbance", "truth", "guidance", "touchdown", "lqr", "ptr")

@@ -229,6 +229,7 @@ class Guidance:
     descent_hold_s: float  # ... until contact, for at most this long [s] (0: none, the flight ends with its plan)
     descent_velocity_mps: float  # the descent's LQR: Bryson's velocity deviation [m/s] (the rest: [lqr]'s) ...
     descent_gimbal_deg: float  # ... and gimbal command [deg]
+    tracking: str  # LQR feedback around the plan flown: "off", "stale" (plans flown on) or "always"
 
 
 @dataclass(frozen=True)

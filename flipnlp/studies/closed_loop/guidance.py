@@ -53,6 +53,7 @@ from flipnlp.studies.closed_loop.estimation import FactorEstimator, planner_para
 from flipnlp.studies.closed_loop.flight import EPS_S, Flight, Plan, fly
 from flipnlp.studies.closed_loop.lqr import descend
 from flipnlp.studies.closed_loop.navigation import Navigation
+from flipnlp.studies.closed_loop.tracking import PlanTracker
 from flipnlp.studies.closed_loop.truth import Truth
 
 
@@ -192,14 +193,17 @@ class Replanner:
         """Commanded ``(dt, u)`` pieces as the guidance's engine model delivers them from ``throttle`` [-]."""
         return delivered(pieces, throttle, self.engine_time_constant)
 
-    def replan(self, plan: Plan, measured: np.ndarray, t_s: float, throttle: float) -> tuple[float, Plan | None]:
+    def replan(
+        self, plan: Plan, measured: np.ndarray, t_s: float, throttle: float, flown: Plan | None = None
+    ) -> tuple[float, Plan | None]:
         """One re-plan from the state measured at ``t_s`` [s], the engine's modelled throttle then ``throttle``:
-        ``(the time its plan is applied [s], plan or None)``."""
+        ``(the time its plan is applied [s], plan or None)``; ``flown``: what the engine flies meanwhile
+        (``plan`` with the tracking's feedback; default ``plan``)."""
         g, start = self.guidance, time.perf_counter()
         start_s = min(t_s + self.lead_s, plan.end_s)
         predicting = g.predict and start_s > t_s
         time_s = self.planner.problem.scales.time_s
-        commanded = plan.pieces(t_s, start_s, time_s, self.throttle_lead_s) if predicting else []
+        commanded = (flown or plan).pieces(t_s, start_s, time_s, self.throttle_lead_s) if predicting else []
         pieces, throttle_then = self.delivered(commanded, throttle)
         predicted: dict = {}  # per hypothesis: the attempts with the same factors share one prediction
 
@@ -309,14 +313,19 @@ def fly_closed_loop(
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
     throttle = math.nan  # the guidance's engine model: the throttle delivered (NaN: at the first command)
     measured = navigation.start(z)
+    tracker = PlanTracker(planner, g.tracking)
     while t < plan.end_s - EPS_S and flight.contact_s is None:
         plan, arrival = _arrived(plan, arrival, t)
+        flown_plan = tracker.corrected(plan, measured, t, estimator.estimate)
         if arrival is None and (plan.end_s - t > g.flyout_s + EPS_S or t == 0.0):
-            plan, arrival = _arrived(plan, replanner.replan(plan, measured, t, throttle), t)
+            before = plan
+            plan, arrival = _arrived(plan, replanner.replan(plan, measured, t, throttle, flown_plan), t)
+            if plan is not before:  # zero latency: the new plan flies from now
+                flown_plan = tracker.corrected(plan, measured, t, estimator.estimate)
         tf = plan.end_s
         # less than the fly-out left after this interval: to the end on this plan, whatever arrives meanwhile
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
-        z, flown = fly(truth, flight, z, t, t_next, plan, replanner.throttle_lead_s)
+        z, flown = fly(truth, flight, z, t, t_next, flown_plan, replanner.throttle_lead_s)
         flown, throttle = replanner.delivered(flown, throttle)
         previous, measured = measured, navigation.step(z, flown, estimator.estimate)
         if estimate and flight.contact_s is None:

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from flipnlp.model.dynamics import model_parameter_values
-from flipnlp.problem import Problem, hover_throttle
+from flipnlp.problem import Problem, hover_throttle, structure_key
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.estimation import planner_parameters, propagate
@@ -44,11 +44,23 @@ from flipnlp.transcription.schemes import interval_expression, interval_symbols
 NOMINAL_FACTORS = np.array([1.0, 1.0, 0.0])  # LQR's filter flies the planner's model as it is (no estimation)
 
 
+_JACOBIANS: dict[str, ca.Function] = {}  # the RK4 map's Jacobians per structure (structure_key)
+
+
+def rk4_jacobians(problem: Problem) -> ca.Function:
+    """``(x, u, dt, theta) -> (dF/dx, dF/du)`` of ``problem``'s RK4 map, built once per structure."""
+    key = structure_key(problem)
+    if key not in _JACOBIANS:
+        x, u, dt, theta = interval_symbols()
+        x_next = interval_expression(problem, x, u, dt, theta)
+        jac = ca.Function("rk4_jacobians", [x, u, dt, theta], [ca.jacobian(x_next, x), ca.jacobian(x_next, u)])
+        _JACOBIANS[key] = jac
+    return _JACOBIANS[key]
+
+
 def linearise(problem: Problem, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
     """``A`` (K, 8, 8) and ``B`` (K, 8, 2): the planner's RK4 map differentiated at ``plan``'s nodes."""
-    x, u, dt, theta = interval_symbols()
-    x_next = interval_expression(problem, x, u, dt, theta)
-    jac = ca.Function("rk4_jacobians", [x, u, dt, theta], [ca.jacobian(x_next, x), ca.jacobian(x_next, u)])
+    jac = rk4_jacobians(problem)
     K = plan.controls.shape[1]
     h = plan.duration_s / problem.scales.time_s / K
     A, B = jac.map(K)(plan.states[:, :K], plan.controls, h, model_parameter_values(problem.params))
