@@ -287,7 +287,7 @@ def _validate_closed_loop(case: Case) -> None:
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
-                                        "engine_time_constant_s", "throttle_rate_max_per_s",
+                                        "engine_time_constant_s", "throttle_rate_max_per_s", "density_scale_height_m",
                                         "final_box_s", "gate_height_m", "descent_hold_s"))  # fmt: skip
     fraction = g.final_box_fraction
     _check(0 < fraction <= 1, "guidance.final_box_fraction", f"must be in (0, 1], got {fraction}")

@@ -208,6 +208,7 @@ class Guidance:
     final_box_s: float  # with less than this left [s], re-plans aim inside the envelope's box (0: off)
     final_box_fraction: float  # that box's half-widths as a fraction of the [touchdown] envelope [-]
     engine_time_constant_s: float  # the guidance's model of the engine's throttle lag [s] (0: it follows at once)
+    density_scale_height_m: float  # the guidance's atmosphere: density falling from the pad's [m] (0: constant)
     throttle_rate_max_per_s: float  # the plans' throttle slew, so that a lagging engine follows them [1/s] (0: free)
     estimate: bool
     estimation_prior: float

@@ -4,12 +4,16 @@ second, independent integration; and a flight with all of it re-flown from its s
 import dataclasses
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 from flipnlp.case import with_settings
-from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, run_document, touchdown
+from flipnlp.model.backends import casadi_ops
+from flipnlp.model.dynamics import dynamics
+from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, planner_problem, run_document, touchdown
 from flipnlp.studies.closed_loop.truth import Truth, refly, zero_draw
 
 G = 9.80665  # m/s², the case's gravity
@@ -103,6 +107,29 @@ def test_thinner_air_raises_the_touchdown_speed_of_an_unpowered_fall(small_case)
         assert speeds[h_scale] == pytest.approx(expected_speed, rel=1e-6)
         assert end_s == pytest.approx(expected_time, rel=1e-6)
     assert speeds[scale_height_m] > speeds[0.0] + 1.0  # m/s: the thinner air brakes less
+
+
+def test_the_guidances_atmosphere_is_the_truths_thin_air_when_they_agree(small_case):
+    """The planner's model with ``guidance.density_scale_height_m`` (RK4, numpy) flies the unpowered fall of
+    the thin-air test as the truth does with the same scale height (DOP853), and CasADi's graph of it equals
+    numpy's; with the constant density it does not."""
+
+    h = 2000.0
+    case = with_settings(small_case, [f"truth.density_scale_height_m={h}", f"guidance.density_scale_height_m={h}"])
+    truth = Truth(case, zero_draw(case))
+    start = state(truth, 1000.0, -60.0, 0.0)
+    z, _ = truth.fly(start, segment(8.0, 0.0))
+    problem, factors = planner_problem(case), np.array([1.0, 1.0, 0.0])
+    pieces = [(8.0 / problem.scales.time_s / 400, np.array([0.0, 0.0]))] * 400
+    s = problem.scales.state_si
+    planned = propagate(problem, factors, start[:8], pieces)
+    np.testing.assert_allclose(planned[:6] * s[:6], z[:6] * s[:6], atol=1e-6)  # m, m/s: RK4 at 20 ms
+    constant = propagate(planner_problem(small_case), factors, start[:8], pieces)
+    assert abs(constant[4] - planned[4]) * s[4] > 1.0  # m/s: the constant density brakes more
+    x = ca.SX.sym("x", 8)
+    graph = ca.Function("f", [x], [dynamics(x, [0.4, 0.01], problem.params, casadi_ops)])
+    np.testing.assert_allclose(np.array(graph(start[:8])).ravel(), dynamics(start[:8], [0.4, 0.01], problem.params),
+                               rtol=1e-12, atol=1e-15)  # fmt: skip
 
 
 def test_the_steady_wind_grows_with_height_by_the_power_law(small_case):

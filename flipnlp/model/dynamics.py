@@ -75,6 +75,8 @@ class ModelParams:
     gimbal_rate_max: float = math.inf  # the servo's slew rate (inf: a linear lag), see :func:`gimbal_rate`
     wind_x: float = 0.0  # air velocity over the ground; the aerodynamics see x' - wind
     wind_y: float = 0.0
+    density_scale_height: float = math.inf  # air density rho0 exp(-(y - density_base_y) / this) (inf: constant)
+    density_base_y: float = 0.0  # where the density is the aerodynamics' own (rho0)
 
 
 MODEL_PARAMETERS = ("thrust_max", "exhaust_velocity", "inertia", "aero_factor", "wind_x", "wind_y")
@@ -110,6 +112,9 @@ def dynamics(x, u, p: ModelParams, ops=None):
     thrust = u[0] * p.thrust_max
     thrust_angle = theta - delta
     fax, fay, moment_aero = p.aero(air_relative(x, p, ops), ops)
+    if not math.isinf(p.density_scale_height):  # thinner air above the base: every aerodynamic load scales with rho
+        ratio = ops.exp((p.density_base_y - x[1]) / p.density_scale_height)
+        fax, fay, moment_aero = ratio * fax, ratio * fay, ratio * moment_aero
     ax = (thrust * ops.cos(thrust_angle) + fax) / mass
     ay = (thrust * ops.sin(thrust_angle) + fay) / mass - p.gravity
     moment_engine = engine_torque(x, u, p, ops)

@@ -118,9 +118,9 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 
 
 def planner_problem(case: Case):
-    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its
-    throttle slew limit and its gate (the plans end ``gate_height_m`` above the pad, sinking at
-    ``gate_speed_mps``, where the terminal descent takes over)."""
+    """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its throttle
+    slew limit, its atmosphere (density falling from the pad's) and its gate (the plans end ``gate_height_m`` above
+    the pad, sinking at ``gate_speed_mps``, where the terminal descent takes over)."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
@@ -128,7 +128,9 @@ def planner_problem(case: Case):
     rate = math.radians(g.upright_pitch_rate_degps) / s.state_si[5]
     upright = (g.upright_final_s / s.time_s, math.radians(g.upright_pitch_deg), rate)
     slew = g.throttle_rate_max_per_s * s.time_s if g.throttle_rate_max_per_s else math.inf
-    problem = dataclasses.replace(problem, upright=upright, throttle_rate_max=slew)
+    height = g.density_scale_height_m / s.length_m if g.density_scale_height_m else math.inf
+    params = dataclasses.replace(problem.params, density_scale_height=height, density_base_y=problem.target[1])
+    problem = dataclasses.replace(problem, upright=upright, throttle_rate_max=slew, params=params)
     if not g.gate_height_m:
         return problem
     target = problem.target.copy()
