@@ -76,10 +76,12 @@ def write_case(tmp_path: Path, table: dict, name: str = "case.toml") -> Path:
 
 def small_case_file(tmp_path: Path) -> Path:
     """Case 1 as a file with the closed-loop tests' small settings: K = 30 with six RK4 substeps, a re-plan
-    every second, the last 1.5 s flown out (the one definition of ``conftest.small_case``)."""
+    every second, the last 1.5 s flown out, and the re-planning alone: plans end on the pad, no terminal
+    descent, no tracking feedback (``test_descent.py`` and ``test_tracking.py`` switch those on; the one
+    definition of ``conftest.small_case``)."""
     table = case1_table()
     table["time"].update(nodes=30, rk4_substeps=6)
-    table["guidance"].update(replan_every_s=1.0, flyout_s=1.5)
+    table["guidance"].update(replan_every_s=1.0, flyout_s=1.5, gate_height_m=0.0, descent_hold_s=0.0, tracking="off")
     return write_case(tmp_path, table)
 
 

@@ -83,7 +83,7 @@ def test_the_descents_own_weights_take_out_the_gates_allowed_tilt(small_case, we
 
 
 def test_without_disturbances_the_closed_loop_touches_down_after_its_gate(small_case):
-    case = with_settings(small_case, GATE)
+    case = with_settings(small_case, [*GATE, "guidance.tracking=always"])  # the shipped guidance
     flights = fly_methods(RunSpec(0, case, zero_draw(case), methods=("closed_loop",)))
     flight = flights["closed_loop"]
     landing = touchdown(flights["truth"], flight, case)

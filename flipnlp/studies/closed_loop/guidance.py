@@ -295,12 +295,14 @@ def fly_closed_loop(
     method: str = "closed_loop",
     record_plans: bool = False,
     estimator: FactorEstimator | None = None,
+    tracking: str = "off",
 ) -> Flight:
     """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``.
 
     ``estimate``: fold each interval into ``estimator`` (default: a
     :class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator` for this run) and plan with its estimate;
-    ``reserve``: the throttle plans keep back [-].
+    ``reserve``: the throttle plans keep back [-]; ``tracking``: the feedback around the plan flown
+    (:mod:`~flipnlp.studies.closed_loop.tracking`; ``guidance.tracking`` for the full guidance).
     """
     g, p = planner.guidance, planner.problem
     navigation = Navigation(truth, p, g)
@@ -313,7 +315,7 @@ def fly_closed_loop(
     plan, t, arrival = nominal, 0.0, None  # arrival: (time [s], plan or None) of the re-solve still computing
     throttle = math.nan  # the guidance's engine model: the throttle delivered (NaN: at the first command)
     measured = navigation.start(z)
-    tracker = PlanTracker(planner, g.tracking)
+    tracker = PlanTracker(planner, tracking)
     while t < plan.end_s - EPS_S and flight.contact_s is None:
         plan, arrival = _arrived(plan, arrival, t)
         flown_plan = tracker.corrected(plan, measured, t, estimator.estimate)

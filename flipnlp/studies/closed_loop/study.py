@@ -19,6 +19,7 @@ re-fly it (:func:`flipnlp.studies.closed_loop.truth.refly`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -203,16 +204,12 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
 
     plan, planner = nominal_plan(spec.case, spec.evaluation)
     truth = Truth(spec.case, spec.draw)
-    g = spec.case.guidance
+    g, replan = spec.case.guidance, functools.partial(fly_closed_loop, truth, planner, plan, record_plans=record_plans)
     flights = {
         "open_loop": lambda: fly_open_loop(truth, plan, plan.duration_s),
         "lqr": lambda: fly_lqr(truth, planner.problem, *lqr_tracking(spec.case, spec.evaluation)),
-        "closed_loop_naive": lambda: fly_closed_loop(
-            truth, planner, plan, estimate=False, reserve=0.0, method="closed_loop_naive", record_plans=record_plans
-        ),
-        "closed_loop": lambda: fly_closed_loop(
-            truth, planner, plan, estimate=g.estimate, reserve=g.thrust_reserve, record_plans=record_plans
-        ),
+        "closed_loop_naive": lambda: replan(estimate=False, reserve=0.0, method="closed_loop_naive"),
+        "closed_loop": lambda: replan(estimate=g.estimate, reserve=g.thrust_reserve, tracking=g.tracking),
     }
     return {"truth": truth, **{method: flights[method]() for method in spec.methods}}
 
