@@ -19,6 +19,10 @@ zero-latency convention (a plan flown from the instant of its measurement), kept
 as an ablation. With less than ``guidance.flyout_s`` left no re-solve starts and the plan flying
 is flown out: a plan still computing when the fly-out begins is not flown (docs/model.md says why).
 
+**Tracking.** With ``tracking`` (``guidance.tracking`` for the full guidance) the engine flies the
+plan with LQR feedback on the navigation's estimate added at every re-plan instant
+(:mod:`~flipnlp.studies.closed_loop.tracking`); the predictor flies those corrected commands.
+
 **The terminal descent.** With ``guidance.descent_hold_s`` a flight that has not reached the pad
 when its last plan ends sinks on to ground contact (:func:`~flipnlp.studies.closed_loop.lqr.descend`).
 
