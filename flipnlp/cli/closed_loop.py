@@ -37,11 +37,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "throttle reserve, with LQR feedback around the plan flown between re-plans (closed_loop, "
         "guidance.tracking; once the reserve is released, re-plans first try the favourable alternative the "
         "data cannot yet rule out). LQR and re-planning end with the terminal descent (guidance.gate_height_m, "
-        "descent_hold_s); a flight is judged where it reaches the ground. One row per "
-        "run and method goes to OUT/rows.jsonl as it finishes; summary.json, closed_loop.png (touchdown "
-        "errors, landing rate per disturbance) and closed_loop_run.png (one run, its successive plans over "
-        "the flown path) follow. Exit 0 when every run flew (whatever it landed), 1 when a run raised, 2 "
-        "for bad input.",
+        "descent_hold_s); a flight is judged where it reaches the ground. One row per run and method goes to "
+        "OUT/rows.jsonl as it finishes; summary.json, closed_loop.png (touchdown errors, landing rate per "
+        "disturbance) and closed_loop_run.png (one run, its successive plans over the flown path) follow. Exit "
+        "0 when every run flew (whatever it landed), 1 when a run raised, 2 for bad input.",
         epilog="examples:\n"
         "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 2000 --out runs/cl\n"
         "  flipnlp closed-loop --case 1 --runs 20 --seed 7 --tuning --out runs/cl-tune\n"
