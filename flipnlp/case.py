@@ -270,16 +270,9 @@ def _validate_closed_loop(case: Case) -> None:
     _check(case.truth.wind_reference_height_m > 0, "truth.wind_reference_height_m", "must be > 0")
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
-    _check(
-        g.solver in GUIDANCE_SOLVERS,
-        "guidance.solver",
-        f"expected one of {', '.join(GUIDANCE_SOLVERS)}, got {g.solver!r}",
-    )
-    _check(
-        g.tracking in TRACKING_MODES,
-        "guidance.tracking",
-        f"expected one of {', '.join(TRACKING_MODES)}, got {g.tracking!r}",
-    )
+    for name, choices in (("solver", GUIDANCE_SOLVERS), ("tracking", TRACKING_MODES)):
+        value = getattr(g, name)
+        _check(value in choices, f"guidance.{name}", f"expected one of {', '.join(choices)}, got {value!r}")
     _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
     weight = g.ptr_trust_region_weight
@@ -373,8 +366,11 @@ def load_case(case: str | Path) -> Case:
 
 
 GUIDANCE_SOLVERS = ("ipopt", "ptr")
-TRACKING_MODES = ("off", "stale", "always")
 """Who re-solves in flight (``guidance.solver``): the NLP by Ipopt, or by successive convexification."""
+
+TRACKING_MODES = ("off", "stale", "always")
+"""Which plans get the tracking feedback (``guidance.tracking``): none, those flown on past their first
+interval, or every plan (:mod:`flipnlp.studies.closed_loop.tracking`)."""
 
 SETTABLE = ("disturbance", "truth", "guidance", "touchdown", "lqr", "ptr")
 """Sections whose keys ``flipnlp closed-loop --set SECTION.KEY=VALUE`` may change."""
