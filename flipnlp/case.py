@@ -281,7 +281,10 @@ def _validate_closed_loop(case: Case) -> None:
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s", "density_scale_height_m",
-                                        "final_box_s", "gate_height_m", "descent_hold_s"))  # fmt: skip
+                                        "gimbal_rate_max_degps", "final_box_s", "gate_height_m", "descent_hold_s",
+                                        "gate_throttle_band"))  # fmt: skip
+    _check(g.gate_throttle_band == 0 or g.upright_final_s > 0, "guidance.gate_throttle_band",
+           "needs guidance.upright_final_s > 0 (the stretch it holds)")  # fmt: skip
     fraction = g.final_box_fraction
     _check(0 < fraction <= 1, "guidance.final_box_fraction", f"must be in (0, 1], got {fraction}")
     _check(g.final_box_s == 0 or g.solver == "ipopt", "guidance.final_box_s",

@@ -102,6 +102,8 @@ class Problem:
     flip_limit: float | None = None  # non-dimensional maximum flip duration Ipopt enforces (None: free)
     upright: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Ipopt's last stretch before t_f: duration and the
     # largest pitch error [rad] and rate there (non-dimensional); a closed-loop planner's choice, 0 s = off
+    steady_end: tuple[float, float] = (0.0, 0.0)  # over that stretch the throttle holds the weight of this mass
+    # (non-dimensional) within this band [-]: a closed-loop planner's gate, (0, 0) = off
     throttle_rate_max: float = math.inf  # the plans' throttle slew (non-dimensional; a closed-loop planner's choice)
     phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
     fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
@@ -174,6 +176,7 @@ def structure_key(problem: Problem) -> str:
     t_f bounds, which are solver inputs too, and the verdict's tolerances.
     """
     varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "vertical_speed_max", "upright")
+    varying += ("steady_end",)
     varying += ("final_time_bounds",)
     varying += ("tolerance", "flip_band_deg", "flip_limit")  # the verdict's, or bounds (not the NLP's graph)
     neutral = dataclasses.replace(

@@ -209,6 +209,7 @@ class Guidance:
     final_box_fraction: float  # that box's half-widths as a fraction of the [touchdown] envelope [-]
     engine_time_constant_s: float  # the guidance's model of the engine's throttle lag [s] (0: it follows at once)
     density_scale_height_m: float  # the guidance's atmosphere: density falling from the pad's [m] (0: constant)
+    gimbal_rate_max_degps: float  # the guidance's model of the gimbal servo's slew limit [deg/s] (0: the vehicle's)
     throttle_rate_max_per_s: float  # the plans' throttle slew, so that a lagging engine follows them [1/s] (0: free)
     estimate: bool
     estimation_prior: float
@@ -227,6 +228,7 @@ class Guidance:
     upright_pitch_rate_degps: float
     gate_height_m: float  # plans end this high above the pad [m] (0: on it) ...
     gate_speed_mps: float  # ... sinking this fast [m/s]: from there the terminal descent holds that speed ...
+    gate_throttle_band: float  # over the upright stretch the throttle holds the weight within this [-] (0: free)
     descent_hold_s: float  # ... until contact, for at most this long [s] (0: none, the flight ends with its plan)
     descent_velocity_mps: float  # the descent's LQR: Bryson's velocity deviation [m/s] (the rest: [lqr]'s) ...
     descent_gimbal_deg: float  # ... and gimbal command [deg]

@@ -11,7 +11,9 @@ import pytest
 
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
+from flipnlp.problem import hover_throttle, upright_nodes
 from flipnlp.studies.closed_loop.flight import Flight
+from flipnlp.studies.closed_loop.guidance import Attempt, Planner
 from flipnlp.studies.closed_loop.lqr import descend
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, nominal_plan, planner_problem, touchdown
@@ -102,3 +104,26 @@ def test_a_gate_speed_must_be_positive(small_case):
         with_settings(small_case, ["guidance.gate_speed_mps=0"])
     with pytest.raises(InputError, match=r"guidance\.descent_hold_s"):
         with_settings(small_case, ["guidance.descent_hold_s=-1"])
+
+
+def test_a_throttle_band_makes_the_plans_reach_the_gate_in_a_steady_sink(small_case):
+    """With ``guidance.gate_throttle_band`` a re-plan's throttle over the upright stretch holds the weight at the
+    previous plan's end within the band (so that a lagging engine need not jump when the descent takes over);
+    the fuel optimum without it cuts the throttle there."""
+    band = 0.02
+    settings = [*GATE, "guidance.upright_final_s=2"]  # three of the small case's 0.67 s intervals
+    nominal, planner = nominal_plan(with_settings(small_case, settings))
+    banded = Planner(
+        planner.nlp,
+        planner.problem,
+        with_settings(small_case, [*settings, f"guidance.gate_throttle_band={band}"]).guidance,
+        planner.free_nlp,
+    )
+    first = upright_nodes(planner.problem)
+    hover = hover_throttle(planner.problem, nominal.states[6, -1])
+    assert first < planner.problem.nodes
+    assert np.max(np.abs(nominal.controls[0, first:] - hover)) > 2 * band
+    attempt = Attempt(nominal.states[:, 0], 0.0, nominal.end_s, np.array([1.0, 1.0, 0.0]), nominal)
+    plan, status, _ = banded.solve(attempt)
+    assert plan is not None, status
+    assert np.max(np.abs(plan.controls[0, first:] - hover)) <= band + 1e-8  # Ipopt's bound tolerance

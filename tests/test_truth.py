@@ -81,6 +81,22 @@ def test_the_gimbal_slews_at_its_rate_limit(small_case):
     assert math.degrees(z_free[7]) == pytest.approx(10.0 * (1.0 - math.exp(-2.0)), abs=1e-6)
 
 
+def test_the_guidances_servo_model_slews_as_the_rate_limited_gimbal_does(small_case):
+    """With ``guidance.gimbal_rate_max_degps`` the planner's gimbal is the saturating servo
+    r tanh(e / (T_d r)) of the command error e: by hand, de/dt = -r tanh(e / (T_d r)) integrates to
+    sinh(e / (2°)) = sinh(5) exp(-10 t / s) for the 10° step at 20 °/s, so the gimbal is at
+    10° - 2° asinh(sinh(5) e^-2) = 3.9958° after 0.2 s, near the truth's clipped 4° and far from the lag's 8.65°."""
+    case = with_settings(small_case, ["truth.gimbal_rate_max_degps=20", "guidance.gimbal_rate_max_degps=20"])
+    problem, factors = planner_problem(case), np.array([1.0, 1.0, 0.0])
+    start = state(Truth(case, zero_draw(case)), 500.0, 0.0, 0.5)[:8]
+    pieces = [(0.2 / problem.scales.time_s / 40, np.array([0.5, math.radians(10.0)]))] * 40
+    by_hand = 10.0 - 2.0 * math.asinh(math.sinh(5.0) * math.exp(-2.0))
+    assert math.degrees(propagate(problem, factors, start, pieces)[7]) == pytest.approx(by_hand, abs=1e-6)
+    assert by_hand == pytest.approx(4.0, abs=0.005)  # the truth's clip: 20 °/s x 0.2 s
+    lag = math.degrees(propagate(planner_problem(small_case), factors, start, pieces)[7])
+    assert lag == pytest.approx(10.0 * (1.0 - math.exp(-2.0)), abs=1e-6)
+
+
 def test_thinner_air_raises_the_touchdown_speed_of_an_unpowered_fall(small_case):
     """Engine off, upright, from 1 km at 60 m/s: the truth against a 1-D fall integrated separately in SI."""
     height_m, scale_height_m = 1000.0, 2000.0

@@ -143,6 +143,9 @@ class Planner:
         """
         a = attempt
         problem = self.problem_at(a.x, a.t_s, a.landing_s, a.factors)
+        band = self.guidance.gate_throttle_band
+        if band:  # the weight at the previous plan's end
+            problem = dataclasses.replace(problem, steady_end=(a.previous.states[6, -1], band))
         guess = self.guess(a.previous, a.x, a.t_s, a.landing_s)
         nlp = self.free_nlp if a.free_time else self.nlp
         guess.multipliers = nlp.fitted_multipliers(guess.multipliers)

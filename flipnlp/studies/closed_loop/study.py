@@ -120,8 +120,8 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 
 def planner_problem(case: Case):
     """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its throttle
-    slew limit, its atmosphere (density falling from the pad's) and its gate (the plans end ``gate_height_m`` above
-    the pad, sinking at ``gate_speed_mps``, where the terminal descent takes over)."""
+    slew limit, its atmosphere (density falling from the pad's), its gimbal servo and its gate (the plans end
+    ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``, where the terminal descent takes over)."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
@@ -131,6 +131,8 @@ def planner_problem(case: Case):
     slew = g.throttle_rate_max_per_s * s.time_s if g.throttle_rate_max_per_s else math.inf
     height = g.density_scale_height_m / s.length_m if g.density_scale_height_m else math.inf
     params = dataclasses.replace(problem.params, density_scale_height=height, density_base_y=problem.target[1])
+    if g.gimbal_rate_max_degps:
+        params = dataclasses.replace(params, gimbal_rate_max=math.radians(g.gimbal_rate_max_degps) * s.time_s)
     problem = dataclasses.replace(problem, upright=upright, throttle_rate_max=slew, params=params)
     if not g.gate_height_m:
         return problem
