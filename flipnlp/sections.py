@@ -228,10 +228,10 @@ class Guidance:
     upright_pitch_rate_degps: float
     gate_height_m: float  # plans end this high above the pad [m] (0: on it) ...
     gate_speed_mps: float  # ... sinking this fast [m/s]: from there the terminal descent holds that speed ...
-    gate_throttle_band: float  # over the upright stretch the throttle holds the weight within this [-] (0: free)
     descent_hold_s: float  # ... until contact, for at most this long [s] (0: none, the flight ends with its plan)
     descent_velocity_mps: float  # the descent's LQR: Bryson's velocity deviation [m/s] (the rest: [lqr]'s) ...
     descent_gimbal_deg: float  # ... and gimbal command [deg]
+    gate_throttle_band: float  # plans reach the gate at the weight's throttle, within this over the upright stretch [-]
     tracking: str  # LQR feedback around the plan flown: "off", "stale" (plans flown on) or "always"
 
 

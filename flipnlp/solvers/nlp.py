@@ -266,7 +266,8 @@ class FlipNlp:
         ``throttle_cap`` lowers the throttle's upper bound (a guidance reserve) and ``pitch_bounds``
         (two (K+1,) arrays [rad]) bound the pitch at the nodes (:mod:`flipnlp.transcription.flip_window`),
         without a rebuild. ``throttle_now``: the engine's throttle at the start [-], from which the first
-        interval's may differ by the plans' slew limit (:mod:`flipnlp.transcription.throttle_rate`).
+        interval's may differ by the plans' slew limit (:mod:`flipnlp.transcription.throttle_rate`). With
+        ``p.steady_end`` the throttle over the upright stretch stays within its band of the weight's.
         """
         lo = {n: np.full(s, -np.inf) for n, s in self.shapes.items()}
         hi = {n: np.full(s, np.inf) for n, s in self.shapes.items()}
