@@ -4,11 +4,13 @@ Small settings (``conftest.small_case``: K = 30 with six RK4 substeps, VM evalua
 time and speed are worked out by hand from the case's numbers.
 """
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from flipnlp import FlipNlp
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
 from flipnlp.problem import hover_throttle, upright_nodes
@@ -18,6 +20,8 @@ from flipnlp.studies.closed_loop.lqr import descend
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, nominal_plan, planner_problem, touchdown
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
+
+from helpers import small_problem
 
 GATE = ["guidance.gate_height_m=0.5", "guidance.gate_speed_mps=0.3", "guidance.descent_hold_s=4"]
 
@@ -127,3 +131,17 @@ def test_a_throttle_band_makes_the_plans_reach_the_gate_in_a_steady_sink(small_c
     plan, status, _ = banded.solve(attempt)
     assert plan is not None, status
     assert np.max(np.abs(plan.controls[0, first:] - hover)) <= band + 1e-8  # Ipopt's bound tolerance
+
+
+def test_under_a_reserve_below_the_band_the_steady_end_collapses_onto_the_cap():
+    """The band's bounds are per solve: the weight's throttle ± band over the upright stretch, the rest of the
+    plan at the vehicle's bounds; a throttle cap below the band leaves the stretch at the cap, not an empty box."""
+    problem = small_problem()
+    mass, band = problem.x0[6], 0.05
+    steady = dataclasses.replace(problem, upright=(3.0 / problem.scales.time_s, 0.1, 0.1), steady_end=(mass, band))
+    nlp, hover = FlipNlp(steady), hover_throttle(steady, mass)
+    first = upright_nodes(steady)
+    for cap, expected in ((0.95, (hover - band, hover + band)), (hover - 2 * band, (hover - 2 * band,) * 2)):
+        lo, hi = (nlp.unflatten(b)["U"][0] for b in nlp.bounds(steady, throttle_cap=cap))
+        np.testing.assert_allclose([lo[first:], hi[first:]], np.repeat(np.array(expected)[:, None], 30 - first, 1))
+        assert lo[first - 1] == steady.throttle_bounds[0] and hi[first - 1] == min(cap, steady.throttle_bounds[1])
