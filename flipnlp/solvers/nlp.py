@@ -286,18 +286,20 @@ class FlipNlp:
         lo["X"][2, first:] = np.maximum(lo["X"][2, first:], p.target[2] - pitch_tol)
         hi["X"][2, first:] = np.minimum(hi["X"][2, first:], p.target[2] + pitch_tol)
         lo["X"][5, first:], hi["X"][5, first:] = -rate_tol, rate_tol
-        mass, band = p.steady_end
-        if band > 0.0:  # ... and at the weight's throttle: the plan ends in a steady sink
-            hover = hover_throttle(p, mass)
-            lo["U"][0, first:] = np.maximum(lo["U"][0, first:], hover - band)
-            hi["U"][0, first:] = np.minimum(hi["U"][0, first:], hover + band)
         if self.phased:
             phase_bounds(p, lo, hi)
         elif self.free_time:
             lo["tf"][:], hi["tf"][:] = p.final_time_bounds
         if throttle_cap is not None:
             hi["U"][0, :] = np.minimum(throttle_cap, hi["U"][0, :])
-            lo["U"][0, :] = np.minimum(lo["U"][0, :], hi["U"][0, :])  # a steady end above the cap: at the cap
+        mass, band = p.steady_end
+        if band > 0.0:  # over the upright stretch at the weight's throttle (a band outside the bounds: their end)
+            lower, upper = lo["U"][0, first:], hi["U"][0, first:]
+            hover = hover_throttle(p, mass)
+            lo["U"][0, first:], hi["U"][0, first:] = (
+                np.clip(hover - band, lower, upper),
+                np.clip(hover + band, lower, upper),
+            )
         if throttle_now is not None and math.isfinite(p.throttle_rate_max):
             lo["U"][0, 0], hi["U"][0, 0] = first_throttle_bounds(p, lo["U"][0, 0], hi["U"][0, 0], throttle_now)
         return self.flatten(lo), self.flatten(hi)
