@@ -10,6 +10,7 @@ from flipnlp.case import with_settings
 from flipnlp.studies.closed_loop.engine import PIECE_SHARE, delivered
 from flipnlp.studies.closed_loop.estimation import propagate
 from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
+from flipnlp.studies.closed_loop.lqr import with_engine_lag
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 
@@ -73,3 +74,17 @@ def test_in_flight_the_estimator_reads_the_delivered_throttle_not_a_thrust_error
     flight = fly_methods(RunSpec(0, case, zero_draw(case), methods=("closed_loop",)))["closed_loop"]
     estimates = np.array(flight.estimates)[:, 1:3]
     assert len(estimates) > 10 and np.abs(estimates - 1.0).max() < 1e-3  # RK4's error on 0.1 s pieces, with room
+
+
+def test_the_lagged_map_flies_the_engine_models_mean_and_end_throttle():
+    """:func:`with_engine_lag` on a map that integrates its throttle (x' = u): one interval from the engine at
+    0.3 under a command of 0.8 moves x by the delivered throttle's mean and leaves the engine where
+    :func:`delivered` (piecewise, another code path) says it is."""
+    h, tau, engine, command = 0.25, 0.2, 0.3, 0.8
+    A, B = np.zeros((1, 1, 1)), np.full((1, 1, 2), h)  # x_next = x + h u: A's identity is left out, x starts at 0
+    A_lag, B_lag = with_engine_lag(A, B, h, tau)
+    x_next = A_lag[0] @ np.array([0.0, engine]) + B_lag[0] @ np.array([command, 0.0])
+    pieces, end = delivered([(h, np.array([command, 0.0]))], engine, tau)
+    assert x_next[0] == pytest.approx(sum(dt * u[0] for dt, u in pieces), abs=1e-14)  # h x the lag's mean
+    assert x_next[1] == pytest.approx(end, abs=1e-14)
+    assert x_next[0] == pytest.approx(h * command - (command - engine) * tau * (1 - math.exp(-h / tau)), abs=1e-14)

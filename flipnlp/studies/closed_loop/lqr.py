@@ -20,7 +20,8 @@ sinks on at the target's sink rate until the truth reaches the pad, for at most
 current estimate, each interval's throttle holding the estimated weight) with LQR feedback of its
 own velocity and gimbal weights (``guidance.descent_velocity_mps``, ``descent_gimbal_deg``; the rest
 ``[lqr]``'s), once per re-plan interval. That nominal continues below the pad: where the ground
-really is, the truth's contact event ends the flight.
+really is, the truth's contact event ends the flight. With the guidance's engine model
+(``guidance.engine_time_constant_s``) the descent's LQR is designed on it (:func:`with_engine_lag`).
 """
 
 from __future__ import annotations
@@ -89,6 +90,21 @@ def bryson_weights(problem: Problem, lqr: Lqr) -> tuple[np.ndarray, np.ndarray]:
     return np.diag(q), np.diag(1.0 / np.array([lqr.throttle, np.radians(lqr.gimbal_deg)]) ** 2)
 
 
+def with_engine_lag(A: np.ndarray, B: np.ndarray, h: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (K, n, n), ``B`` (K, n, m) of a map whose throttle (control 0) the engine delivers through a
+    first-order lag ``tau`` over intervals ``h`` (non-dimensional): a state more, the engine's throttle at the
+    node, and each interval flown on the lag's mean throttle, ``c + (a - c) tau / h (1 - exp(-h / tau))`` from
+    throttle ``a`` under command ``c``."""
+    decay = math.exp(-h / tau)
+    carried = tau / h * (1.0 - decay)  # the engine's throttle's share of the interval's mean
+    K, n, m = B.shape
+    A_lag, B_lag = np.zeros((K, n + 1, n + 1)), np.zeros((K, n + 1, m))
+    A_lag[:, :n, :n], A_lag[:, :n, n], A_lag[:, n, n] = A, carried * B[:, :, 0], decay
+    B_lag[:, :n], B_lag[:, n, 0] = B, 1.0 - decay
+    B_lag[:, :n, 0] *= 1.0 - carried
+    return A_lag, B_lag
+
+
 def tracking_gains(problem: Problem, plan: Plan, lqr: Lqr) -> np.ndarray:
     """The LQR gains (K, 2, 8) that track ``plan`` in ``problem``'s model (non-dimensional)."""
     Q, R = bryson_weights(problem, lqr)
@@ -124,6 +140,8 @@ def track(
     times = nominal.node_times_s
     for k in range(gains.shape[0]):
         deviation = estimate - nominal.states[:, k]
+        if gains.shape[2] > deviation.size:  # gains with the engine's throttle as a state (:func:`with_engine_lag`)
+            deviation = np.append(deviation, 0.0 if math.isnan(throttle) else throttle - nominal.controls[0, k])
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
         z, flown = fly(truth, flight, z, times[k], times[k + 1], held)
@@ -161,5 +179,12 @@ def descend(
     estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
     g, lqr = problem.case.guidance, problem.case.lqr
     weights = dataclasses.replace(lqr, velocity_mps=g.descent_velocity_mps, gimbal_deg=g.descent_gimbal_deg)
-    gains = tracking_gains(estimated, nominal, weights)
+    if not g.engine_time_constant_s:
+        gains = tracking_gains(estimated, nominal, weights)
+    else:  # designed on the guidance's engine model: a commanded change arrives over the lag
+        Q, R = bryson_weights(estimated, weights)
+        h, tau = g.replan_every_s / problem.scales.time_s, g.engine_time_constant_s / problem.scales.time_s
+        A, B = with_engine_lag(*linearise(estimated, nominal), h, tau)
+        Q = np.pad(Q, (0, 1))
+        gains = riccati_gains(A, B, Q, R, weights.terminal_weight * Q)
     return track(truth, flight, navigation, problem, nominal, gains, start, factors)
