@@ -105,10 +105,16 @@ def with_engine_lag(A: np.ndarray, B: np.ndarray, h: float, tau: float) -> tuple
     return A_lag, B_lag
 
 
-def tracking_gains(problem: Problem, plan: Plan, lqr: Lqr) -> np.ndarray:
-    """The LQR gains (K, 2, 8) that track ``plan`` in ``problem``'s model (non-dimensional)."""
+def tracking_gains(problem: Problem, plan: Plan, lqr: Lqr, engine_time_constant: float = 0.0) -> np.ndarray:
+    """The LQR gains (K, 2, 8) that track ``plan`` in ``problem``'s model (non-dimensional); with an
+    ``engine_time_constant`` (non-dimensional) designed on that engine (:func:`with_engine_lag`): (K, 2, 9)."""
     Q, R = bryson_weights(problem, lqr)
-    return riccati_gains(*linearise(problem, plan), Q, R, lqr.terminal_weight * Q)
+    A, B = linearise(problem, plan)
+    if engine_time_constant:
+        h = plan.duration_s / problem.scales.time_s / plan.controls.shape[1]
+        A, B = with_engine_lag(A, B, h, engine_time_constant)
+        Q = np.pad(Q, (0, 1))
+    return riccati_gains(A, B, Q, R, lqr.terminal_weight * Q)
 
 
 def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) -> Flight:
@@ -179,12 +185,5 @@ def descend(
     estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
     g, lqr = problem.case.guidance, problem.case.lqr
     weights = dataclasses.replace(lqr, velocity_mps=g.descent_velocity_mps, gimbal_deg=g.descent_gimbal_deg)
-    if not g.engine_time_constant_s:
-        gains = tracking_gains(estimated, nominal, weights)
-    else:  # designed on the guidance's engine model: a commanded change arrives over the lag
-        Q, R = bryson_weights(estimated, weights)
-        h, tau = g.replan_every_s / problem.scales.time_s, g.engine_time_constant_s / problem.scales.time_s
-        A, B = with_engine_lag(*linearise(estimated, nominal), h, tau)
-        Q = np.pad(Q, (0, 1))
-        gains = riccati_gains(A, B, Q, R, weights.terminal_weight * Q)
+    gains = tracking_gains(estimated, nominal, weights, g.engine_time_constant_s / problem.scales.time_s)
     return track(truth, flight, navigation, problem, nominal, gains, start, factors)
