@@ -223,6 +223,7 @@ class Guidance:
     nav_mass_flow_noise_kgps: float
     alternative_sigmas: float
     thrust_reserve: float
+    reserve_halvings: int  # a reserve that makes a re-plan infeasible is halved this often before its release
     upright_final_s: float
     upright_pitch_deg: float
     upright_pitch_rate_degps: float

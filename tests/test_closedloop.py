@@ -327,6 +327,29 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert not any(r["accepted"] for r in flight.resolves)
 
 
+def test_a_reserve_that_fails_is_halved_before_its_release(small_case, monkeypatch):
+    from flipnlp.studies.closed_loop.study import nominal_plan
+
+    plan, planner = nominal_plan(small_case)
+    real, caps = FlipNlp.solve, []
+
+    def failing(self, guess, **kwargs):  # every attempt fails
+        caps.append(kwargs["throttle_cap"])
+        result = real(self, guess, **kwargs)
+        result.status, result.iterations = "Infeasible_Problem_Detected", 3
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", failing)
+    halving = dataclasses.replace(small_case.guidance, max_iterations=10, reserve_halvings=2)
+    monkeypatch.setattr(planner, "guidance", halving)
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.08)
+    # each re-plan: with the reserve (if any), without it at the fixed t_f, then free; the reserve 8 %, 4 %, 2 %
+    firsts = [caps[0], caps[3], caps[6]]
+    assert firsts == [pytest.approx(0.92, abs=1e-12), pytest.approx(0.96, abs=1e-12), pytest.approx(0.98, abs=1e-12)]
+    assert caps[9:] == [None] * (len(caps) - 9) and len(flight.resolves) > 4  # then released for good
+    assert all(r["released"] for r in flight.resolves[:3]) and not flight.resolves[3]["released"]
+
+
 def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import nominal_plan
 
@@ -604,6 +627,8 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("disturbance.gusty=1", "disturbance.gusty: unknown key"),
         ("guidance.estimate=3", "guidance.estimate: expected true or false"),
         ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),
+        ("guidance.reserve_halvings=1.5", "guidance.reserve_halvings: expected an integer, got 1.5"),
+        ("guidance.reserve_halvings=-1", "guidance.reserve_halvings: must be >= 0"),
         ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
         ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
         ("guidance.alternative_sigmas=-1", "guidance.alternative_sigmas: must be >= 0"),

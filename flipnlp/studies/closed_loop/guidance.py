@@ -33,9 +33,10 @@ and the throttle is sent that time constant ahead of the plan (:meth:`Plan.sent`
 Two switchable aids (docs/model.md): the online estimate of the thrust and
 aerodynamic factors and the wind (:class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator`),
 fed to the planner's model parameters, and a throttle reserve (plans keep the
-throttle ``thrust_reserve`` below its maximum; the reserve is released for a
-re-solve that is infeasible with it). Once it is released, a re-plan first
-tries the estimate's alternative hypothesis (``guidance.alternative_sigmas``), then the estimate.
+throttle ``thrust_reserve`` below its maximum; a re-solve that is infeasible with it is repeated without it,
+and the re-plans after keep half the reserve, ``guidance.reserve_halvings`` times, before it is released for
+good). Without the reserve, a re-plan first tries the estimate's alternative hypothesis
+(``guidance.alternative_sigmas``), then the estimate.
 """
 
 from __future__ import annotations
@@ -182,7 +183,8 @@ class Replanner:
     def __init__(self, planner: Planner, flight: Flight, estimator, *, estimate: bool, reserve: float, record_plans):
         p, self.guidance = planner.problem, planner.guidance
         self.planner, self.flight, self.estimator, self.record_plans = planner, flight, estimator, record_plans
-        self.cap = p.throttle_bounds[1] - reserve if reserve > 0 else None
+        self.throttle_max, self.halvings_left = p.throttle_bounds[1], self.guidance.reserve_halvings
+        self.cap = self.throttle_max - reserve if reserve > 0 else None
         self.use_alternative = estimate and self.guidance.alternative_sigmas > 0
         # the solver's iterations the flight computer runs per re-plan interval
         ptr = self.guidance.solver == "ptr"
@@ -239,18 +241,16 @@ class Replanner:
         Each attempt plans from ``initial(factors)``, the state at ``t_s`` [s] under its hypothesis, with the
         engine's modelled ``throttle`` then [-].
 
-        Fixed landing time: the estimate with the reserve, while it is kept;
-        without the reserve (released for good by the first attempt with it that
-        fails) the alternative, then the estimate; then a free landing time (the
-        next re-plan aims at the time it chose). With less than ``guidance.final_box_s`` left, one
-        attempt only: the plan's landing time, no reserve, ending inside :attr:`Planner.terminal_box`.
-        Once a free landing time has been needed, the next re-plan tries it first and the fixed time second: the
-        problem that just failed would most likely fail again. Each attempt may
-        spend ``guidance.max_iterations`` Ipopt iterations, the one with the
-        reserve at most one re-plan interval's. Every attempt starts from the
-        previous plan and its multipliers; after a re-plan that failed every
-        attempt, the free-time attempt starts from a landing
-        ``guidance.retime_guess_s`` later than the plan's.
+        Fixed landing time: the estimate with the reserve, while it is kept (an attempt with it that fails
+        halves or releases it, :meth:`_shrink_reserve`); without the reserve the alternative, then the estimate;
+        then a free landing time (the next re-plan aims at the time it chose). With less than
+        ``guidance.final_box_s`` left, one attempt only: the plan's landing time, no reserve, ending inside
+        :attr:`Planner.terminal_box`. Once a free landing time has been needed, the next re-plan tries it first
+        and the fixed time second: the problem that just failed would most likely fail again. Each attempt may
+        spend ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at most one re-plan
+        interval's. Every attempt starts from the previous plan and its multipliers; after a re-plan that failed
+        every attempt, the free-time attempt starts from a landing ``guidance.retime_guess_s`` later than the
+        plan's.
         """
         g, flight = self.guidance, self.flight
         stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
@@ -279,7 +279,7 @@ class Replanner:
                 break
             released = released or cap is not None
         if released:
-            self.cap = None
+            self._shrink_reserve()
         record = {
             "status": status,
             "iterations": iterations,
@@ -290,6 +290,15 @@ class Replanner:
             "boxed": box,
         }
         return new, record
+
+    def _shrink_reserve(self) -> None:
+        """After a re-plan the reserve made infeasible: halve it (``guidance.reserve_halvings`` times at most)
+        for the re-plans after, then release it for good."""
+        if self.halvings_left > 0:
+            self.halvings_left -= 1
+            self.cap = self.throttle_max - 0.5 * (self.throttle_max - self.cap)
+        else:
+            self.cap = None
 
 
 def fly_closed_loop(
