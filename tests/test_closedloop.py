@@ -246,7 +246,8 @@ def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small
         return real(self, guess, **kwargs)
 
     monkeypatch.setattr(FlipNlp, "solve", recording)
-    slow = dataclasses.replace(small_case.guidance, solver_iterations_per_s=20.0)  # 20 per 1 s interval
+    # 20 iterations per 1 s interval; a reserve that fails is released for good (no halvings)
+    slow = dataclasses.replace(small_case.guidance, solver_iterations_per_s=20.0, reserve_halvings=0)
     monkeypatch.setattr(planner, "guidance", slow)
     truth = Truth(small_case, zero_draw(small_case))
     flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
@@ -310,7 +311,8 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
         return result
 
     monkeypatch.setattr(FlipNlp, "solve", failing)
-    monkeypatch.setattr(planner, "guidance", dataclasses.replace(small_case.guidance, max_iterations=10))
+    for_good = dataclasses.replace(small_case.guidance, max_iterations=10, reserve_halvings=0)
+    monkeypatch.setattr(planner, "guidance", for_good)
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
     # with the reserve, without it, then with a free t_f: each attempt may spend the 10 iterations
     assert calls[:3] == [(10, pytest.approx(1.0 - 0.05), False), (10, None, False), (10, None, True)]
