@@ -296,21 +296,31 @@ def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, cal
     assert td["position_m"] < 1.0  # the calm truth flies the kept plan; re-planning resumes after the failures
 
 
-def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+def every_attempt_fails(monkeypatch, record) -> None:
+    """Make every re-solve "fail" after 3 iterations (Ipopt still runs), calling ``record(nlp, guess, kwargs)``."""
+    real = FlipNlp.solve
 
-    plan, planner = nominal_plan(small_case)
-    real, calls, left = FlipNlp.solve, [], []
-    ts = planner.problem.scales.time_s
-
-    def failing(self, guess, **kwargs):  # every attempt "fails" after 3 iterations
-        calls.append((kwargs["max_iter"], kwargs["throttle_cap"], self.free_time))
-        left.append(guess.final_time * ts)  # the time to the landing the attempt starts from [s]
+    def failing(self, guess, **kwargs):
+        record(self, guess, kwargs)
         result = real(self, guess, **kwargs)
         result.status, result.iterations = "Infeasible_Problem_Detected", 3
         return result
 
     monkeypatch.setattr(FlipNlp, "solve", failing)
+
+
+def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_case, monkeypatch):
+    from flipnlp.studies.closed_loop.study import nominal_plan
+
+    plan, planner = nominal_plan(small_case)
+    calls, left = [], []
+    ts = planner.problem.scales.time_s
+
+    def record(nlp, guess, kwargs):
+        calls.append((kwargs["max_iter"], kwargs["throttle_cap"], nlp.free_time))
+        left.append(guess.final_time * ts)  # the time to the landing the attempt starts from [s]
+
+    every_attempt_fails(monkeypatch, record)
     for_good = dataclasses.replace(small_case.guidance, max_iterations=10, reserve_halvings=0)
     monkeypatch.setattr(planner, "guidance", for_good)
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
@@ -333,15 +343,8 @@ def test_a_reserve_that_fails_is_halved_before_its_release(small_case, monkeypat
     from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case)
-    real, caps = FlipNlp.solve, []
-
-    def failing(self, guess, **kwargs):  # every attempt fails
-        caps.append(kwargs["throttle_cap"])
-        result = real(self, guess, **kwargs)
-        result.status, result.iterations = "Infeasible_Problem_Detected", 3
-        return result
-
-    monkeypatch.setattr(FlipNlp, "solve", failing)
+    caps = []
+    every_attempt_fails(monkeypatch, lambda nlp, guess, kwargs: caps.append(kwargs["throttle_cap"]))
     halving = dataclasses.replace(small_case.guidance, max_iterations=10, reserve_halvings=2)
     monkeypatch.setattr(planner, "guidance", halving)
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.08)
