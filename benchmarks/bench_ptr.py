@@ -1,18 +1,19 @@
-"""PTR (successive convexification) beside Ipopt, and its conic subproblem through Clarabel's own API beside CVXPY.
+"""PTR (successive convexification) beside Ipopt, and its convex subproblem through Clarabel's and PIQP's own APIs
+beside CVXPY.
 
 Usage: python benchmarks/bench_ptr.py [--repeats 5] [--subproblems 20] [--no-cvxpy]
 
-Part 1, per case (case 1 at C_D 0.5 / 1.0 / 1.5, case 2, case 3; compiled C, warm cache): Ipopt cold and PTR
-cold on the same NLP (median solve time over the repeats, iterations, verified fuel, their difference), PTR
-from Ipopt's optimum (iterations), PTR's median subproblem time, and one linearisation at Ipopt's optimum
-(median of 20) with the objective's own Hessian beside the same with the Lagrangian's at zero multipliers.
+Part 1, per case (case 1 at C_D 0.5 / 1.0 / 1.5, case 2, case 3; compiled C, warm cache): Ipopt cold, and PTR
+cold on the same NLP with each QP solver (median solve time over the repeats, iterations, verified fuel, their
+difference), PTR from Ipopt's optimum (iterations), PTR's median subproblem time, and one linearisation at
+Ipopt's optimum (median of 20) with the objective's own Hessian beside the same with the Lagrangian's at zero
+multipliers.
 
 Part 2, case 1 C_D 1.0, K = 90: one PTR subproblem at a fixed linearisation (PTR's fifth iterate from the cold
-start), solved repeatedly (a) by Clarabel through its Python API with the values updated in place and (b) by
-CVXPY with DPP parameters (per-interval Jacobian blocks, right-hand sides, gradient) handing the same QP to
-Clarabel with the same settings; medians of the whole call (update + solve), and the largest difference of the
-two steps. Needs ``pip install cvxpy`` (not a flipnlp dependency).
-"""
+start), solved repeatedly (a) by Clarabel and (b) by PIQP through their Python APIs with the values updated in
+place, and (c) by CVXPY with DPP parameters (per-interval Jacobian blocks, right-hand sides, gradient) handing
+the same QP to Clarabel with the same settings; medians of the whole call (update + solve), and the largest
+difference of each step from Clarabel's. (c) needs ``pip install cvxpy`` (not a flipnlp dependency)."""
 
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from flipnlp import FlipNlp, build_problem, load_case, with_overrides
+from flipnlp.case import QP_SOLVERS
 from flipnlp.problem import parameter_vector
 from flipnlp.solution import Solution
 from flipnlp.solvers.codegen import Evaluation
@@ -38,9 +40,9 @@ CASES = (("1", 0.5), ("1", 1.0), ("1", 1.5), ("2", None), ("3", None))
 
 def compare_methods(repeats: int) -> Table:
     table = Table(title=f"PTR and Ipopt on the same NLP (compiled C; medians of {repeats})", title_justify="left")
-    columns = ("case", "Ipopt [s]", "it", "PTR [s]", "it", "PTR / Ipopt", "fuel Ipopt [kg]", "fuel PTR [kg]",
-               "Δ fuel [%]", "PTR from Ipopt: it", "subproblem [ms]", "linearise [ms]", "… Lagrangian's ∇² [ms]",
-               "verified")  # fmt: skip
+    columns = ("case", "Ipopt [s]", "it", "QP solver", "PTR [s]", "it", "PTR / Ipopt", "fuel Ipopt [kg]",
+               "fuel PTR [kg]", "Δ fuel [%]", "PTR from Ipopt: it", "subproblem [ms]", "linearise [ms]",
+               "… Lagrangian's ∇² [ms]", "verified")  # fmt: skip
     for col in columns:
         table.add_column(escape(col), justify="right")
     for name, cd in CASES:
@@ -48,21 +50,23 @@ def compare_methods(repeats: int) -> Table:
         problem = build_problem(case)
         nlp = FlipNlp(problem, evaluation=Evaluation(compile=True))
         ipopt = [nlp.solve() for _ in range(repeats)]
-        ptr = [solve_ptr(nlp) for _ in range(repeats)]
         best = ipopt[-1]
-        again = solve_ptr(nlp, optimum_guess(problem, best))
         fuel_i = Solution.from_result(problem, best, "ipopt").verification
-        fuel_p = Solution.from_result(problem, ptr[-1], "ptr").verification
         t_i = statistics.median(r.solve_time_s for r in ipopt)
-        t_p = statistics.median(r.solve_time_s for r in ptr)
-        sub_ms = 1e3 * statistics.median(s for r in ptr for s in r.history["subproblem_s"])
         own, lagrangian = linearise_ms(nlp, problem, best.decision)
         label = f"case {name}" + (f", C_D {cd:g}" if cd is not None else "")
-        table.add_row(label, f"{t_i:.3f}", str(best.iterations), f"{t_p:.3f}", str(ptr[-1].iterations),
-                      f"{t_p / t_i:.1f}", f"{fuel_i.fuel_kg:.1f}", f"{fuel_p.fuel_kg:.1f}",
-                      f"{100 * (fuel_p.fuel_kg - fuel_i.fuel_kg) / fuel_i.fuel_kg:+.4f}",
-                      str(again.iterations), f"{sub_ms:.1f}", f"{own:.2f}", f"{lagrangian:.2f}",
-                      f"{fuel_i.passed and best.converged} / {fuel_p.passed and ptr[-1].converged}")  # fmt: skip
+        for solver in QP_SOLVERS:
+            settings = dataclasses.replace(problem.case.ptr, subproblem_solver=solver)
+            ptr = [solve_ptr(nlp, settings=settings) for _ in range(repeats)]
+            again = solve_ptr(nlp, optimum_guess(problem, best), settings=settings)
+            fuel_p = Solution.from_result(problem, ptr[-1], "ptr").verification
+            t_p = statistics.median(r.solve_time_s for r in ptr)
+            sub_ms = 1e3 * statistics.median(s for r in ptr for s in r.history["subproblem_s"])
+            table.add_row(label, f"{t_i:.3f}", str(best.iterations), solver, f"{t_p:.3f}", str(ptr[-1].iterations),
+                          f"{t_p / t_i:.1f}", f"{fuel_i.fuel_kg:.1f}", f"{fuel_p.fuel_kg:.1f}",
+                          f"{100 * (fuel_p.fuel_kg - fuel_i.fuel_kg) / fuel_i.fuel_kg:+.4f}",
+                          str(again.iterations), f"{sub_ms:.1f}", f"{own:.2f}", f"{lagrangian:.2f}",
+                          f"{fuel_i.passed and best.converged} / {fuel_p.passed and ptr[-1].converged}")  # fmt: skip
     return table
 
 
@@ -145,18 +149,25 @@ def compare_solvers(count: int, cvxpy: bool) -> Table:
     nlp = FlipNlp(problem, evaluation=Evaluation(compile=True))
     sub, z, lin, trust, w_vc, lbx, ubx = one_subproblem(problem, nlp)
     table = Table(title=f"one PTR subproblem, case 1, K = 90 (median of {count} calls)", title_justify="left")
-    for col in ("interface", "call [ms]", "of which Clarabel [ms]", "ratio", "largest step difference"):
+    for col in ("interface", "call [ms]", "of which the QP solver [ms]", "ratio to Clarabel", "largest Δ step"):
         table.add_column(escape(col), justify="right")
-    direct, inside = [], []
-    for _ in range(count):
-        t0 = time.perf_counter()
-        step, _, status, seconds = sub.solve(z, lin, trust, w_vc)
-        direct.append(time.perf_counter() - t0)
-        inside.append(seconds)
-    assert status == "Solved", status
-    base = statistics.median(direct)
-    table.add_row("Clarabel's API, values updated in place", f"{1e3 * base:.1f}",
-                  f"{1e3 * statistics.median(inside):.1f}", "1.0", "—")  # fmt: skip
+    base = None
+    for solver in QP_SOLVERS:
+        own = convex_subproblem(nlp, lbx, ubx, solver)
+        direct, inside = [], []
+        for _ in range(count):
+            t0 = time.perf_counter()
+            solved, _, status, seconds = own.solve(z, lin, trust, w_vc)
+            direct.append(time.perf_counter() - t0)
+            inside.append(seconds)
+        assert status == "Solved", (solver, status)
+        median = statistics.median(direct)
+        if base is None:
+            base, step = median, solved
+        difference = float(np.max(np.abs(solved - step) / trust_scales(nlp, problem)))
+        table.add_row(f"{solver}'s own API, values updated in place", f"{1e3 * median:.1f}",
+                      f"{1e3 * statistics.median(inside):.1f}", f"{median / base:.2f}",
+                      "—" if solver == "clarabel" else f"{difference:.1e} of its range")  # fmt: skip
     try:
         import cvxpy as cp
     except ImportError:

@@ -137,6 +137,12 @@ def _section(cls, table, prefix: str):
     return cls(**values)
 
 
+QP_SOLVERS = ("clarabel", "piqp")
+"""Who solves PTR's convex subproblems (``ptr.subproblem_solver``, :mod:`flipnlp.solvers.ptr`)."""
+
+CHOICES = {"ptr.subproblem_solver": QP_SOLVERS}
+"""The positive sections' string keys and the values each may take."""
+
 MAY_BE_ZERO = ("lqr.throttle_reserve", "vehicle.gimbal_rate_max_degps")
 """The positive sections' keys that may also be 0 (no reserve; no servo limit)."""
 
@@ -160,6 +166,9 @@ def validate(case: Case) -> Case:
             key = f"{prefix}.{f.name}"
             if key in MAY_BE_ZERO:
                 _check(value >= 0, key, f"must be >= 0, got {value}")
+            elif isinstance(value, str):
+                choices = CHOICES[key]
+                _check(value in choices, key, f"expected one of {', '.join(choices)}, got {value!r}")
             elif not isinstance(value, bool):
                 _check(value > 0, key, f"must be > 0, got {value}")
     for name in ("length_m", "velocity_mps", "mass_kg"):  # their squares and cubes must stay floating-point numbers

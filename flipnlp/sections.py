@@ -102,6 +102,7 @@ class Ptr:
     step_tolerance: float  # converged when the largest step is below this share of its variable's range...
     virtual_control_tolerance: float  # ...and the virtual control's l1 norm below this
     feasibility_tolerance: float  # a closed-loop re-plan is flown once its largest defect is below this
+    subproblem_solver: str  # who solves each convex QP: "clarabel" or "piqp" (flipnlp.case.QP_SOLVERS)
 
 
 @dataclass(frozen=True)

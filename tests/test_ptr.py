@@ -171,18 +171,66 @@ def test_an_unreachable_landing_is_not_converged_and_not_verified(tmp_path):
     assert not Solution.from_result(problem, result, "ptr").success
 
 
-def test_a_failed_subproblem_is_reported_with_the_solvers_status():
+@pytest.mark.parametrize(
+    "solver, status", [("clarabel", "PrimalInfeasible"), ("piqp", "PIQP_MAX_ITER_REACHED")], ids=["clarabel", "piqp"]
+)
+def test_a_failed_subproblem_is_reported_with_the_solvers_status(solver, status):
+    """Clarabel certifies the infeasibility; PIQP runs out of iterations (its infeasibility detection does not
+    see crossed bounds). Either way PTR stops and says which."""
     problem = small_problem(nodes=10, substeps=2)
     cap = problem.throttle_bounds[0] / 2  # a throttle cap below the minimum: no point satisfies the bounds
-    result = solve_ptr(FlipNlp(problem), throttle_cap=cap)
-    assert result.status == "Subproblem_Failed (PrimalInfeasible)", result.status
-    assert not result.converged and result.iterations == 1
+    settings = dataclasses.replace(problem.case.ptr, subproblem_solver=solver)
+    result = solve_ptr(FlipNlp(problem), throttle_cap=cap, settings=settings)
+    assert result.status == f"Subproblem_Failed ({status})", result.status
+    assert not result.converged and not result.feasible and result.iterations == 1
+
+
+@pytest.mark.parametrize("case", [1, 3], ids=["case 1", "case 3, phase rows as inequalities"])
+def test_clarabel_and_piqp_take_the_same_step(tmp_path, case):
+    """One subproblem, two interior-point QP solvers, two forms (every bound a row for Clarabel; bounds as
+    bounds for PIQP): the same step. Both stop at 1e-8 residuals; the QP's smallest curvature is the trust
+    region's (~1e-2 here), so the steps agree to ~1e-6 of each variable's range, and 1e-5 leaves room for BLAS."""
+    from flipnlp.solvers.ptr import trust_scales
+
+    if case == 3:
+        problem = build_problem(load_case(write_case(tmp_path, case3_table(4))))
+    else:
+        problem = small_problem(nodes=12, substeps=4)
+    nlp = FlipNlp(problem)
+    lbx, ubx = nlp.bounds(problem)
+    z = np.clip(perturbed_point(nlp, problem), lbx, ubx)
+    scale = trust_scales(nlp, problem)
+    trust = 2.0 * problem.case.ptr.trust_region_weight / (problem.nodes * scale**2)
+    steps = {}
+    for solver in ("clarabel", "piqp"):
+        sub = convex_subproblem(nlp, lbx, ubx, solver)
+        lin = sub.linearise(z, parameter_vector(problem))
+        step, virtual, status, _ = sub.solve(z, lin, trust, problem.case.ptr.virtual_control_weight)
+        assert status in SOLVED, (solver, status)
+        steps[solver] = step, virtual
+    (step_c, virtual_c), (step_p, virtual_p) = steps.values()
+    assert np.max(np.abs(step_c) / scale) > 1e-2  # a real step, not a fixed point
+    assert np.max(np.abs(step_c - step_p) / scale) < 1e-5
+    assert np.abs(virtual_c - virtual_p).sum() < 1e-5 * max(1.0, np.abs(virtual_c).sum())
+
+
+def test_ptr_with_piqp_reaches_the_optimum_clarabel_reaches(small_optima):
+    problem, nlp, _, ptr = small_optima
+    settings = dataclasses.replace(problem.case.ptr, subproblem_solver="piqp")
+    other = solve_ptr(nlp, settings=settings)
+    assert other.converged and ptr.converged
+    # both PTR runs stop at the same step tolerance (0.1 % of each range): J within 1e-6, controls within 0.1 %
+    assert abs(other.objective - ptr.objective) <= 1e-6 * ptr.objective
+    assert np.max(np.abs(other.controls - ptr.controls) / problem.control_range[:, None]) < 1e-3
 
 
 def test_ptr_weights_come_from_the_case_and_are_validated(tmp_path):
     table = case1_table()
     table["ptr"]["trust_region_weight"] = 0.0
     with pytest.raises(Exception, match=r"ptr.trust_region_weight: must be > 0, got 0.0"):
+        load_case(write_case(tmp_path, table))
+    table["ptr"].update(trust_region_weight=1e-2, subproblem_solver="osqp")
+    with pytest.raises(Exception, match=r"ptr.subproblem_solver: expected one of clarabel, piqp, got 'osqp'"):
         load_case(write_case(tmp_path, table))
     problem = small_problem(nodes=10, substeps=2)
     settings = dataclasses.replace(problem.case.ptr, max_iterations=1)

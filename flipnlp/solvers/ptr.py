@@ -2,7 +2,7 @@
 
 PTR (Szmuk, Reynolds, Malyuta & Açıkmeşe; Malyuta et al., IEEE CSM 2022) solves the NLP of
 :class:`~flipnlp.solvers.nlp.FlipNlp` as a sequence of convex problems. Each iteration linearises the NLP's
-constraints at the reference ``z̄`` and solves, with Clarabel,
+constraints at the reference ``z̄`` and solves, with Clarabel or PIQP (``ptr.subproblem_solver``),
 
     min  ∇J·δ + ½ δᵀ ∇²J δ + (w_tr / K) ‖S⁻¹ δ‖² + w_vc ‖ν‖₁
     s.t. g_D(z̄) + ∇g_D δ = ν                (the dynamics, relaxed by the virtual control ν)
@@ -29,13 +29,14 @@ from dataclasses import dataclass
 
 import clarabel
 import numpy as np
+import piqp
 import scipy.sparse as sp
 
 from flipnlp.problem import Problem, parameter_vector, simple_initial_guess, solved_grid, structure_key
 from flipnlp.sections import Ptr
 from flipnlp.solvers.nlp import FlipNlp, Guess, SolverResult
 
-SOLVED = ("Solved", "AlmostSolved")  # Clarabel statuses whose step PTR takes
+SOLVED = ("Solved", "AlmostSolved")  # QP statuses whose step PTR takes
 ATTITUDE_SCALE_RAD = 0.25  # the trust region's unit of pitch (trust_scales)
 
 
@@ -55,7 +56,7 @@ class _Assembly:
 
     Entry ``i`` sits at ``(rows[i], cols[i])`` and holds ``coefficients[i] * source[sources[i]]`` (summed
     where entries share a position), so updating the matrix is one sparse product, its pattern never moves
-    and Clarabel can take the new values without a rebuild.
+    and the QP solver can take the new values without a rebuild.
     """
 
     def __init__(self, rows, cols, sources, coefficients, shape: tuple[int, int], n_sources: int):
@@ -77,22 +78,38 @@ class _Assembly:
         return self.map @ source
 
 
+class _Entries:
+    """Triplets of one matrix ``(row, col, source, coefficient)``, gathered block by block for an :class:`_Assembly`."""
+
+    def __init__(self):
+        self.parts: list[tuple] = []
+
+    def add(self, rows, cols, sources, coefficients) -> None:
+        rows = np.asarray(rows)
+        self.parts.append((rows, np.asarray(cols), np.asarray(sources), np.broadcast_to(coefficients, rows.shape)))
+
+    def assembly(self, shape: tuple[int, int], n_sources: int) -> _Assembly:
+        rows, cols, sources, coefficients = (np.concatenate([part[i] for part in self.parts]) for i in range(4))
+        return _Assembly(rows, cols, sources, coefficients.astype(float), shape, n_sources)
+
+
 class ConvexSubproblem:
     """PTR's QP for one :class:`FlipNlp` and one pattern of finite bounds, built once; :meth:`solve` updates
-    its values (Jacobian, Hessian, gradient, right-hand sides) in the Clarabel solver it keeps."""
+    its values (Jacobian, Hessian, gradient, right-hand sides) in the QP solver it keeps (``solver``: one of
+    :data:`flipnlp.case.QP_SOLVERS`)."""
 
-    def __init__(self, nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray):
+    def __init__(self, nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray, solver: str = "clarabel"):
         self._jac, self._grad = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f"))
         self._hess = nlp.objective_hessian
         lbg, ubg = (np.broadcast_to(b, self._jac.sparsity_out(0).shape[0]).astype(float) for b in nlp.constraint_bounds)
-        n, nd, m = lbx.size, nlp.defect_rows, lbg.size
+        n, nd = lbx.size, nlp.defect_rows
         self.n, self.nd, self.size = n, nd, n + 2 * nd
-        jrows, jcols = (np.asarray(a) for a in self._jac.sparsity_out(1).get_triplet())
+        self.jrows, self.jcols = (np.asarray(a) for a in self._jac.sparsity_out(1).get_triplet())
+        self.one = self.jrows.size  # the sources of the constraint matrices: the Jacobian's nonzeros, then 1
         hrows, hcols = (np.asarray(a) for a in self._hess.sparsity_out(0).get_triplet())
-        self._lbg, self._ubg, self._lbx, self._ubx = lbg, ubg, lbx, ubx
-        g_eq = lbg == ubg
-        x_eq = lbx == ubx
-        self._rows = {
+        self.lbg, self.ubg, self.lbx, self.ubx = lbg, ubg, lbx, ubx
+        g_eq, x_eq = lbg == ubg, lbx == ubx
+        self.rows = {
             "g_eq": np.flatnonzero(g_eq),
             "x_eq": np.flatnonzero(x_eq),
             "g_up": np.flatnonzero(~g_eq & np.isfinite(ubg)),
@@ -100,34 +117,7 @@ class ConvexSubproblem:
             "x_up": np.flatnonzero(~x_eq & np.isfinite(ubx)),
             "x_lo": np.flatnonzero(~x_eq & np.isfinite(lbx)),
         }
-        assert np.all(self._rows["g_eq"][:nd] == np.arange(nd)), "the defects lead the NLP's equality rows"
-        # the constraint matrix: sources are the Jacobian's nonzeros, then the constant 1
-        one = jrows.size
-        rows, cols, srcs, coefs = [], [], [], []
-
-        def add(r, c, s, k):
-            rows.append(np.asarray(r)), cols.append(np.asarray(c)), srcs.append(np.asarray(s))
-            coefs.append(np.broadcast_to(k, np.shape(r)).astype(float))
-
-        start = 0
-        for name, sign in (("g_eq", 1.0), ("x_eq", 1.0), ("g_up", 1.0), ("g_lo", -1.0), ("x_up", 1.0), ("x_lo", -1.0)):
-            index = self._rows[name]
-            if name.startswith("g"):
-                where = np.full(m, -1)
-                where[index] = np.arange(index.size)
-                keep = where[jrows] >= 0
-                add(start + where[jrows[keep]], jcols[keep], np.flatnonzero(keep), sign)
-            else:
-                add(start + np.arange(index.size), index, np.full(index.size, one), sign)
-            if name == "g_eq":  # g_D + ∇g_D δ − ν⁺ + ν⁻ = 0
-                add(np.arange(nd), n + np.arange(nd), np.full(nd, one), -1.0)
-                add(np.arange(nd), n + nd + np.arange(nd), np.full(nd, one), 1.0)
-            start += index.size
-        self.equalities = self._rows["g_eq"].size + self._rows["x_eq"].size
-        add(start + np.arange(2 * nd), n + np.arange(2 * nd), np.full(2 * nd, one), -1.0)  # ν± ≥ 0
-        self._A = _Assembly(
-            *(np.concatenate(a) for a in (rows, cols, srcs, coefs)), (start + 2 * nd, self.size), one + 1
-        )
+        assert np.all(self.rows["g_eq"][:nd] == np.arange(nd)), "the defects lead the NLP's equality rows"
         # the objective's matrix: ∇²J's upper triangle, then the trust region's diagonal
         h = hrows.size
         self._P = _Assembly(
@@ -138,11 +128,28 @@ class ConvexSubproblem:
             (self.size, self.size),
             h + n,
         )
-        self._solver = None
+        self._qp = {"clarabel": _ClarabelQp, "piqp": _PiqpQp}[solver](self)
+
+    def jacobian_rows(self, entries: _Entries, index: np.ndarray, start: int, sign: float) -> None:
+        """The Jacobian's rows ``index`` (times ``sign``) as rows ``start, start + 1, …`` of ``entries``."""
+        where = np.full(self.lbg.size, -1)
+        where[index] = np.arange(index.size)
+        keep = where[self.jrows] >= 0
+        entries.add(start + where[self.jrows[keep]], self.jcols[keep], np.flatnonzero(keep), sign)
+
+    def identity_rows(self, entries: _Entries, index: np.ndarray, start: int, sign: float) -> None:
+        """``sign`` times the variables ``index``, one per row from ``start``."""
+        entries.add(start + np.arange(index.size), index, np.full(index.size, self.one), sign)
+
+    def virtual_control(self, entries: _Entries) -> None:
+        """``− ν⁺ + ν⁻`` in the defect rows (the first ``nd``): ``g_D + ∇g_D δ − ν⁺ + ν⁻ = 0``."""
+        nd, n, one = self.nd, self.n, np.full(self.nd, self.one)
+        entries.add(np.arange(nd), n + np.arange(nd), one, -1.0)
+        entries.add(np.arange(nd), n + nd + np.arange(nd), one, 1.0)
 
     def bind(self, lbx: np.ndarray, ubx: np.ndarray) -> None:
         """Use these bounds' values (their pattern must be the one this subproblem was built for)."""
-        self._lbx, self._ubx = lbx, ubx
+        self.lbx, self.ubx = lbx, ubx
 
     def linearise(self, z: np.ndarray, p: np.ndarray) -> dict:
         """The NLP's values and derivatives at ``z``: constraints, Jacobian, objective, gradient, Hessian."""
@@ -158,53 +165,113 @@ class ConvexSubproblem:
         }
 
     def solve(self, z: np.ndarray, lin: dict, trust: np.ndarray, weight: float) -> tuple:
-        """The step ``δ`` (n,), the virtual control ``ν`` (nd,), Clarabel's status string and its time [s].
+        """The step ``δ`` (n,), the virtual control ``ν`` (nd,), the QP solver's status and its time [s].
 
-        ``trust`` (n,): the trust region's diagonal ``2 w_tr / S²``; ``weight``: ``w_vc``.
+        ``trust`` (n,): the trust region's diagonal ``2 w_tr / S²``; ``weight``: ``w_vc``. The status is
+        Clarabel's string, or PIQP's status name with "Solved" for a solved QP.
         """
-        r, g = self._rows, lin["g"]
+        q = np.concatenate([lin["grad"], np.full(2 * self.nd, weight)])
+        P_values = self._P.values(np.concatenate([lin["hess"], trust]))
+        t0 = time.perf_counter()
+        y, status = self._qp.solve(z, lin["g"], P_values, q, np.append(lin["jac"], 1.0))
+        elapsed = time.perf_counter() - t0
+        n, nd = self.n, self.nd
+        return y[:n], y[n : n + nd] - y[n + nd :], status, elapsed
+
+
+class _ClarabelQp:
+    """The QP in Clarabel's form ``Ay + s = b``, ``s ∈ {0}ᵐ × R₊ᵏ``: every finite bound is a row."""
+
+    BLOCKS = (("g_eq", 1.0), ("x_eq", 1.0), ("g_up", 1.0), ("g_lo", -1.0), ("x_up", 1.0), ("x_lo", -1.0))
+
+    def __init__(self, sub: ConvexSubproblem):
+        self.sub, entries, start = sub, _Entries(), 0
+        for name, sign in self.BLOCKS:
+            index = sub.rows[name]
+            (sub.jacobian_rows if name.startswith("g") else sub.identity_rows)(entries, index, start, sign)
+            if name == "g_eq":
+                sub.virtual_control(entries)
+            start += index.size
+        self.equalities = sub.rows["g_eq"].size + sub.rows["x_eq"].size
+        entries.add(start + np.arange(2 * sub.nd), sub.n + np.arange(2 * sub.nd), np.full(2 * sub.nd, sub.one), -1.0)
+        self.A = entries.assembly((start + 2 * sub.nd, sub.size), sub.one + 1)  # ν± ≥ 0: the last rows
+        self.solver = None
+
+    def solve(self, z, g, P_values, q, A_source) -> tuple[np.ndarray, str]:
+        s, r = self.sub, self.sub.rows
         b = np.concatenate(
             [
-                self._lbg[r["g_eq"]] - g[r["g_eq"]],
-                self._lbx[r["x_eq"]] - z[r["x_eq"]],
-                self._ubg[r["g_up"]] - g[r["g_up"]],
-                g[r["g_lo"]] - self._lbg[r["g_lo"]],
-                self._ubx[r["x_up"]] - z[r["x_up"]],
-                z[r["x_lo"]] - self._lbx[r["x_lo"]],
-                np.zeros(2 * self.nd),
+                s.lbg[r["g_eq"]] - g[r["g_eq"]],
+                s.lbx[r["x_eq"]] - z[r["x_eq"]],
+                s.ubg[r["g_up"]] - g[r["g_up"]],
+                g[r["g_lo"]] - s.lbg[r["g_lo"]],
+                s.ubx[r["x_up"]] - z[r["x_up"]],
+                z[r["x_lo"]] - s.lbx[r["x_lo"]],
+                np.zeros(2 * s.nd),
             ]
         )
-        q = np.concatenate([lin["grad"], np.full(2 * self.nd, weight)])
-        A_source = np.append(lin["jac"], 1.0)
-        P_source = np.concatenate([lin["hess"], trust])
-        if self._solver is None:
+        if self.solver is None:
             settings = clarabel.DefaultSettings()
             settings.verbose, settings.presolve_enable = False, False
             settings.equilibrate_enable, settings.iterative_refinement_enable = False, False
             cones = [clarabel.ZeroConeT(self.equalities), clarabel.NonnegativeConeT(b.size - self.equalities)]
-            self._solver = clarabel.DefaultSolver(
-                self._P.matrix(P_source), q, self._A.matrix(A_source), b, cones, settings
-            )
+            P = s._P.pattern.copy()
+            P.data = P_values
+            self.solver = clarabel.DefaultSolver(P, q, self.A.matrix(A_source), b, cones, settings)
         else:
-            self._solver.update(P=self._P.values(P_source), q=q, A=self._A.values(A_source), b=b)
-        t0 = time.perf_counter()
-        solution = self._solver.solve()
-        elapsed = time.perf_counter() - t0
-        y = np.asarray(solution.x)
-        n, nd = self.n, self.nd
-        return y[:n], y[n : n + nd] - y[n + nd :], str(solution.status), elapsed
+            self.solver.update(P=P_values, q=q, A=self.A.values(A_source), b=b)
+        solution = self.solver.solve()
+        return np.asarray(solution.x), str(solution.status)
+
+
+class _PiqpQp:
+    """The QP in PIQP's form ``Ay = b``, ``h_l ≤ Gy ≤ h_u``, ``y_l ≤ y ≤ y_u``: bounds stay bounds, so its KKT
+    system is the smaller (ν± ≥ 0 and the variables' limits add no rows)."""
+
+    def __init__(self, sub: ConvexSubproblem):
+        self.sub, r = sub, sub.rows
+        entries = _Entries()
+        sub.jacobian_rows(entries, r["g_eq"], 0, 1.0)
+        sub.virtual_control(entries)
+        sub.identity_rows(entries, r["x_eq"], r["g_eq"].size, 1.0)
+        self.A = entries.assembly((r["g_eq"].size + r["x_eq"].size, sub.size), sub.one + 1)
+        self.inequalities = np.union1d(r["g_up"], r["g_lo"])
+        entries = _Entries()
+        sub.jacobian_rows(entries, self.inequalities, 0, 1.0)
+        entries.add(np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), 1.0)  # an empty G still has a pattern
+        self.G = entries.assembly((self.inequalities.size, sub.size), sub.one + 1)
+        self.solver = None
+
+    def solve(self, z, g, P_values, q, A_source) -> tuple[np.ndarray, str]:
+        s, r, i = self.sub, self.sub.rows, self.inequalities
+        b = np.concatenate([s.lbg[r["g_eq"]] - g[r["g_eq"]], s.lbx[r["x_eq"]] - z[r["x_eq"]]])
+        lower = np.concatenate([s.lbx - z, np.zeros(2 * s.nd)])
+        upper = np.concatenate([s.ubx - z, np.full(2 * s.nd, np.inf)])
+        lower[r["x_eq"]], upper[r["x_eq"]] = -np.inf, np.inf  # fixed variables: rows of A
+        P = s._P.pattern.copy()
+        P.data = P_values
+        data = dict(P=P, c=q, A=self.A.matrix(A_source), b=b, G=self.G.matrix(A_source), h_l=s.lbg[i] - g[i],
+                    h_u=s.ubg[i] - g[i], x_l=lower, x_u=upper)  # fmt: skip
+        if self.solver is None:
+            self.solver = piqp.SparseSolver()
+            self.solver.settings.verbose = False
+            self.solver.setup(**data)
+        else:
+            self.solver.update(**data)
+        status = self.solver.solve()
+        return np.array(self.solver.result.x), "Solved" if status == piqp.PIQP_SOLVED else status.name
 
 
 _SUBPROBLEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def convex_subproblem(nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray) -> ConvexSubproblem:
-    """The process's one :class:`ConvexSubproblem` for ``nlp`` and the pattern of finite and equal bounds in
-    ``lbx``/``ubx`` (values may differ: they are updated per solve)."""
-    key = (np.isfinite(lbx).tobytes(), np.isfinite(ubx).tobytes(), (lbx == ubx).tobytes())
+def convex_subproblem(nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray, solver: str = "clarabel") -> ConvexSubproblem:
+    """The process's one :class:`ConvexSubproblem` for ``nlp``, ``solver`` and the pattern of finite and equal
+    bounds in ``lbx``/``ubx`` (values may differ: they are updated per solve)."""
+    key = (solver, np.isfinite(lbx).tobytes(), np.isfinite(ubx).tobytes(), (lbx == ubx).tobytes())
     built = _SUBPROBLEMS.setdefault(nlp, {})
     if key not in built:
-        built[key] = ConvexSubproblem(nlp, lbx, ubx)
+        built[key] = ConvexSubproblem(nlp, lbx, ubx, solver)
     sub = built[key]
     sub.bind(lbx, ubx)
     return sub
@@ -246,7 +313,7 @@ def solve_ptr(
 
     ``problem`` supplies parameter values and bounds, as in :meth:`FlipNlp.solve`; ``settings`` default to
     its case's ``[ptr]`` table, ``throttle_cap`` and ``throttle_now`` as in :meth:`FlipNlp.bounds`. Each
-    iteration's cost, defect, virtual control, step, subproblem time and Clarabel status are in the result's
+    iteration's cost, defect, virtual control, step, subproblem time and QP solver status are in the result's
     ``history``.
     """
     problem = problem or nlp.problem
@@ -260,7 +327,7 @@ def solve_ptr(
     lbx, ubx = nlp.bounds(problem, throttle_cap, throttle_now=throttle_now)
     z = np.clip(nlp.initial_point(guess, problem), lbx, ubx)
     p = parameter_vector(problem)
-    sub = convex_subproblem(nlp, lbx, ubx)
+    sub = convex_subproblem(nlp, lbx, ubx, settings.subproblem_solver)
     scale = trust_scales(nlp, problem, settings)
     trust = 2.0 * settings.trust_region_weight / (problem.nodes * scale**2)  # a mean over the grid
     history = {k: [] for k in ("cost", "defect", "virtual_control", "step", "subproblem_s", "status")}

@@ -123,7 +123,8 @@ def run_crosscheck(
         solutions[Method.IPOPT_REFINED] = solution_from_nlp(check.refined.problem, check.refined.result)
     if ptr is not None:
         results[Method.PTR] = run_ptr(nlp, problem, ptr, warm_start, optimum)
-        solutions[Method.PTR] = Solution.from_result(problem, results[Method.PTR], f"ptr ({ptr} start, clarabel)")
+        label = f"ptr ({ptr} start, {problem.case.ptr.subproblem_solver})"
+        solutions[Method.PTR] = Solution.from_result(problem, results[Method.PTR], label)
     reference = check.reference
     check.comparison = {label: control_mae_percent(problem, s, reference) for label, s in solutions.items()}
     if sensitivities and results[check.reference_label].converged:
