@@ -283,6 +283,8 @@ def _validate_closed_loop(case: Case) -> None:
         value = getattr(g, name)
         _check(value in choices, f"guidance.{name}", f"expected one of {', '.join(choices)}, got {value!r}")
     _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
+    _check(g.ptr_max_iterations >= g.ptr_iterations, "guidance.ptr_max_iterations",
+           f"must be >= guidance.ptr_iterations ({g.ptr_iterations}), got {g.ptr_max_iterations}")  # fmt: skip
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
     weight = g.ptr_trust_region_weight
     _check(weight > 0, "guidance.ptr_trust_region_weight", f"must be > 0, got {weight}")

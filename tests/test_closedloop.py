@@ -532,22 +532,23 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
     case = with_settings(small_case, ["guidance.solver=ptr"])
     weights = []
 
-    def solve_ptr(nlp, guess, problem, settings, **bounds):
-        weights.append((settings.trust_region_weight, settings.max_iterations))
-        return original(nlp, guess, problem, settings, **bounds)
+    def solve_ptr(nlp, guess, problem, settings, **options):
+        weights.append((settings.trust_region_weight, settings.max_iterations, options["feasible_after"]))
+        return original(nlp, guess, problem, settings, **options)
 
     original = guidance.solve_ptr
     monkeypatch.setattr(guidance, "solve_ptr", solve_ptr)
     draw = dataclasses.replace(zero_draw(case), thrust_bias=-0.03, wind_mps=4.0)
     flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
     own = case.guidance.ptr_trust_region_weight
-    assert set(weights) == {(own, 3)} and case.ptr.trust_region_weight != own  # the re-plans' own weight
+    g = case.guidance
+    assert set(weights) == {(own, g.ptr_max_iterations, g.ptr_iterations)} and case.ptr.trust_region_weight != own
     flight = flights["closed_loop"]
     assert touchdown(flights["truth"], flight, case)["landed"]
     accepted = [r for r in flight.resolves if r["accepted"]]
     assert len(accepted) >= 0.8 * len(flight.resolves)  # all 19 here (solver rounding may cost one or two)
     assert all(r["iterations"] <= 4 * 3 for r in flight.resolves)  # at most four attempts of at most 3 each
-    assert {r["status"] for r in accepted} <= {"Converged", "Max_Iterations"}  # flown when feasible, converged or not
+    assert {r["status"] for r in accepted} <= {"Converged", "Feasible"}  # flown when feasible, converged or not
     assert not any(r["late"] for r in flight.resolves)  # 3 subproblems at 50/s fit a 1 s re-plan interval
     slow = with_settings(case, ["guidance.ptr_iterations_per_s=2"])  # 2 per second: 3 need two intervals
     late = fly_methods(RunSpec(0, slow, draw, methods=("closed_loop",)))["closed_loop"]
@@ -640,6 +641,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, truth, guidance, touchdown"),
         ("guidance.solver=snopt", "guidance.solver: expected one of ipopt, ptr, got 'snopt'"),
         ("guidance.ptr_iterations=0", "guidance.ptr_iterations: must be >= 1, got 0"),
+        ("guidance.ptr_max_iterations=2", "guidance.ptr_max_iterations: must be >= guidance.ptr_iterations (3), got 2"),
         ("guidance.ptr_trust_region_weight=0", "guidance.ptr_trust_region_weight: must be > 0, got 0"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
         ("guidance.final_box_fraction=0", "guidance.final_box_fraction: must be in (0, 1], got 0"),

@@ -151,6 +151,22 @@ def test_an_iterate_is_feasible_by_its_own_defect_not_by_its_last_steps_virtual_
     assert not solve_ptr(nlp, Guess(ipopt.states, ipopt.controls, ipopt.final_time), settings=tight).feasible
 
 
+def test_a_real_time_iteration_stops_at_its_first_iterate_that_meets_the_dynamics(small_optima):
+    """``feasible_after``: from that many iterations on, PTR stops at the first iterate whose defect is within
+    the feasibility tolerance, and only then (the cold start's first iterates are not)."""
+    problem, nlp, ipopt, ptr = small_optima
+    never = dataclasses.replace(problem.case.ptr, virtual_control_tolerance=1e-30, max_iterations=6)
+    optimum = Guess(ipopt.states, ipopt.controls, ipopt.final_time)
+    stopped = solve_ptr(nlp, optimum, settings=never, feasible_after=2)
+    assert stopped.status == "Feasible" and stopped.iterations == 2 and stopped.feasible and not stopped.converged
+    assert solve_ptr(nlp, optimum, settings=never).iterations == 6  # without it: every iteration allowed
+    cold = solve_ptr(nlp, settings=never, feasible_after=1)
+    tolerance, defects = never.feasibility_tolerance, cold.history["defect"]
+    assert cold.status == "Feasible" and cold.iterations > 1, cold.history["defect"]
+    assert defects[-1] <= tolerance < min(defects[:-1])
+    assert cold.history["defect"][-1] == pytest.approx(ptr.history["defect"][cold.iterations - 1], rel=1e-6)
+
+
 def test_the_virtual_control_penalty_is_exact_at_the_optimum(small_optima):
     """An l1 penalty reproduces the constrained optimum when its weight exceeds every defect multiplier."""
     problem, nlp, ipopt, _ = small_optima

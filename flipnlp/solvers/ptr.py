@@ -99,7 +99,7 @@ class ConvexSubproblem:
     :data:`flipnlp.case.QP_SOLVERS`)."""
 
     def __init__(self, nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray, solver: str = "clarabel"):
-        self._jac, self._grad = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f"))
+        self._jac, self._grad, self._g, self._f = (nlp.oracle(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_g", "nlp_f"))
         self._hess = nlp.objective_hessian
         lbg, ubg = (np.broadcast_to(b, self._jac.sparsity_out(0).shape[0]).astype(float) for b in nlp.constraint_bounds)
         n, nd = lbx.size, nlp.defect_rows
@@ -150,6 +150,10 @@ class ConvexSubproblem:
     def bind(self, lbx: np.ndarray, ubx: np.ndarray) -> None:
         """Use these bounds' values (their pattern must be the one this subproblem was built for)."""
         self.lbx, self.ubx = lbx, ubx
+
+    def values(self, z: np.ndarray, p: np.ndarray) -> dict:
+        """The NLP's constraints and objective at ``z``, without derivatives (all that deciding to stop needs)."""
+        return {"g": np.asarray(self._g(z, p)).ravel(), "f": float(self._f(z, p))}
 
     def linearise(self, z: np.ndarray, p: np.ndarray) -> dict:
         """The NLP's values and derivatives at ``z``: constraints, Jacobian, objective, gradient, Hessian."""
@@ -308,13 +312,16 @@ def solve_ptr(
     settings: Ptr | None = None,
     throttle_cap: float | None = None,
     throttle_now: float | None = None,
+    feasible_after: int | None = None,
 ) -> PtrResult:
     """PTR from ``guess`` (the simple cold start when ``None``) on ``nlp``'s model and constraints.
 
     ``problem`` supplies parameter values and bounds, as in :meth:`FlipNlp.solve`; ``settings`` default to
-    its case's ``[ptr]`` table, ``throttle_cap`` and ``throttle_now`` as in :meth:`FlipNlp.bounds`. Each
-    iteration's cost, defect, virtual control, step, subproblem time and QP solver status are in the result's
-    ``history``.
+    its case's ``[ptr]`` table, ``throttle_cap`` and ``throttle_now`` as in :meth:`FlipNlp.bounds`. With
+    ``feasible_after``, PTR also stops (status ``"Feasible"``) at the first iterate from that many iterations on
+    that meets the dynamics (``settings.feasibility_tolerance``): a real-time iteration that goes on only while
+    its iterate cannot be flown. Each iteration's cost, defect, virtual control, step, subproblem time and QP
+    solver status are in the result's ``history``.
     """
     problem = problem or nlp.problem
     settings = settings or problem.case.ptr
@@ -333,7 +340,7 @@ def solve_ptr(
     history = {k: [] for k in ("cost", "defect", "virtual_control", "step", "subproblem_s", "status")}
     status, t0 = "Max_Iterations", time.perf_counter()
     lin = sub.linearise(z, p)
-    for _ in range(settings.max_iterations):
+    for i in range(1, settings.max_iterations + 1):
         step, virtual, solver_status, seconds = sub.solve(z, lin, trust, settings.virtual_control_weight)
         history["subproblem_s"].append(seconds)
         history["status"].append(solver_status)
@@ -341,17 +348,24 @@ def solve_ptr(
             status = f"Subproblem_Failed ({solver_status})"
             break
         z = z + step
-        lin = sub.linearise(z, p)
-        history["cost"].append(lin["f"])
-        history["defect"].append(float(np.max(np.abs(lin["g"][: sub.nd]))))
         history["virtual_control"].append(float(np.sum(np.abs(virtual))))
         history["step"].append(float(np.max(np.abs(step) / scale)))
-        if (
+        converged = (
             history["step"][-1] <= settings.step_tolerance
             and history["virtual_control"][-1] <= settings.virtual_control_tolerance
-        ):
+        )
+        may_stop = converged or i == settings.max_iterations or (feasible_after is not None and i >= feasible_after)
+        lin = sub.values(z, p) if may_stop else sub.linearise(z, p)  # no derivatives where PTR may stop
+        history["cost"].append(lin["f"])
+        history["defect"].append(float(np.max(np.abs(lin["g"][: sub.nd]))))
+        if converged:
             status = "Converged"
             break
+        if feasible_after is not None and i >= feasible_after and _meets_dynamics(history, settings):
+            status = "Feasible"
+            break
+        if may_stop and i < settings.max_iterations:
+            lin = sub.linearise(z, p)
     elapsed = time.perf_counter() - t0
     w = nlp.unflatten(z)
     grid = solved_grid(problem, w["tf"][:, 0]) if nlp.phased else None

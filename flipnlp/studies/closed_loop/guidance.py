@@ -136,9 +136,9 @@ class Planner:
     def solve(self, attempt: Attempt) -> tuple[Plan | None, str, int]:
         """One re-solve: ``(plan or None, the solver's status, iterations)``.
 
-        Ipopt's plan is flown when it converged; PTR's (``guidance.solver = "ptr"``: at most
-        ``guidance.ptr_iterations`` subproblems from the previous plan with the trust-region weight
-        ``guidance.ptr_trust_region_weight``, a real-time iteration) when it
+        Ipopt's plan is flown when it converged; PTR's (``guidance.solver = "ptr"``: ``guidance.ptr_iterations``
+        subproblems from the previous plan with the trust-region weight ``guidance.ptr_trust_region_weight``, and
+        more up to ``guidance.ptr_max_iterations`` while the iterate does not meet the dynamics) when it
         converged or its last iterate meets the dynamics (``ptr.feasibility_tolerance``): every other
         constraint holds at every PTR iterate.
         """
@@ -154,9 +154,11 @@ class Planner:
         if (a.solver or self.guidance.solver) == "ptr":
             g = self.guidance
             settings = dataclasses.replace(
-                problem.case.ptr, max_iterations=g.ptr_iterations, trust_region_weight=g.ptr_trust_region_weight
+                problem.case.ptr, max_iterations=g.ptr_max_iterations, trust_region_weight=g.ptr_trust_region_weight
             )
-            result = solve_ptr(nlp, guess, problem, settings, throttle_cap=a.cap, throttle_now=now)
+            result = solve_ptr(
+                nlp, guess, problem, settings, throttle_cap=a.cap, throttle_now=now, feasible_after=g.ptr_iterations
+            )
             flyable = result.converged or result.feasible
         else:
             max_iter = self.guidance.max_iterations if a.max_iter is None else a.max_iter
