@@ -202,7 +202,7 @@ class Guidance:
     solver_iterations_per_s: float
     solver: str  # "ipopt" or "ptr": who re-solves in flight
     ptr_iterations: int  # PTR: convex subproblems per attempt (a real-time iteration scheme)
-    ptr_max_iterations: int  # PTR: ...and at most this many while its iterate does not meet the dynamics
+    ptr_max_iterations: int  # PTR: the re-timing after a failed re-plan: at most this many while not flyable
     ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
     ptr_trust_region_weight: float  # PTR: the re-plans' trust-region weight w_tr (the cold solve's is [ptr]'s)
     free_time_fallback: bool

@@ -339,6 +339,33 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert not any(r["accepted"] for r in flight.resolves)
 
 
+def test_ptrs_retiming_after_a_failed_replan_may_run_longer(small_case, monkeypatch):
+    """With PTR every attempt runs ``ptr_iterations`` subproblems, but the free landing time tried after a re-plan
+    that failed may go on to ``ptr_max_iterations`` while its iterate cannot be flown."""
+    from flipnlp.studies.closed_loop import guidance
+    from flipnlp.studies.closed_loop.study import nominal_plan
+
+    case = with_settings(small_case, ["guidance.solver=ptr", "guidance.ptr_iterations=2",
+                                      "guidance.ptr_max_iterations=5"])  # fmt: skip
+    plan, planner = nominal_plan(case)
+    calls, original = [], guidance.solve_ptr
+
+    def failing(nlp, guess, problem, settings, **options):
+        calls.append((settings.max_iterations, options["feasible_after"], nlp.free_time))
+        result = original(nlp, guess, problem, dataclasses.replace(settings, max_iterations=1), **options)
+        result.status, result.feasible = "Max_Iterations", False
+        return result
+
+    monkeypatch.setattr(guidance, "solve_ptr", failing)
+    monkeypatch.setattr(planner, "guidance", case.guidance)
+    flight = fly_closed_loop(Truth(case, zero_draw(case)), planner, plan, estimate=False, reserve=0.0)
+    # the first re-plan, none failed before it: the fixed t_f, then a free one, two subproblems each
+    assert calls[:2] == [(2, 2, False), (2, 2, True)]
+    # after it failed: the fixed t_f with two, the free t_f with up to five
+    assert calls[2:] == [(2, 2, False), (5, 2, True)] * (len(flight.resolves) - 1)
+    assert len(flight.resolves) > 3 and not any(r["accepted"] for r in flight.resolves)
+
+
 def test_a_reserve_that_fails_is_halved_before_its_release(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.study import nominal_plan
 

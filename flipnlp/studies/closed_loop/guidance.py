@@ -66,7 +66,8 @@ from flipnlp.studies.closed_loop.truth import Truth
 class Attempt:
     """One re-solve's question to the :class:`Planner`: land at ``landing_s`` [s] from ``x`` (non-dimensional)
     measured at ``t_s`` [s], with the :data:`ESTIMATED` ``factors``, warm from the ``previous`` plan; ``cap`` a
-    throttle reserve, ``free_time`` a free landing time, ``max_iter`` Ipopt's limit (None: the guidance's),
+    throttle reserve, ``free_time`` a free landing time, ``max_iter`` the solver's iteration limit (None: the
+    guidance's),
     ``solver`` who solves it (None: ``guidance.solver``), ``box`` whether it may end inside
     :attr:`Planner.terminal_box` instead of on the target; ``throttle_now`` the engine's modelled throttle when
     the plan starts [-] (NaN: unknown), from which the plan's first throttle moves at the plans' slew limit."""
@@ -138,7 +139,7 @@ class Planner:
 
         Ipopt's plan is flown when it converged; PTR's (``guidance.solver = "ptr"``: ``guidance.ptr_iterations``
         subproblems from the previous plan with the trust-region weight ``guidance.ptr_trust_region_weight``, and
-        more up to ``guidance.ptr_max_iterations`` while the iterate does not meet the dynamics) when it
+        more up to the attempt's ``max_iter`` while the iterate does not meet the dynamics) when it
         converged or its last iterate meets the dynamics (``ptr.feasibility_tolerance``): every other
         constraint holds at every PTR iterate.
         """
@@ -153,8 +154,9 @@ class Planner:
         now = None if math.isnan(a.throttle_now) else a.throttle_now
         if (a.solver or self.guidance.solver) == "ptr":
             g = self.guidance
+            limit = g.ptr_iterations if a.max_iter is None else a.max_iter
             settings = dataclasses.replace(
-                problem.case.ptr, max_iterations=g.ptr_max_iterations, trust_region_weight=g.ptr_trust_region_weight
+                problem.case.ptr, max_iterations=limit, trust_region_weight=g.ptr_trust_region_weight
             )
             result = solve_ptr(
                 nlp, guess, problem, settings, throttle_cap=a.cap, throttle_now=now, feasible_after=g.ptr_iterations
@@ -250,9 +252,10 @@ class Replanner:
         :attr:`Planner.terminal_box`. Once a free landing time has been needed, the next re-plan tries it first
         and the fixed time second: the problem that just failed would most likely fail again. Each attempt may
         spend ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at most one re-plan
-        interval's. Every attempt starts from the previous plan and its multipliers; after a re-plan that failed
-        every attempt, the free-time attempt starts from a landing ``guidance.retime_guess_s`` later than the
-        plan's.
+        interval's; with PTR each runs ``guidance.ptr_iterations`` subproblems, the free landing time after a
+        re-plan that failed up to ``guidance.ptr_max_iterations`` while its iterate does not meet the dynamics.
+        Every attempt starts from the previous plan and its multipliers; after a re-plan that failed every attempt,
+        the free-time attempt starts from a landing ``guidance.retime_guess_s`` later than the plan's.
         """
         g, flight = self.guidance, self.flight
         stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
@@ -271,7 +274,10 @@ class Replanner:
         iterations, released, retimed = 0, False, False
         for cap, free_time, on_alternative, box in attempts:
             landing_s = plan.end_s + later_s if free_time else plan.end_s
-            limit = reserve_limit if cap is not None else g.max_iterations
+            if g.solver == "ptr":  # the re-timing after a failed re-plan may go on while it cannot be flown
+                limit = g.ptr_max_iterations if free_time and stuck else g.ptr_iterations
+            else:
+                limit = reserve_limit if cap is not None else g.max_iterations
             factors = alternative if on_alternative else self.estimator.estimate
             x = initial(factors)
             asked = Attempt(x, t_s, landing_s, factors, plan, cap, free_time, limit, box=box, throttle_now=throttle)
