@@ -124,7 +124,7 @@ def test_ptr_reaches_ipopts_optimum_from_the_cold_start(small_optima):
     history = ptr.history
     assert history["virtual_control"][-1] <= problem.case.ptr.virtual_control_tolerance
     assert history["step"][-1] <= problem.case.ptr.step_tolerance
-    assert set(history["status"]) <= set(SOLVED)  # Clarabel solved every subproblem
+    assert set(history["status"]) <= set(SOLVED)  # the QP solver solved every subproblem
     assert Solution.from_result(problem, ptr, "ptr").success
 
 
@@ -230,9 +230,10 @@ def test_clarabel_and_piqp_take_the_same_step(tmp_path, case):
     assert np.abs(virtual_c - virtual_p).sum() < 1e-5 * max(1.0, np.abs(virtual_c).sum())
 
 
-def test_ptr_with_piqp_reaches_the_optimum_clarabel_reaches(small_optima):
+def test_ptr_reaches_the_same_optimum_with_clarabel(small_optima):
     problem, nlp, _, ptr = small_optima
-    settings = dataclasses.replace(problem.case.ptr, subproblem_solver="piqp")
+    assert problem.case.ptr.subproblem_solver == "piqp"  # the case file's
+    settings = dataclasses.replace(problem.case.ptr, subproblem_solver="clarabel")
     other = solve_ptr(nlp, settings=settings)
     assert other.converged and ptr.converged
     # both PTR runs stop at the same step tolerance (0.1 % of each range): J within 1e-6, controls within 0.1 %
@@ -262,7 +263,7 @@ def test_three_methods_side_by_side_in_the_files_the_table_and_the_figure(tmp_pa
     result = run_cli("solve", *args, "--no-compile", "--no-plots", "--no-progress", "--out", str(out))
     assert result.returncode == 0, result.stderr
     ptr, ipopt = (json.loads((out / f"solution_{m}.json").read_text()) for m in ("ptr", "ipopt"))
-    assert ptr["method"] == "ptr (cold start, clarabel)" and ptr["status"] == "Converged" and ptr["success"]
+    assert ptr["method"] == "ptr (cold start, piqp)" and ptr["status"] == "Converged" and ptr["success"]
     assert abs(ptr["verification"]["fuel_kg"] - ipopt["verification"]["fuel_kg"]) < 0.1  # kg, one optimum
     assert len(ptr["history"]["step"]) == ptr["iterations"] and set(ptr["history"]) >= {"defect", "subproblem_s"}
     report = json.loads((out / "report.json").read_text())
@@ -285,7 +286,7 @@ def test_the_python_api_runs_ptr_from_ipopts_optimum():
     problem = small_problem(nodes=20, substeps=8)
     check = run_crosscheck(problem, ptr="ipopt")
     ptr = check.solutions[Method.PTR]
-    assert ptr.success and ptr.iterations <= 2 and ptr.method == "ptr (ipopt start, clarabel)"
+    assert ptr.success and ptr.iterations <= 2 and ptr.method == "ptr (ipopt start, piqp)"
     assert check.comparison[Method.PTR]["throttle_mae_pct"] < 0.1  # % of range: within its step tolerance (0.1 %)
     with pytest.raises(ValueError, match="ptr: a warm start needs Adam's solution or a warm-start file"):
         run_crosscheck(problem, ptr="warm")

@@ -127,8 +127,9 @@ def add_nlp_arguments(solve: argparse.ArgumentParser) -> None:
         type=method_list,
         default=DEFAULT_METHODS,
         metavar="LIST",
-        help="the methods to run and compare, from adam, ipopt, ptr (successive convexification with Clarabel; "
-        "writes solution_ptr.json), e.g. adam,ipopt,ptr; ipopt is always among them (default: adam,ipopt)",
+        help="the methods to run and compare, from adam, ipopt, ptr (successive convexification, its QP solver "
+        "the case's ptr.subproblem_solver; writes solution_ptr.json), e.g. adam,ipopt,ptr; ipopt is always among "
+        "them (default: adam,ipopt)",
     )
     nlp.add_argument(
         "--ptr-start",
