@@ -569,7 +569,7 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
     flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
     own = case.guidance.ptr_trust_region_weight
     g = case.guidance
-    assert set(weights) == {(own, g.ptr_max_iterations, g.ptr_iterations)} and case.ptr.trust_region_weight != own
+    assert set(weights) == {(own, g.ptr_iterations, g.ptr_iterations)} and case.ptr.trust_region_weight != own
     flight = flights["closed_loop"]
     assert touchdown(flights["truth"], flight, case)["landed"]
     accepted = [r for r in flight.resolves if r["accepted"]]
