@@ -188,16 +188,18 @@ def test_an_unreachable_landing_is_not_converged_and_not_verified(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "solver, status", [("clarabel", "PrimalInfeasible"), ("piqp", "PIQP_MAX_ITER_REACHED")], ids=["clarabel", "piqp"]
+    "solver, statuses",
+    [("clarabel", {"PrimalInfeasible"}), ("piqp", {"PIQP_PRIMAL_INFEASIBLE", "PIQP_MAX_ITER_REACHED"})],
+    ids=["clarabel", "piqp"],
 )
-def test_a_failed_subproblem_is_reported_with_the_solvers_status(solver, status):
-    """Clarabel certifies the infeasibility; PIQP runs out of iterations (its infeasibility detection does not
-    see crossed bounds). Either way PTR stops and says which."""
+def test_a_failed_subproblem_is_reported_with_the_solvers_status(solver, statuses):
+    """Clarabel certifies the infeasibility; so does PIQP 0.7, while PIQP 0.6 runs out of iterations (its
+    detection did not see crossed bounds). Either way PTR stops and says which."""
     problem = small_problem(nodes=10, substeps=2)
     cap = problem.throttle_bounds[0] / 2  # a throttle cap below the minimum: no point satisfies the bounds
     settings = dataclasses.replace(problem.case.ptr, subproblem_solver=solver)
     result = solve_ptr(FlipNlp(problem), throttle_cap=cap, settings=settings)
-    assert result.status == f"Subproblem_Failed ({status})", result.status
+    assert result.status in {f"Subproblem_Failed ({status})" for status in statuses}, result.status
     assert not result.converged and not result.feasible and result.iterations == 1
 
 
