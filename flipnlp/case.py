@@ -155,6 +155,10 @@ def _check(condition: bool, key: str, message: str) -> None:
         raise InputError(f"{key}: {message}")
 
 
+def _check_choice(value: str, key: str, choices: tuple[str, ...]) -> None:
+    _check(value in choices, key, f"expected one of {', '.join(choices)}, got {value!r}")
+
+
 def validate(case: Case) -> Case:
     """Refuse physically impossible values; return ``case`` unchanged otherwise."""
     v, t = case.vehicle, case.time
@@ -167,8 +171,7 @@ def validate(case: Case) -> Case:
             if key in MAY_BE_ZERO:
                 _check(value >= 0, key, f"must be >= 0, got {value}")
             elif isinstance(value, str):
-                choices = CHOICES[key]
-                _check(value in choices, key, f"expected one of {', '.join(choices)}, got {value!r}")
+                _check_choice(value, key, CHOICES[key])
             elif not isinstance(value, bool):
                 _check(value > 0, key, f"must be > 0, got {value}")
     for name in ("length_m", "velocity_mps", "mass_kg"):  # their squares and cubes must stay floating-point numbers
@@ -280,8 +283,7 @@ def _validate_closed_loop(case: Case) -> None:
     _check(g.replan_every_s > 0, "guidance.replan_every_s", f"must be > 0, got {g.replan_every_s}")
     _check(g.max_iterations >= 1, "guidance.max_iterations", f"must be >= 1, got {g.max_iterations}")
     for name, choices in (("solver", GUIDANCE_SOLVERS), ("tracking", TRACKING_MODES)):
-        value = getattr(g, name)
-        _check(value in choices, f"guidance.{name}", f"expected one of {', '.join(choices)}, got {value!r}")
+        _check_choice(getattr(g, name), f"guidance.{name}", choices)
     _check(g.ptr_iterations >= 1, "guidance.ptr_iterations", f"must be >= 1, got {g.ptr_iterations}")
     _check(g.ptr_max_iterations >= g.ptr_iterations, "guidance.ptr_max_iterations",
            f"must be >= guidance.ptr_iterations ({g.ptr_iterations}), got {g.ptr_max_iterations}")  # fmt: skip

@@ -175,10 +175,8 @@ class ConvexSubproblem:
         Clarabel's string, or PIQP's status name with "Solved" for a solved QP.
         """
         q = np.concatenate([lin["grad"], np.full(2 * self.nd, weight)])
-        P_values = self._P.values(np.concatenate([lin["hess"], trust]))
-        t0 = time.perf_counter()
-        y, status = self._qp.solve(z, lin["g"], P_values, q, np.append(lin["jac"], 1.0))
-        elapsed = time.perf_counter() - t0
+        P_source = np.concatenate([lin["hess"], trust])
+        y, status, elapsed = self._qp.solve(z, lin["g"], P_source, q, np.append(lin["jac"], 1.0))
         n, nd = self.n, self.nd
         return y[:n], y[n : n + nd] - y[n + nd :], status, elapsed
 
@@ -201,7 +199,8 @@ class _ClarabelQp:
         self.A = entries.assembly((start + 2 * sub.nd, sub.size), sub.one + 1)  # ν± ≥ 0: the last rows
         self.solver = None
 
-    def solve(self, z, g, P_values, q, A_source) -> tuple[np.ndarray, str]:
+    def solve(self, z, g, P_source, q, A_source) -> tuple[np.ndarray, str, float]:
+        """The solution ``y``, Clarabel's status and the time its solve took [s]."""
         s, r = self.sub, self.sub.rows
         b = np.concatenate(
             [
@@ -219,13 +218,13 @@ class _ClarabelQp:
             settings.verbose, settings.presolve_enable = False, False
             settings.equilibrate_enable, settings.iterative_refinement_enable = False, False
             cones = [clarabel.ZeroConeT(self.equalities), clarabel.NonnegativeConeT(b.size - self.equalities)]
-            P = s._P.pattern.copy()
-            P.data = P_values
-            self.solver = clarabel.DefaultSolver(P, q, self.A.matrix(A_source), b, cones, settings)
+            P, A = s._P.matrix(P_source), self.A.matrix(A_source)
+            self.solver = clarabel.DefaultSolver(P, q, A, b, cones, settings)
         else:
-            self.solver.update(P=P_values, q=q, A=self.A.values(A_source), b=b)
+            self.solver.update(P=s._P.values(P_source), q=q, A=self.A.values(A_source), b=b)
+        t0 = time.perf_counter()
         solution = self.solver.solve()
-        return np.asarray(solution.x), str(solution.status)
+        return np.asarray(solution.x), str(solution.status), time.perf_counter() - t0
 
 
 class _PiqpQp:
@@ -242,28 +241,28 @@ class _PiqpQp:
         self.inequalities = np.union1d(r["g_up"], r["g_lo"])
         entries = _Entries()
         sub.jacobian_rows(entries, self.inequalities, 0, 1.0)
-        entries.add(np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), 1.0)  # an empty G still has a pattern
         self.G = entries.assembly((self.inequalities.size, sub.size), sub.one + 1)
         self.solver = None
 
-    def solve(self, z, g, P_values, q, A_source) -> tuple[np.ndarray, str]:
+    def solve(self, z, g, P_source, q, A_source) -> tuple[np.ndarray, str, float]:
+        """The solution ``y``, PIQP's status ("Solved" or its name) and the time its solve took [s]."""
         s, r, i = self.sub, self.sub.rows, self.inequalities
         b = np.concatenate([s.lbg[r["g_eq"]] - g[r["g_eq"]], s.lbx[r["x_eq"]] - z[r["x_eq"]]])
         lower = np.concatenate([s.lbx - z, np.zeros(2 * s.nd)])
         upper = np.concatenate([s.ubx - z, np.full(2 * s.nd, np.inf)])
         lower[r["x_eq"]], upper[r["x_eq"]] = -np.inf, np.inf  # fixed variables: rows of A
-        P = s._P.pattern.copy()
-        P.data = P_values
-        data = dict(P=P, c=q, A=self.A.matrix(A_source), b=b, G=self.G.matrix(A_source), h_l=s.lbg[i] - g[i],
-                    h_u=s.ubg[i] - g[i], x_l=lower, x_u=upper)  # fmt: skip
+        data = dict(P=s._P.matrix(P_source), c=q, A=self.A.matrix(A_source), b=b, G=self.G.matrix(A_source),
+                    h_l=s.lbg[i] - g[i], h_u=s.ubg[i] - g[i], x_l=lower, x_u=upper)  # fmt: skip
         if self.solver is None:
             self.solver = piqp.SparseSolver()
             self.solver.settings.verbose = False
             self.solver.setup(**data)
         else:
             self.solver.update(**data)
+        t0 = time.perf_counter()
         status = self.solver.solve()
-        return np.array(self.solver.result.x), "Solved" if status == piqp.PIQP_SOLVED else status.name
+        elapsed = time.perf_counter() - t0
+        return np.array(self.solver.result.x), "Solved" if status == piqp.PIQP_SOLVED else status.name, elapsed
 
 
 _SUBPROBLEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
