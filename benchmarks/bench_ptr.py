@@ -32,7 +32,7 @@ from flipnlp.case import QP_SOLVERS
 from flipnlp.problem import parameter_vector
 from flipnlp.solution import Solution
 from flipnlp.solvers.codegen import Evaluation
-from flipnlp.solvers.ptr import convex_subproblem, solve_ptr, trust_scales
+from flipnlp.solvers.ptr import convex_subproblem, solve_ptr, trust_diagonal, trust_scales
 from flipnlp.studies.crosscheck import optimum_guess
 
 CASES = (("1", 0.5), ("1", 1.0), ("1", 1.5), ("2", None), ("3", None))
@@ -99,7 +99,7 @@ def one_subproblem(problem, nlp):
     lbx, ubx = nlp.bounds(problem)
     sub = convex_subproblem(nlp, lbx, ubx)
     lin = sub.linearise(z, parameter_vector(problem))
-    trust = 2.0 * problem.case.ptr.trust_region_weight / (problem.nodes * trust_scales(nlp, problem) ** 2)
+    trust = trust_diagonal(nlp, problem)
     return sub, z, lin, trust, problem.case.ptr.virtual_control_weight, lbx, ubx
 
 

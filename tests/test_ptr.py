@@ -208,7 +208,7 @@ def test_clarabel_and_piqp_take_the_same_step(tmp_path, case):
     """One subproblem, two interior-point QP solvers, two forms (every bound a row for Clarabel; bounds as
     bounds for PIQP): the same step. Both stop at 1e-8 residuals; the QP's smallest curvature is the trust
     region's (~1e-2 here), so the steps agree to ~1e-6 of each variable's range, and 1e-5 leaves room for BLAS."""
-    from flipnlp.solvers.ptr import trust_scales
+    from flipnlp.solvers.ptr import trust_diagonal, trust_scales
 
     if case == 3:
         problem = build_problem(load_case(write_case(tmp_path, case3_table(4))))
@@ -217,8 +217,7 @@ def test_clarabel_and_piqp_take_the_same_step(tmp_path, case):
     nlp = FlipNlp(problem)
     lbx, ubx = nlp.bounds(problem)
     z = np.clip(perturbed_point(nlp, problem), lbx, ubx)
-    scale = trust_scales(nlp, problem)
-    trust = 2.0 * problem.case.ptr.trust_region_weight / (problem.nodes * scale**2)
+    scale, trust = trust_scales(nlp, problem), trust_diagonal(nlp, problem)
     steps = {}
     for solver in ("clarabel", "piqp"):
         sub = convex_subproblem(nlp, lbx, ubx, solver)

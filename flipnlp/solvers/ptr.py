@@ -304,6 +304,12 @@ def trust_scales(nlp: FlipNlp, problem: Problem, settings: Ptr | None = None) ->
     return nlp.flatten({name: np.broadcast_to(blocks[name], shape) for name, shape in nlp.shapes.items()})
 
 
+def trust_diagonal(nlp: FlipNlp, problem: Problem, settings: Ptr | None = None) -> np.ndarray:
+    """The trust region's diagonal ``2 w_tr / (K S²)`` (n,): a mean over the K intervals (:func:`trust_scales`)."""
+    settings = settings or problem.case.ptr
+    return 2.0 * settings.trust_region_weight / (problem.nodes * trust_scales(nlp, problem, settings) ** 2)
+
+
 def solve_ptr(
     nlp: FlipNlp,
     guess: Guess | None = None,
@@ -334,8 +340,7 @@ def solve_ptr(
     z = np.clip(nlp.initial_point(guess, problem), lbx, ubx)
     p = parameter_vector(problem)
     sub = convex_subproblem(nlp, lbx, ubx, settings.subproblem_solver)
-    scale = trust_scales(nlp, problem, settings)
-    trust = 2.0 * settings.trust_region_weight / (problem.nodes * scale**2)  # a mean over the grid
+    scale, trust = trust_scales(nlp, problem, settings), trust_diagonal(nlp, problem, settings)
     history = {k: [] for k in ("cost", "defect", "virtual_control", "step", "subproblem_s", "status")}
     status, t0 = "Max_Iterations", time.perf_counter()
     lin = sub.linearise(z, p)
