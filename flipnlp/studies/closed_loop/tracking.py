@@ -19,16 +19,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from flipnlp.studies.closed_loop.estimation import propagate
 from flipnlp.studies.closed_loop.flight import EPS_S, Plan
 from flipnlp.studies.closed_loop.lqr import bryson_weights, linearise, riccati_gains
-
-if TYPE_CHECKING:  # guidance imports this module
-    from flipnlp.studies.closed_loop.guidance import Planner
 
 
 def window_maps(A: np.ndarray, B: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,9 +42,10 @@ def window_maps(A: np.ndarray, B: np.ndarray, edges: np.ndarray) -> tuple[np.nda
 
 
 class PlanTracker:
-    """The feedback of the module docstring for one flight's ``planner``, its gains computed once per plan."""
+    """The feedback of the module docstring for one flight's ``planner`` (a
+    :class:`~flipnlp.studies.closed_loop.guidance.Planner`), its gains computed once per plan."""
 
-    def __init__(self, planner: Planner, mode: str):
+    def __init__(self, planner, mode: str):
         self.planner, self.interval_s, self.mode = planner, planner.guidance.replan_every_s, mode
         self._plan, self._gains, self._edges, self._factors = None, None, None, None
 
