@@ -295,7 +295,7 @@ def _validate_closed_loop(case: Case) -> None:
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s", "density_scale_height_m",
                                         "gimbal_rate_max_degps", "final_box_s", "gate_height_m", "descent_hold_s",
-                                        "gate_throttle_band", "reserve_halvings"))  # fmt: skip
+                                        "gate_throttle_band", "reserve_halvings", "gimbal_trim_prior_deg"))  # fmt: skip
     _check(g.gate_throttle_band == 0 or g.upright_final_s > 0, "guidance.gate_throttle_band",
            "needs guidance.upright_final_s > 0 (the stretch it holds)")  # fmt: skip
     fraction = g.final_box_fraction
@@ -306,7 +306,7 @@ def _validate_closed_loop(case: Case) -> None:
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",
                  "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps",
-                 "gate_speed_mps", "descent_velocity_mps", "descent_gimbal_deg"):  # fmt: skip
+                 "gate_speed_mps", "descent_velocity_mps", "descent_gimbal_deg", "gimbal_trim_noise_deg"):  # fmt: skip
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
     for key, reserve in (
         ("guidance.thrust_reserve", g.thrust_reserve),

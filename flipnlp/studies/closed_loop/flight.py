@@ -81,18 +81,21 @@ class Flight:
         return z
 
 
-def fly(truth: Truth, flight: Flight, z: np.ndarray, t0_s: float, t1_s: float, plan: Plan, lead_s: float = 0.0):
+def fly(
+    truth: Truth, flight: Flight, z: np.ndarray, t0_s: float, t1_s: float, plan: Plan, lead_s: float = 0.0, trim=None
+):
     """Fly ``plan``'s commands from ``t0`` to ``t1`` [s] in the truth, appending segments; stop at contact.
 
-    ``lead_s``: the throttle is sent that far [s] ahead of the plan (:meth:`Plan.sent`). Returns the truth's
-    state and the commands flown as ``(dt, u)`` pieces (non-dimensional, for the estimator).
+    ``lead_s``: the throttle is sent that far [s] ahead of the plan (:meth:`Plan.sent`); ``trim``: a
+    :class:`~flipnlp.studies.closed_loop.trim.GimbalTrim` whose offset each gimbal command sent is less. Returns the
+    truth's state and the commands meant as ``(dt, u)`` pieces (non-dimensional, for the filters).
     """
     switches = plan.switch_times(t0_s, t1_s, lead_s)
     cuts = np.unique(np.concatenate([[t0_s, t1_s], switches, truth.gust_times(t0_s, t1_s)]))
     flown = []
     for a, b in itertools.pairwise(cuts):
         command = plan.sent(0.5 * (a + b), lead_s)
-        segment = truth.segment(float(a), float(b), command)
+        segment = truth.segment(float(a), float(b), command if trim is None else trim.sent(command))
         z, segment["t_end_s"] = truth.fly(z, segment)
         for key, value in segment.items():
             flight.segments.setdefault(key, []).append(value)

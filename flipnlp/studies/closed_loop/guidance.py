@@ -320,16 +320,18 @@ def fly_closed_loop(
     record_plans: bool = False,
     estimator: FactorEstimator | None = None,
     tracking: str = "off",
+    trim: bool = False,
 ) -> Flight:
     """Fly one run with re-planning (see the module docstring); the first plan starts from ``nominal``.
 
     ``estimate``: fold each interval into ``estimator`` (default: a
     :class:`~flipnlp.studies.closed_loop.estimation.FactorEstimator` for this run) and plan with its estimate;
     ``reserve``: the throttle plans keep back [-]; ``tracking``: the feedback around the plan flown
-    (:mod:`~flipnlp.studies.closed_loop.tracking`; ``guidance.tracking`` for the full guidance).
+    (:mod:`~flipnlp.studies.closed_loop.tracking`; ``guidance.tracking`` for the full guidance); ``trim``: send the
+    gimbal commands less the servo offset estimated from the encoder (:mod:`~flipnlp.studies.closed_loop.trim`).
     """
     g, p = planner.guidance, planner.problem
-    navigation = Navigation(truth, p, g)
+    navigation = Navigation(truth, p, g, trim=trim)
     if estimator is None:
         noise_mps = max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps)
         estimator = FactorEstimator(p, g, noise_mps, mass_read=navigation.sensors.perfect)
@@ -351,7 +353,7 @@ def fly_closed_loop(
         tf = plan.end_s
         # less than the fly-out left after this interval: to the end on this plan, whatever arrives meanwhile
         t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
-        z, flown = fly(truth, flight, z, t, t_next, flown_plan, replanner.throttle_lead_s)
+        z, flown = fly(truth, flight, z, t, t_next, flown_plan, replanner.throttle_lead_s, navigation.trim)
         flown, throttle = replanner.delivered(flown, throttle)
         previous, measured = measured, navigation.step(z, flown, estimator.estimate)
         if estimate and flight.contact_s is None:

@@ -150,7 +150,7 @@ def track(
             deviation = np.append(deviation, 0.0 if math.isnan(throttle) else throttle - nominal.controls[0, k])
         command = np.clip(nominal.controls[:, k] - gains[k] @ deviation, problem.control_lower, problem.control_upper)
         held = Plan(times[k], times[k + 1] - times[k], nominal.states[:, k : k + 2], command[:, None])
-        z, flown = fly(truth, flight, z, times[k], times[k + 1], held)
+        z, flown = fly(truth, flight, z, times[k], times[k + 1], held, trim=navigation.trim)
         flown, throttle = delivered(flown, throttle, engine_time_constant)
         if flight.contact_s is not None:
             break

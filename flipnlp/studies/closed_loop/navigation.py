@@ -21,6 +21,7 @@ import numpy as np
 from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.trim import GimbalTrim
 from flipnlp.studies.closed_loop.truth import NAV_AXES, Truth
 
 READ = slice(0, 6)  # x, y, pitch, vx, vy, pitch rate
@@ -118,28 +119,38 @@ class NavigationFilter:
 
 
 class Navigation:
-    """What the guidance is told, once per interval: the filtered state (or the truth, when perfect)."""
+    """What the guidance is told, once per interval: the filtered state (or the truth, when perfect).
 
-    def __init__(self, truth: Truth, problem: Problem, guidance: Guidance):
+    ``trim``: estimate the gimbal servo's offset from the encoder (:attr:`trim`, a
+    :class:`~flipnlp.studies.closed_loop.trim.GimbalTrim` of ``guidance.gimbal_trim_prior_deg`` and
+    ``gimbal_trim_noise_deg``; without it the trim stays at zero).
+    """
+
+    def __init__(self, truth: Truth, problem: Problem, guidance: Guidance, trim: bool = False):
         self.sensors = Sensors(truth)
         mass_sigma = truth.case.disturbance.mass_kg / math.sqrt(3.0)  # the draw's uniform spread
         self.filter = NavigationFilter(problem, guidance, self.sensors.sigma, max(mass_sigma, 1.0))
-        self.last_reading = None
+        prior = guidance.gimbal_trim_prior_deg if trim else 0.0
+        self.trim = GimbalTrim(problem, prior, guidance.gimbal_trim_noise_deg)
+        self.last_reading, self.gimbal = None, math.nan
 
     def start(self, z: np.ndarray) -> np.ndarray:
         """The first estimate, from the truth's initial state ``z``."""
+        self.gimbal = float(z[7])
         if self.sensors.perfect:
             return z[:8].copy()
         self.last_reading = self.sensors.read(z)
-        return self.filter.start(self.last_reading, float(z[7]))
+        return self.filter.start(self.last_reading, self.gimbal)
 
     def step(self, z: np.ndarray, pieces: list, estimate: np.ndarray) -> np.ndarray:
-        """The estimate after flying ``pieces`` (commanded), read at the truth's state ``z``."""
+        """The estimate after flying ``pieces`` (the commands meant), read at the truth's state ``z``."""
+        before, self.gimbal = self.gimbal, float(z[7])
+        self.trim.update(before, pieces, self.gimbal)
         if self.sensors.perfect:
             return z[:8].copy()
         self.filter.predict(pieces, estimate)
         self.last_reading = self.sensors.read(z)
-        return self.filter.update(self.last_reading, float(z[7]))
+        return self.filter.update(self.last_reading, self.gimbal)
 
     def raw(self, estimate_state: np.ndarray) -> np.ndarray:
         """The last reading in place of the estimate's read states (what the factor estimator measures)."""

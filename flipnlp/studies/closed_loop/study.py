@@ -207,11 +207,12 @@ def fly_methods(spec: RunSpec, record_plans: bool = False) -> dict:
     plan, planner = nominal_plan(spec.case, spec.evaluation)
     truth = Truth(spec.case, spec.draw)
     g, replan = spec.case.guidance, functools.partial(fly_closed_loop, truth, planner, plan, record_plans=record_plans)
+    full = dict(estimate=g.estimate, reserve=g.thrust_reserve, tracking=g.tracking, trim=g.gimbal_trim_prior_deg > 0)
     flights = {
         "open_loop": lambda: fly_open_loop(truth, plan, plan.duration_s),
         "lqr": lambda: fly_lqr(truth, planner.problem, *lqr_tracking(spec.case, spec.evaluation)),
         "closed_loop_naive": lambda: replan(estimate=False, reserve=0.0, method="closed_loop_naive"),
-        "closed_loop": lambda: replan(estimate=g.estimate, reserve=g.thrust_reserve, tracking=g.tracking),
+        "closed_loop": lambda: replan(**full),
     }
     return {"truth": truth, **{method: flights[method]() for method in spec.methods}}
 
