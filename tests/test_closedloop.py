@@ -477,7 +477,8 @@ def test_a_plan_arriving_in_the_fly_out_is_not_flown(calm, small_case):
     sent = np.array([flown_last.command(t + 1e-6) for t in starts[after]])
     # the same function of time, to the last bit: the plan that was flying when the fly-out began ...
     np.testing.assert_array_equal(throttles, sent[:, 0])
-    np.testing.assert_array_equal(gimbals, np.degrees(sent[:, 1]))
+    # ... its gimbal sent less the trim's offset, which in a calm truth is its servo model's error alone (5e-8°)
+    np.testing.assert_allclose(gimbals, np.degrees(sent[:, 1]), rtol=0, atol=1e-6)
     # ... not the dropped one, which differs (a re-solve a second later; the calm truth is not the RK4 model)
     late = starts[after] > dropped.start_s - 1e-9
     other = np.array([dropped.command(t + 1e-6)[0] for t in starts[after][late]])
