@@ -2,6 +2,7 @@
 readings with their stated noise and bias."""
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -96,3 +97,31 @@ def test_the_readings_carry_the_drawn_bias_and_the_stated_noise(small_case):
     assert set(draw.nav_bias) == set(NAV_AXES)
     perfect = Sensors(Truth(small_case, dataclasses.replace(zero_draw(small_case))))
     assert perfect.perfect and not sensors.perfect
+
+
+def test_the_factor_estimator_measures_each_interval_between_two_readings(small_case, monkeypatch):
+    """In a closed-loop flight with navigation noise, every interval the factor estimator folds in starts at the
+    reading that ended the interval before (not at the filter's estimate there) and ends at the next reading, and
+    the estimator is told √2 one reading's velocity noise (a difference of two readings). With perfect
+    navigation the interval's ends are the states themselves."""
+    from flipnlp.studies.closed_loop.estimation import FactorEstimator
+    from flipnlp.studies.closed_loop.guidance import fly_closed_loop
+
+    case = with_settings(small_case, REALISTIC)
+    plan, planner = nominal_plan(case)
+    real, intervals, noises = FactorEstimator.update, [], []
+
+    def recording(self, duration_s, x_start, pieces, x_end):
+        intervals.append((x_start.copy(), x_end.copy()))
+        noises.append(self.noise[0] * planner.problem.scales.velocity_mps)
+        return real(self, duration_s, x_start, pieces, x_end)
+
+    monkeypatch.setattr(FactorEstimator, "update", recording)
+    fly_closed_loop(Truth(case, zero_draw(case)), planner, plan, estimate=True, reserve=0.05)
+    assert len(intervals) > 10
+    for (_, end), (start, _) in itertools.pairwise(intervals):
+        np.testing.assert_array_equal(start[:6], end[:6])  # the same reading closes one interval, opens the next
+    assert noises[0] == pytest.approx(np.sqrt(2.0) * 0.05, rel=1e-12)  # m/s; above estimation_noise_mps (0.05)
+    perfect = Navigation(Truth(small_case, zero_draw(small_case)), planner.problem, small_case.guidance)
+    a, b = np.arange(8.0), np.arange(8.0) + 1.0
+    assert all(x is y for x, y in zip(perfect.interval(a, b), (a, b), strict=True))

@@ -48,7 +48,7 @@ class FactorEstimator:
     standard deviation ``prior`` around 1 (the wind ``wind_prior_mps`` around 0).
     Each flown interval is one measurement: the read end velocity (and, with
     ``mass_read``, mass) against the planner's model flown from the navigation's
-    start state under the commands actually sent (:func:`propagate`), linearised
+    start reading under the commands actually sent (:func:`propagate`), linearised
     at the current estimate by finite differences, with ``noise_mps`` standard
     deviation per velocity axis (navigation noise and unmodelled forces such as
     gusts) and ``noise_kg`` on the mass. A mass reading separates the thrust

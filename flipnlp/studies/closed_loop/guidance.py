@@ -333,7 +333,8 @@ def fly_closed_loop(
     g, p = planner.guidance, planner.problem
     navigation = Navigation(truth, p, g, trim=trim)
     if estimator is None:
-        noise_mps = max(g.estimation_noise_mps, truth.case.disturbance.nav_velocity_mps)
+        # the velocity change between two readings: √2 one reading's white noise (Navigation.interval)
+        noise_mps = max(g.estimation_noise_mps, math.sqrt(2.0) * truth.case.disturbance.nav_velocity_mps)
         estimator = FactorEstimator(p, g, noise_mps, mass_read=navigation.sensors.perfect)
     flight = Flight(method)
     replanner = Replanner(planner, flight, estimator, estimate=estimate, reserve=reserve, record_plans=record_plans)
@@ -357,7 +358,8 @@ def fly_closed_loop(
         flown, throttle = replanner.delivered(flown, throttle)
         previous, measured = measured, navigation.step(z, flown, estimator.estimate)
         if estimate and flight.contact_s is None:
-            factors = estimator.update(t_next - t, previous, flown, navigation.raw(measured))
+            start, end = navigation.interval(previous, measured)
+            factors = estimator.update(t_next - t, start, flown, end)
             flight.estimates.append((t_next, *factors.tolist()))
         t = t_next
     if flight.contact_s is None and g.descent_hold_s > 0:

@@ -132,7 +132,7 @@ class Navigation:
         self.filter = NavigationFilter(problem, guidance, self.sensors.sigma, max(mass_sigma, 1.0))
         prior = guidance.gimbal_trim_prior_deg if trim else 0.0
         self.trim = GimbalTrim(problem, prior, guidance.gimbal_trim_noise_deg)
-        self.last_reading, self.gimbal = None, math.nan
+        self.previous_reading, self.last_reading, self.gimbal = None, None, math.nan
 
     def start(self, z: np.ndarray) -> np.ndarray:
         """The first estimate, from the truth's initial state ``z``."""
@@ -149,13 +149,21 @@ class Navigation:
         if self.sensors.perfect:
             return z[:8].copy()
         self.filter.predict(pieces, estimate)
-        self.last_reading = self.sensors.read(z)
+        self.previous_reading, self.last_reading = self.last_reading, self.sensors.read(z)
         return self.filter.update(self.last_reading, self.gimbal)
 
-    def raw(self, estimate_state: np.ndarray) -> np.ndarray:
-        """The last reading in place of the estimate's read states (what the factor estimator measures)."""
-        if self.last_reading is None:
-            return estimate_state
-        out = estimate_state.copy()
-        out[READ] = self.last_reading
-        return out
+    def interval(self, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The last interval's two ends as the factor estimator measures them: the estimates ``start`` and ``end``
+        (8,) with their read states replaced by the readings taken there (unchanged when navigation is perfect).
+
+        Raw readings at both ends, not the filtered start: the filter predicts with the factor estimate, so a
+        residual measured from its state would partly compare the estimate with itself, and its error is
+        correlated with the readings before. Two readings' difference carries √2 the white noise of one (what
+        the estimator is told, see :func:`~flipnlp.studies.closed_loop.guidance.fly_closed_loop`), and their
+        common bias cancels.
+        """
+        if self.previous_reading is None:
+            return start, end
+        start, end = start.copy(), end.copy()
+        start[READ], end[READ] = self.previous_reading, self.last_reading
+        return start, end
