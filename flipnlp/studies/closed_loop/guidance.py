@@ -333,8 +333,7 @@ def fly_closed_loop(
     g, p = planner.guidance, planner.problem
     navigation = Navigation(truth, p, g, trim=trim)
     if estimator is None:
-        # the velocity change between two readings: √2 one reading's white noise (Navigation.interval)
-        noise_mps = max(g.estimation_noise_mps, math.sqrt(2.0) * truth.case.disturbance.nav_velocity_mps)
+        noise_mps = max(g.estimation_noise_mps, navigation.interval_noise_mps)
         estimator = FactorEstimator(p, g, noise_mps, mass_read=navigation.sensors.perfect)
     flight = Flight(method)
     replanner = Replanner(planner, flight, estimator, estimate=estimate, reserve=reserve, record_plans=record_plans)

@@ -133,6 +133,8 @@ class Navigation:
         prior = guidance.gimbal_trim_prior_deg if trim else 0.0
         self.trim = GimbalTrim(problem, prior, guidance.gimbal_trim_noise_deg)
         self.previous_reading, self.last_reading, self.gimbal = None, None, math.nan
+        # the white noise of a velocity difference between two readings (:meth:`interval`) [m/s]
+        self.interval_noise_mps = math.sqrt(2.0) * truth.case.disturbance.nav_velocity_mps
 
     def start(self, z: np.ndarray) -> np.ndarray:
         """The first estimate, from the truth's initial state ``z``."""
@@ -158,9 +160,8 @@ class Navigation:
 
         Raw readings at both ends, not the filtered start: the filter predicts with the factor estimate, so a
         residual measured from its state would partly compare the estimate with itself, and its error is
-        correlated with the readings before. Two readings' difference carries √2 the white noise of one (what
-        the estimator is told, see :func:`~flipnlp.studies.closed_loop.guidance.fly_closed_loop`), and their
-        common bias cancels.
+        correlated with the readings before. Two readings' difference carries √2 the white noise of one
+        (:attr:`interval_noise_mps`, what the factor estimator is told), and their common bias cancels.
         """
         if self.previous_reading is None:
             return start, end
