@@ -210,13 +210,15 @@ def _rate(rate: float, interval) -> str:
     return f"{100 * rate:.1f} ({100 * lo:.1f}–{100 * hi:.1f})"
 
 
-def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = False) -> Table:
-    """Per method flown: landings (of the landable draws), touchdown miss and speed, fuel, re-solve times."""
+def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = False, realism: str = "") -> Table:
+    """Per method flown: landings (of the landable draws), touchdown miss and speed, fuel, re-solve times;
+    ``realism`` says in the title what the truth and navigation had (``ablations.realism_text``)."""
     g = case.guidance
     latency = f"latency {g.latency_intervals} interval{'s' * (g.latency_intervals != 1)}"
     title = (
         f"closed loop: {runs} runs, {'TUNING seed' if tuning else 'held-out seed'} {seed}, "
         f"re-plan every {g.replan_every_s:g} s, {latency}{'' if g.predict else ' unpredicted'}, "
+        f"{realism + ', ' if realism else ''}"
         f"envelope {case.touchdown.position_m:g} m / {case.touchdown.velocity_mps:g} m/s"
     )
     table = Table(title=title, title_justify="left")

@@ -720,6 +720,7 @@ def test_closed_loop_cli_writes_rows_summary_figures_and_runs(tmp_path):
     assert all(r["thrust_bias"] == 0.0 and abs(r["aero_factor"]) <= 0.05 for r in rows)
     document = json.loads((out / "summary.json").read_text())
     assert document["tuning"] is True and "TUNING seed 5" in result.stdout  # labelled wherever it is reported
+    assert "perfect navigation, the planner’s physics" in " ".join(result.stdout.split())  # helpers' ablations
     summary = document["summary"]
     assert summary["closed_loop"]["runs"] == 2
     assert all(r["landable"] for r in rows) and summary["closed_loop"]["landable"] == 2  # mild draws: landable

@@ -20,6 +20,7 @@ from flipnlp.cli.common import (
     warn,
 )
 from flipnlp.errors import InputError
+from flipnlp.studies.closed_loop.ablations import ABLATIONS, realism_text, with_ablations
 from flipnlp.studies.closed_loop.study import DEFAULT_SEED, METHODS, check_run_indices, is_tuning_seed
 
 
@@ -37,16 +38,20 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "throttle reserve, with LQR feedback around the plan flown between re-plans (closed_loop, "
         "guidance.tracking; once the reserve is released, re-plans first try the favourable alternative the "
         "data cannot yet rule out). LQR and re-planning end with the terminal descent (guidance.gate_height_m, "
-        "descent_hold_s); a flight is judged where it reaches the ground. One row per run and method goes to "
-        "OUT/rows.jsonl as it finishes; summary.json, closed_loop.png (touchdown errors, landing rate per "
-        "disturbance) and closed_loop_run.png (one run, its successive plans over the flown path) follow. Exit "
-        "0 when every run flew (whatever it landed), 1 when a run raised, 2 for bad input.",
+        "descent_hold_s); a flight is judged where it reaches the ground. The case files fly one interval of "
+        "compute latency, navigation errors and (case 1) the truth's own physics (engine lag, gimbal slew limit, "
+        "thinning air, wind shear); --ablation switches each off, and the title says what was flown. One "
+        "row per run and method goes to OUT/rows.jsonl as it finishes; summary.json, closed_loop.png "
+        "(touchdown errors, landing rate per disturbance) and closed_loop_run.png (one run, its successive "
+        "plans over the flown path) follow. Exit 0 when every run flew (whatever it landed), 1 when a run "
+        "raised, 2 for bad input.",
         epilog="examples:\n"
         "  flipnlp closed-loop --case 1 --cd 1.0 --runs 200 --seed 2000 --out runs/cl\n"
         "  flipnlp closed-loop --case 1 --runs 20 --seed 7 --tuning --out runs/cl-tune\n"
         "  flipnlp closed-loop --case 1 --truth-aero 2 --runs 200 --out runs/cl-mismatch\n"
         "  flipnlp closed-loop --set disturbance.thrust_bias=0.05 --set guidance.estimate=false --out runs/x\n"
         "  flipnlp closed-loop --case 1 --runs 200 --methods open_loop,lqr --out runs/cl-lqr\n"
+        "  flipnlp closed-loop --case 1 --runs 200 --ablation perfect-navigation --out runs/cl-perfect-nav\n"
         "  flipnlp closed-loop --methods closed_loop --target-rate 0.97 --max-runs 600 --out runs/cl-97\n",
     )
     add_case_arguments(closed)
@@ -71,6 +76,18 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         metavar="M1,M2",
         help=f"the methods to fly, comma-separated (default: all: {','.join(METHODS)}); the draws do not depend on it",
     )
+    _add_disturbance_arguments(closed)
+    closed.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
+    closed.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
+    closed.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished runs")
+    add_compile_arguments(closed)
+    closed.add_argument("--out", type=Path, required=True, help="output directory")
+    closed.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    closed.set_defaults(func=cmd_closed_loop)
+
+
+def _add_disturbance_arguments(closed: argparse.ArgumentParser) -> None:
+    """The flags that change the case's disturbances and guidance, and which runs are flown and drawn."""
     group = closed.add_argument_group(
         "disturbances and guidance (case file [disturbance], [guidance], [touchdown], [lqr])"
     )
@@ -79,6 +96,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         action="append",
         metavar="SECTION.KEY=VALUE",
         help="override one key, e.g. disturbance.wind_mps=8 or guidance.thrust_reserve=0 (repeatable)",
+    )
+    group.add_argument(
+        "--ablation",
+        action="append",
+        choices=tuple(ABLATIONS),
+        help="switch one part of the case file's realism off, labelled in the title: zero-latency (plans flown "
+        "from their measurement's instant), perfect-navigation (the guidance reads the truth), planner-truth "
+        "(no engine lag, gimbal slew limit, thinning air or wind shear, nor the guidance's models of them); "
+        "repeatable, applied before --set",
     )
     group.add_argument("--truth-aero", metavar="CASE", help="the truth flies this case's [aero] (e.g. 2: mismatch)")
     group.add_argument("--replan-every", type=float, metavar="S", help="re-plan interval [s]")
@@ -96,13 +122,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     group.add_argument(
         "--show-run", type=integer, metavar="N", help="the run drawn in closed_loop_run.png (default: the first flown)"
     )
-    closed.add_argument("--workers", type=integer, help="local worker processes (default: all cores)")
-    closed.add_argument("--dask", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
-    closed.add_argument("--resume", action="store_true", help="continue OUT/rows.jsonl, skipping finished runs")
-    add_compile_arguments(closed)
-    closed.add_argument("--out", type=Path, required=True, help="output directory")
-    closed.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    closed.set_defaults(func=cmd_closed_loop)
 
 
 SHORTCUTS = {"truth_aero": "disturbance.truth_aero", "replan_every": "guidance.replan_every_s",
@@ -116,7 +135,8 @@ def _closed_loop_case(args: argparse.Namespace) -> Case:
     settings = list(args.set or [])
     settings += [f"{key}={getattr(args, dest)}" for dest, key in SHORTCUTS.items() if getattr(args, dest) is not None]
     settings += ["guidance.estimate=false"] if args.no_estimation else []
-    case = with_settings(one_phase(case_from_args(args), "closed-loop"), settings)
+    case = with_ablations(one_phase(case_from_args(args), "closed-loop"), args.ablation or ())
+    case = with_settings(case, settings)
     if case.disturbance.truth_aero:
         load_case(case.disturbance.truth_aero)  # a bad --truth-aero fails here, before any work
     return case
@@ -166,7 +186,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     figures = [*plot_closed_loop(rows, case, args.out / "closed_loop", args.confidence)]
     shown = fly_methods(next(s for s in study.specs if s.index == show), record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
-    print_table(closed_loop_table(summary, case, len(study.specs), args.seed, is_tuning_seed(args.seed)))
+    tuning = is_tuning_seed(args.seed)
+    print_table(closed_loop_table(summary, case, len(study.specs), args.seed, tuning, realism_text(case)))
     if study.sequential:
         print(sequential_line(study.sequential))
     for method, entry in summary.items():
