@@ -107,6 +107,7 @@ class Problem:
     throttle_rate_max: float = math.inf  # the plans' throttle slew (non-dimensional; a closed-loop planner's choice)
     phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
     fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
+    throttle_effort: float = 0.0  # J adds this x ∫ throttle² dt (non-dimensional; a closed-loop planner's, 0 = off)
     switch_weight: float = 0.0  # J subtracts this x the height at the end of the first phase (non-dimensional)
 
     @property
@@ -271,9 +272,11 @@ def _terminal_scale(case: Case, scales: Scales) -> np.ndarray:
     return si / scales.state_si[TERMINAL_STATES]
 
 
-def objective(mass_initial, mass_final, controls, final_time, problem: Problem, ops=None, durations=None):
+def objective(
+    mass_initial, mass_final, controls, final_time, problem: Problem, ops=None, durations=None, effort_time=None
+):
     """Fuel used plus control smoothness, the objective every solver minimises (phases add a switch term in
-    :mod:`flipnlp.solvers.nlp`).
+    :mod:`flipnlp.solvers.nlp`), plus a closed-loop planner's throttle effort.
 
     ``J = c (m_0 - m_K) + w Σ_k Σ_i ((u_i,k+1 - u_i,k) / range_i)² / h_k``, all
     non-dimensional, with ``c`` the problem's ``fuel_weight`` (1: fuel over
@@ -283,20 +286,28 @@ def objective(mass_initial, mass_final, controls, final_time, problem: Problem, 
     approximates ``w ∫ (du/dt / range)² dt``. ``final_time`` may be a symbol;
     ``durations`` is the intervals' Δt as a (1, K) row (the NLP's, symbolic, on an
     unequal or phased grid; else ``final_time`` times the grid).
+
+    With ``problem.throttle_effort`` = e > 0, ``J`` adds ``e T Σ_k g_k u_0,k²`` (≈ ``e ∫ throttle² dt``), with
+    ``g`` the grid's shares and ``T`` = ``effort_time`` (default ``final_time``): the NLP passes its t_f
+    parameter, so that with a free t_f the term stays a convex quadratic in the controls (PTR's QP needs it).
     """
     ops = ops or ops_for(controls)
-    fuel = problem.fuel_weight * (mass_initial - mass_final)
+    cost = problem.fuel_weight * (mass_initial - mass_final)
+    if problem.throttle_effort:
+        horizon = final_time if effort_time is None else effort_time
+        shares = np.sqrt(problem.grid)[None, :]
+        cost = cost + problem.throttle_effort * horizon * ops.sumsqr(controls[0, :] * shares)
     rough = 0.0
     if durations is None and problem.uniform:
         for i, span in enumerate(problem.control_range):
             rough = rough + ops.sumsqr(controls[i, 1:] - controls[i, :-1]) / span**2
-        return fuel + problem.smoothness_weight * rough / (final_time / problem.nodes)
+        return cost + problem.smoothness_weight * rough / (final_time / problem.nodes)
     if durations is None:  # a numeric t_f on an unequal grid (the NLP passes its symbolic row)
         durations = final_time * problem.grid[None, :]
     spacing = 0.5 * (durations[:, :-1] + durations[:, 1:])
     for i, span in enumerate(problem.control_range):
         rough = rough + ops.sumsqr((controls[i, 1:] - controls[i, :-1]) / ops.sqrt(spacing)) / span**2
-    return fuel + problem.smoothness_weight * rough
+    return cost + problem.smoothness_weight * rough
 
 
 def simple_initial_guess(problem: Problem) -> tuple[np.ndarray, np.ndarray]:

@@ -213,6 +213,7 @@ class Guidance:
     density_scale_height_m: float  # the guidance's atmosphere: density falling from the pad's [m] (0: constant)
     gimbal_rate_max_degps: float  # the guidance's model of the gimbal servo's slew limit [deg/s] (0: the vehicle's)
     throttle_rate_max_per_s: float  # the plans' throttle slew, so that a lagging engine follows them [1/s] (0: free)
+    throttle_effort_weight: float  # plans also pay this x the full-thrust fuel flow per throttle² [-] (0: fuel alone)
     estimate: bool
     estimation_prior: float
     estimation_drift: float

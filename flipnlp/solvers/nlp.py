@@ -164,7 +164,8 @@ class FlipNlp:
             durations = interval_durations(problem, tf)
             defects = self.method.defects(X, U, durations, P["model"], sym)
             self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
-            J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
+            grid = None if problem.uniform else durations
+            J = objective(X[6, 0], X[6, K], U, tf, problem, durations=grid, effort_time=P["final_time"])
             rows, lower, upper = [], np.zeros(0), np.zeros(0)
         else:
             durations = durations_row(problem, sym["tf"])

@@ -41,8 +41,7 @@ REPLANNING = tuple(m for m in GuidanceMethod if m.replans)  # the methods that r
 MANIFEST = "closed_loop.json"
 TUNING_SEEDS = (range(1001), (424242,))
 """Seeds the guidance's settings were chosen on (0-999; 1000, whose misses chose the upright stretch; 424242,
-the latency measurement's): a study drawn
-from them is a tuning study, reported only with that label (docs/results.md, "Held-out seeds")."""
+the latency measurement's): a study drawn from them is a tuning study, reported only with that label."""
 DEFAULT_SEED = 2000  # held out
 
 
@@ -108,8 +107,7 @@ def batch_identity(specs: list[RunSpec]) -> str:
     return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 
-_NOMINAL: dict = {}
-_GAINS: dict = {}
+_NOMINAL, _GAINS = {}, {}  # per process and (case, evaluation): the nominal plan and planner; LQR's plan and gains
 
 
 def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
@@ -120,8 +118,8 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 
 def planner_problem(case: Case):
     """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its throttle
-    slew limit, its atmosphere (density falling from the pad's), its gimbal servo and its gate (the plans end
-    ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``, where the terminal descent takes over)."""
+    slew limit and effort, its atmosphere (density falling from the pad's), its gimbal servo and its gate (the plans
+    end ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``, where the terminal descent takes over)."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
@@ -133,7 +131,10 @@ def planner_problem(case: Case):
     params = dataclasses.replace(problem.params, density_scale_height=height, density_base_y=problem.target[1])
     if g.gimbal_rate_max_degps:
         params = dataclasses.replace(params, gimbal_rate_max=math.radians(g.gimbal_rate_max_degps) * s.time_s)
-    problem = dataclasses.replace(problem, upright=upright, throttle_rate_max=slew, params=params)
+    effort = g.throttle_effort_weight * problem.fuel_weight * params.thrust_max / params.exhaust_velocity
+    problem = dataclasses.replace(
+        problem, upright=upright, throttle_rate_max=slew, params=params, throttle_effort=effort
+    )
     if not g.gate_height_m:
         return problem
     target = problem.target.copy()
@@ -313,8 +314,7 @@ def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
 
 
 def fly_run(spec: RunSpec) -> list[dict]:
-    """The rows of one run (one per method, each with the run's ``landable``); never raises (an error
-    becomes failed rows)."""
+    """The rows of one run (one per method, each with the run's ``landable``); never raises (errors: failed rows)."""
     from flipnlp.studies.closed_loop.oracle import landable
 
     try:

@@ -1,0 +1,85 @@
+"""The closed-loop planner's throttle effort (``problem.throttle_effort``, ``guidance.throttle_effort_weight``):
+the term by hand, its convexity with a free landing time (PTR's QP), the block Hessian, and what it does to an
+optimum: the burn is spread, starting sooner and sitting at the cap for less time, for a little fuel."""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from flipnlp import FlipNlp
+from flipnlp.case import with_settings
+from flipnlp.errors import InputError
+from flipnlp.problem import objective, parameter_vector
+from flipnlp.studies.closed_loop.study import planner_problem
+
+from helpers import block_and_generic, small_problem
+
+EFFORT = 0.05  # non-dimensional: of the order of case 1's full-thrust fuel flow in J's units (0.3 x it: 0.077)
+
+
+def test_the_effort_is_the_weighted_sum_of_squared_throttles_by_hand():
+    problem = small_problem(nodes=10)
+    rng = np.random.default_rng(3)
+    controls = np.vstack([rng.uniform(0.25, 1.0, 10), rng.uniform(-0.1, 0.1, 10)])
+    grid = np.array([0.05, 0.15] * 5)  # unequal shares: each interval weighs its own
+    base = dataclasses.replace(problem, grid=grid)
+    paying = dataclasses.replace(base, throttle_effort=EFFORT)
+    by_hand = EFFORT * 2.5 * sum(g * u**2 for g, u in zip(grid, controls[0], strict=True))
+    plain, effort = (objective(1.0, 0.9, controls, 2.5, p) for p in (base, paying))
+    assert effort - plain == pytest.approx(by_hand, rel=1e-14)
+    # the NLP's free t_f passes its parameter: the term then weighs the given horizon, not the objective's t_f
+    fixed_horizon = objective(1.0, 0.9, controls, 2.5, paying, effort_time=4.0)
+    assert fixed_horizon - plain == pytest.approx(by_hand * 4.0 / 2.5, rel=1e-14)
+
+
+def test_with_a_free_landing_time_the_objective_stays_convex():
+    """PTR's QP takes ∇²J as its matrix: it must be positive semidefinite. Weighing u² by the decision t_f
+    (u² t_f) would not be; the parameter's horizon keeps the term a quadratic in the controls."""
+    problem = dataclasses.replace(small_problem(nodes=6), throttle_effort=EFFORT)
+    nlp = FlipNlp(problem, free_time=True)
+    rng = np.random.default_rng(5)
+    w = 0.5 + 0.1 * rng.normal(size=nlp._nlp["x"].numel())
+    upper = np.array(ca.densify(nlp.objective_hessian(w, parameter_vector(problem))))
+    hessian = upper + np.triu(upper, 1).T
+    curved = np.abs(np.diag(hessian)) > 0
+    assert np.count_nonzero(curved) >= problem.nodes  # the throttles carry the effort's curvature
+    assert np.linalg.eigvalsh(hessian).min() >= -1e-12 * np.abs(hessian).max()
+
+
+@pytest.mark.parametrize("free_time", [False, True], ids=["fixed", "free"])
+def test_the_block_hessian_carries_the_effort(free_time):
+    rng = np.random.default_rng(11)
+    problem, nlp, blocks, generic = block_and_generic(1, free_time, "nlp_hess_l", "hess_lag", throttle_effort=EFFORT)
+    w, p = 0.5 + 0.1 * rng.normal(size=nlp._nlp["x"].numel()), parameter_vector(problem)
+    args = (w, p, 1.3, rng.normal(size=nlp.constraint_rows))
+    expected, got = (np.array(ca.densify(f(*args))) for f in (generic, blocks))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+
+
+def test_an_optimum_with_effort_burns_earlier_and_less_at_the_cap(small_case):
+    """The planner's problem of the small test case (K = 30, t_f = 20 s) with a weight of 0.3 against none: the
+    throttle rises sooner, sits at full throttle for fewer intervals (measured: 4 against 11), and the fuel rises
+    by less than 2 % (measured: 0.7 %)."""
+    results = {}
+    for weight in (0.0, 0.3):
+        case = with_settings(small_case, [f"guidance.throttle_effort_weight={weight}"])
+        problem = planner_problem(case)
+        result = FlipNlp(problem).solve(problem=problem)
+        assert result.converged
+        results[weight] = problem, result
+    assert results[0.3][0].throttle_effort > 0 == results[0.0][0].throttle_effort
+    kg = results[0.0][0].scales.mass_kg
+    fuel = {w: (r.states[6, 0] - r.states[6, -1]) * kg for w, (_, r) in results.items()}
+    assert fuel[0.0] < fuel[0.3] < 1.02 * fuel[0.0]
+    at_cap = {w: int(np.sum(r.controls[0] > 0.99)) for w, (_, r) in results.items()}
+    assert at_cap[0.3] < at_cap[0.0]
+    # the burn is spread: it passes half throttle two intervals (1.3 s) sooner (measured: intervals 11 and 13)
+    onset = {w: int(np.argmax(r.controls[0] > 0.5)) for w, (_, r) in results.items()}
+    assert onset[0.3] <= onset[0.0] - 2
+
+
+def test_a_negative_weight_is_refused(small_case):
+    with pytest.raises(InputError, match=r"guidance\.throttle_effort_weight"):
+        with_settings(small_case, ["guidance.throttle_effort_weight=-0.1"])
