@@ -272,9 +272,7 @@ def _terminal_scale(case: Case, scales: Scales) -> np.ndarray:
     return si / scales.state_si[TERMINAL_STATES]
 
 
-def objective(
-    mass_initial, mass_final, controls, final_time, problem: Problem, ops=None, durations=None, effort_time=None
-):
+def objective(mass_initial, mass_final, controls, final_time, problem: Problem, ops=None, durations=None):
     """Fuel used plus control smoothness, the objective every solver minimises (phases add a switch term in
     :mod:`flipnlp.solvers.nlp`), plus a closed-loop planner's throttle effort.
 
@@ -287,16 +285,15 @@ def objective(
     ``durations`` is the intervals' Δt as a (1, K) row (the NLP's, symbolic, on an
     unequal or phased grid; else ``final_time`` times the grid).
 
-    With ``problem.throttle_effort`` = e > 0, ``J`` adds ``e T Σ_k g_k u_0,k²`` (≈ ``e ∫ throttle² dt``), with
-    ``g`` the grid's shares and ``T`` = ``effort_time`` (default ``final_time``): the NLP passes its t_f
-    parameter, so that with a free t_f the term stays a convex quadratic in the controls (PTR's QP needs it).
+    With ``problem.throttle_effort`` = e > 0, ``J`` adds ``e t_f Σ_k g_k u_0,k²`` (``e ∫ throttle² dt``), with
+    ``g`` the grid's shares (with a free t_f not convex in (u, t_f): :attr:`FlipNlp.objective_hessian` says
+    what PTR takes).
     """
     ops = ops or ops_for(controls)
     cost = problem.fuel_weight * (mass_initial - mass_final)
     if problem.throttle_effort:
-        horizon = final_time if effort_time is None else effort_time
         shares = np.sqrt(problem.grid)[None, :]
-        cost = cost + problem.throttle_effort * horizon * ops.sumsqr(controls[0, :] * shares)
+        cost = cost + problem.throttle_effort * final_time * ops.sumsqr(controls[0, :] * shares)
     rough = 0.0
     if durations is None and problem.uniform:
         for i, span in enumerate(problem.control_range):

@@ -520,12 +520,11 @@ def test_with_zero_latency_the_first_plan_is_the_nominal_optimum_flown_from_the_
 
 
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
-    from flipnlp.problem import build_problem
     from flipnlp.solvers.nlp import Guess, shared_nlp
     from flipnlp.studies.closed_loop.study import nominal_plan
 
-    plan, _ = nominal_plan(small_case)
-    problem = build_problem(small_case)
+    plan, planner = nominal_plan(small_case)
+    problem = planner.problem  # the plan's own (the planner's objective: its throttle effort)
     fixed, free = shared_nlp(problem), shared_nlp(problem, free_time=True)
     lam = plan.multipliers
     lifted = free.fitted_multipliers(lam)

@@ -89,10 +89,12 @@ def test_without_disturbances_lqr_flies_the_plan_it_tracks(small_case):
 
 
 def test_lqr_with_a_reserve_lands_what_open_loop_and_the_plain_tracking_cannot(small_case):
+    """On the fuel optimum (no throttle effort); with the effort the plain tracking reaches the pad slowly (below)."""
     draw = dataclasses.replace(zero_draw(small_case), aero_factor=0.1, wind_mps=-2.0)  # 10 % more drag, a headwind
-    plain = with_settings(small_case, ["lqr.throttle_reserve=0"])
+    optimal = with_settings(small_case, ["guidance.throttle_effort_weight=0"])
+    plain = with_settings(optimal, ["lqr.throttle_reserve=0"])
     flights = {case.lqr.throttle_reserve: fly_methods(RunSpec(0, case, draw, methods=("open_loop", "lqr")))
-               for case in (plain, small_case)}  # fmt: skip
+               for case in (plain, optimal)}  # fmt: skip
     played = touchdown(flights[0.0]["truth"], flights[0.0]["open_loop"], small_case)
     assert played["position_m"] > 100.0 and not played["landed"]  # measured 155 m off at 25 m/s at t_f
     # tracking the fuel optimum, whose burns sit on the throttle's bounds, the feedback saturates: the path
@@ -105,6 +107,12 @@ def test_lqr_with_a_reserve_lands_what_open_loop_and_the_plain_tracking_cannot(s
     lo, hi = small_case.vehicle.throttle_min, small_case.vehicle.throttle_max
     throttle = np.array(flights[0.05]["lqr"].segments["throttle"])
     assert np.all((throttle >= lo) & (throttle <= hi)) and throttle.max() > hi - 0.05  # it used the reserve
+    # the case's nominal pays the throttle effort: its burn is spread, so even the plain tracking has room and
+    # reaches the pad slowly (measured 0.40 m/s against 12.9 m/s; it misses by pitch rate, 4.5 deg/s)
+    spread = with_settings(small_case, ["lqr.throttle_reserve=0"])
+    assert spread.guidance.throttle_effort_weight > 0
+    flown = fly_methods(RunSpec(0, spread, draw, methods=("lqr",)))
+    assert touchdown(flown["truth"], flown["lqr"], small_case)["velocity_mps"] < 1.0
 
 
 def test_methods_choose_the_flights_not_the_draws(small_case, tmp_path):

@@ -29,23 +29,38 @@ def test_the_effort_is_the_weighted_sum_of_squared_throttles_by_hand():
     by_hand = EFFORT * 2.5 * sum(g * u**2 for g, u in zip(grid, controls[0], strict=True))
     plain, effort = (objective(1.0, 0.9, controls, 2.5, p) for p in (base, paying))
     assert effort - plain == pytest.approx(by_hand, rel=1e-14)
-    # the NLP's free t_f passes its parameter: the term then weighs the given horizon, not the objective's t_f
-    fixed_horizon = objective(1.0, 0.9, controls, 2.5, paying, effort_time=4.0)
-    assert fixed_horizon - plain == pytest.approx(by_hand * 4.0 / 2.5, rel=1e-14)
+    # an integral over time: the same shares over a longer t_f cost in proportion
+    longer = objective(1.0, 0.9, controls, 4.0, paying) - objective(1.0, 0.9, controls, 4.0, base)
+    assert longer == pytest.approx(by_hand * 4.0 / 2.5, rel=1e-14)
 
 
-def test_with_a_free_landing_time_the_objective_stays_convex():
-    """PTR's QP takes ∇²J as its matrix: it must be positive semidefinite. Weighing u² by the decision t_f
-    (u² t_f) would not be; the parameter's horizon keeps the term a quadratic in the controls."""
+def symmetric(upper) -> np.ndarray:
+    upper = np.array(ca.densify(upper))
+    return upper + np.triu(upper, 1).T
+
+
+@pytest.mark.parametrize("free_time", [False, True], ids=["fixed", "free"])
+def test_ptrs_model_of_the_objective_stays_convex(free_time):
+    """PTR's QP takes ``objective_hessian`` as its matrix: it must be positive semidefinite. With a free t_f
+    the effort's ``u² t_f`` makes ∇²J indefinite; the model leaves out t_f's cross terms (with a fixed t_f it is
+    ∇²J itself)."""
     problem = dataclasses.replace(small_problem(nodes=6), throttle_effort=EFFORT)
-    nlp = FlipNlp(problem, free_time=True)
+    nlp = FlipNlp(problem, free_time=free_time)
     rng = np.random.default_rng(5)
-    w = 0.5 + 0.1 * rng.normal(size=nlp._nlp["x"].numel())
-    upper = np.array(ca.densify(nlp.objective_hessian(w, parameter_vector(problem))))
-    hessian = upper + np.triu(upper, 1).T
-    curved = np.abs(np.diag(hessian)) > 0
+    w, p = 0.5 + 0.1 * rng.normal(size=nlp._nlp["x"].numel()), parameter_vector(problem)
+    model = symmetric(nlp.objective_hessian(w, p))
+    x, parameters = nlp._nlp["x"], nlp._nlp["p"]
+    exact = symmetric(ca.Function("h", [x, parameters], [ca.triu(ca.hessian(nlp._nlp["f"], x)[0])])(w, p))
+    curved = np.abs(np.diag(model)) > 0
     assert np.count_nonzero(curved) >= problem.nodes  # the throttles carry the effort's curvature
-    assert np.linalg.eigvalsh(hessian).min() >= -1e-12 * np.abs(hessian).max()
+    scale = np.abs(exact).max()
+    assert np.linalg.eigvalsh(model).min() >= -1e-12 * scale
+    if free_time:
+        assert np.linalg.eigvalsh(exact).min() < -1e-3 * scale  # u² t_f: the reason for the model
+        kept = (model[:-1, :-1], exact[:-1, :-1])  # only t_f's cross terms differ
+    else:
+        kept = (model, exact)
+    np.testing.assert_allclose(*kept, rtol=1e-14, atol=0)  # SX against MX evaluation: rounding only
 
 
 @pytest.mark.parametrize("free_time", [False, True], ids=["fixed", "free"])

@@ -164,8 +164,7 @@ class FlipNlp:
             durations = interval_durations(problem, tf)
             defects = self.method.defects(X, U, durations, P["model"], sym)
             self.defect_rows = sum(int(np.prod(d.shape)) for d in defects)
-            grid = None if problem.uniform else durations
-            J = objective(X[6, 0], X[6, K], U, tf, problem, durations=grid, effort_time=P["final_time"])
+            J = objective(X[6, 0], X[6, K], U, tf, problem, durations=None if problem.uniform else durations)
             rows, lower, upper = [], np.zeros(0), np.zeros(0)
         else:
             durations = durations_row(problem, sym["tf"])
@@ -193,10 +192,18 @@ class FlipNlp:
     @functools.cached_property
     def objective_hessian(self) -> ca.Function:
         """``(x, p) -> ∇²J`` (upper triangle), the objective's own Hessian in CasADi's SX VM: the Lagrangian's
-        at zero multipliers without the dynamics' second derivatives (PTR's QP needs only this)."""
+        at zero multipliers without the dynamics' second derivatives (PTR's QP needs only this).
+
+        With a free t_f and a throttle effort (``e t_f Σ g u²``, not convex in (u, t_f)) the terms between t_f and
+        the rest are left out: the two diagonal blocks that remain are principal blocks of ∇²J, each positive
+        semidefinite, so PTR's QP stays convex (a model of J, as its linearised dynamics are of the truth's).
+        """
         x, p = self._nlp["x"], self._nlp["p"]
-        hessian = ca.triu(ca.hessian(self._nlp["f"], x)[0])
-        return ca.Function("objective_hessian", [x, p], [hessian]).expand()
+        hessian = ca.hessian(self._nlp["f"], x)[0]
+        if self.free_time and self.problem.throttle_effort:
+            rest = x.numel() - self.shapes["tf"][0]  # t_f last in the decision vector
+            hessian = ca.diagcat(hessian[:rest, :rest], hessian[rest:, rest:])
+        return ca.Function("objective_hessian", [x, p], [ca.triu(hessian)]).expand()
 
     @functools.cached_property
     def _oracle_base(self):
