@@ -13,7 +13,8 @@ then moves to ``z̄ + δ``. The defect rows ``g_D`` are the NLP's own (the RK4 i
 substeps, or collocation), and their Jacobian is the one Ipopt uses, compiled with it
 (:meth:`FlipNlp.oracle`). Every other row of the NLP is linear in its variables, so its linearisation is
 the row itself: those constraints hold exactly at every iterate. ``∇²J`` is positive semidefinite (fuel is
-linear; the smoothness term is a sum of quadratics over linear Δt, each convex), so the subproblem is a
+linear; the smoothness term is a sum of quadratics over linear Δt, each convex; a closed-loop planner's
+throttle effort with a free t_f is not, and :attr:`FlipNlp.objective_hessian` models it), so the subproblem is a
 convex QP. ``S`` scales each variable by its expected range (:func:`trust_scales`); dividing by the K
 intervals makes the trust region a mean over the grid, so one weight serves every K. The iterations stop when
 the scaled step and the virtual control are both below their tolerances; then, as for every method,
