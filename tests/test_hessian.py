@@ -10,15 +10,25 @@ from flipnlp.transcription.hessian import interval_hessian
 
 from helpers import REFINED_GRID, block_and_generic, small_problem
 
+EFFORT = {"throttle_effort": 0.05}  # a closed-loop planner's throttle effort (tests/test_throttle_effort.py)
+
 
 @pytest.mark.parametrize("grid", [None, REFINED_GRID], ids=["uniform", "refined"])
 @pytest.mark.parametrize(
-    ("case_number", "free_time"),
-    [(1, False), (1, True), (2, False), (2, True), (3, False)],  # case 3: two phases, durations always free
-    ids=["case1", "case1-free", "case2", "case2-free", "case3-phases"],
+    ("case_number", "free_time", "changes"),
+    [
+        (1, False, {}),
+        (1, True, {}),
+        (1, False, EFFORT),
+        (1, True, EFFORT),
+        (2, False, {}),
+        (2, True, {}),
+        (3, False, {}),  # case 3: two phases, durations always free
+    ],
+    ids=["case1", "case1-free", "case1-effort", "case1-free-effort", "case2", "case2-free", "case3-phases"],
 )
-def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time, grid):
-    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_hess_l", "hess_lag", grid)
+def test_block_hessian_equals_casadis_generic_hessian(case_number, free_time, changes, grid):
+    problem, nlp, blocks, generic = block_and_generic(case_number, free_time, "nlp_hess_l", "hess_lag", grid, **changes)
     pattern = blocks.sparsity_out(0)
     assert pattern.is_triu() and pattern.nnz() == generic.sparsity_out(0).nnz()
     rng = np.random.default_rng(case_number)

@@ -1,6 +1,7 @@
 """The closed-loop planner's throttle effort (``problem.throttle_effort``, ``guidance.throttle_effort_weight``):
-the term by hand, its convexity with a free landing time (PTR's QP), the block Hessian, and what it does to an
-optimum: the burn is spread, starting sooner and sitting at the cap for less time, for a little fuel."""
+the term by hand, its convexity with a free landing time (PTR's QP; the block Hessian: tests/test_hessian.py),
+and what it does to an optimum: the burn is spread, starting sooner and sitting at the cap for less time, for a
+little fuel."""
 
 import dataclasses
 
@@ -14,7 +15,7 @@ from flipnlp.errors import InputError
 from flipnlp.problem import objective, parameter_vector
 from flipnlp.studies.closed_loop.study import planner_problem
 
-from helpers import block_and_generic, small_problem
+from helpers import small_problem
 
 EFFORT = 0.05  # non-dimensional: of the order of case 1's full-thrust fuel flow in J's units (0.3 x it: 0.077)
 
@@ -49,8 +50,7 @@ def test_ptrs_model_of_the_objective_stays_convex(free_time):
     rng = np.random.default_rng(5)
     w, p = 0.5 + 0.1 * rng.normal(size=nlp._nlp["x"].numel()), parameter_vector(problem)
     model = symmetric(nlp.objective_hessian(w, p))
-    x, parameters = nlp._nlp["x"], nlp._nlp["p"]
-    exact = symmetric(ca.Function("h", [x, parameters], [ca.triu(ca.hessian(nlp._nlp["f"], x)[0])])(w, p))
+    exact = symmetric(nlp.oracle("nlp_hess_l")(w, p, 1.0, np.zeros(nlp.constraint_rows)))  # ∇²J: zero multipliers
     curved = np.abs(np.diag(model)) > 0
     assert np.count_nonzero(curved) >= problem.nodes  # the throttles carry the effort's curvature
     scale = np.abs(exact).max()
@@ -60,17 +60,7 @@ def test_ptrs_model_of_the_objective_stays_convex(free_time):
         kept = (model[:-1, :-1], exact[:-1, :-1])  # only t_f's cross terms differ
     else:
         kept = (model, exact)
-    np.testing.assert_allclose(*kept, rtol=1e-14, atol=0)  # SX against MX evaluation: rounding only
-
-
-@pytest.mark.parametrize("free_time", [False, True], ids=["fixed", "free"])
-def test_the_block_hessian_carries_the_effort(free_time):
-    rng = np.random.default_rng(11)
-    problem, nlp, blocks, generic = block_and_generic(1, free_time, "nlp_hess_l", "hess_lag", throttle_effort=EFFORT)
-    w, p = 0.5 + 0.1 * rng.normal(size=nlp._nlp["x"].numel()), parameter_vector(problem)
-    args = (w, p, 1.3, rng.normal(size=nlp.constraint_rows))
-    expected, got = (np.array(ca.densify(f(*args))) for f in (generic, blocks))
-    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+    np.testing.assert_allclose(*kept, rtol=1e-14, atol=0)  # the SX VM against the block assembly: rounding only
 
 
 def test_an_optimum_with_effort_burns_earlier_and_less_at_the_cap(small_case):
