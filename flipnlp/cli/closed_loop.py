@@ -161,8 +161,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     from flipnlp.report import closed_loop_table, print_table, sequential_line
     from flipnlp.studies.closed_loop.study import fly_methods
 
-    case = _closed_loop_case(args)
-    if is_tuning_seed(args.seed) and not args.tuning:
+    case, tuning = _closed_loop_case(args), is_tuning_seed(args.seed)
+    if tuning and not args.tuning:
         raise InputError(f"--seed: {args.seed} is a tuning seed (0-1000, 424242); label the study --tuning or draw "
                          f"from a held-out seed (such as {DEFAULT_SEED})")  # fmt: skip
     plan = plan_of(args)
@@ -186,7 +186,6 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     figures = [*plot_closed_loop(rows, case, args.out / "closed_loop", args.confidence)]
     shown = fly_methods(next(s for s in study.specs if s.index == show), record_plans=True)
     figures += plot_closed_loop_run(shown, case, args.out / "closed_loop_run")
-    tuning = is_tuning_seed(args.seed)
     print_table(closed_loop_table(summary, case, len(study.specs), args.seed, tuning, realism_text(case)))
     if study.sequential:
         print(sequential_line(study.sequential))
