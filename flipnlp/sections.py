@@ -224,6 +224,7 @@ class Guidance:
     nav_accel_noise_mps2: float
     nav_angular_accel_noise_degps2: float
     nav_mass_flow_noise_kgps: float
+    nav_mass_consider: bool  # the filter's mass is a consider state: flown with the burn, never moved by readings
     gimbal_trim_prior_deg: float  # the gimbal trim: the servo offset's prior standard deviation [deg] (0: no trim) ...
     gimbal_trim_noise_deg: float  # ... and the encoder's reading against the servo model per interval [deg]
     alternative_sigmas: float

@@ -58,6 +58,9 @@ class NavigationFilter:
     errors), integrated into position and pitch, and ``guidance.nav_mass_flow_noise_kgps``
     on the mass. Measurement noise: the sensors' white noise. Initial state: the first
     reading, the nominal wet mass (standard deviation ``mass_sigma_kg``) and the gimbal.
+    With ``guidance.nav_mass_consider`` the mass is a consider state (Schmidt): its row of the
+    gain is zero, so the readings never move it, and its covariance is still the one that gain
+    leaves (Joseph's form holds for any gain): the model's errors cannot pass as mass.
     """
 
     def __init__(self, problem: Problem, guidance: Guidance, sigma: np.ndarray, mass_sigma_kg: float):
@@ -68,6 +71,7 @@ class NavigationFilter:
         self.q = np.array([accel, accel, angular]) ** 2  # spectral densities of x, y, pitch's second derivatives
         self.q_mass = (guidance.nav_mass_flow_noise_kgps / (s.mass_kg / s.time_s)) ** 2
         self.mass_sigma = mass_sigma_kg / s.mass_kg
+        self.mass_consider = guidance.nav_mass_consider
         self.x, self.P = None, None
 
     def start(self, reading: np.ndarray, gimbal: float) -> np.ndarray:
@@ -110,6 +114,8 @@ class NavigationFilter:
         H[:, READ] = np.eye(6)
         S = H @ self.P @ H.T + self.R
         gain = np.linalg.solve(S, H @ self.P).T
+        if self.mass_consider:  # the readings never move the mass; Joseph's form keeps P that gain's covariance
+            gain[6, :] = 0.0
         self.x = self.x + gain @ (reading - self.x[READ])
         keep = np.eye(8) - gain @ H
         self.P = keep @ self.P @ keep.T + gain @ self.R @ gain.T
