@@ -127,16 +127,15 @@ def test_the_factor_estimator_measures_each_interval_between_two_readings(small_
     assert all(x is y for x, y in zip(perfect.interval(a, b), (a, b), strict=True))
 
 
-def fly_with_a_wrong_model(case, wrong: np.ndarray, consider: bool) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """The small case's nominal flown in the planner's model (the truth) and read exactly, while the filter
-    predicts with the factors ``wrong``: the truth's final state, the filter's final mass [kg], its largest mass
-    correction by one reading [kg] and its final covariance."""
-    settings = [*REALISTIC, f"guidance.nav_mass_consider={str(consider).lower()}"]
-    case = with_settings(case, settings)
+def fly_with_a_wrong_model(case, wrong: np.ndarray, consider: bool) -> tuple[float, float, np.ndarray]:
+    """The nominal of ``case``'s planner flown in the planner's model (the truth) and read exactly, while the
+    filter predicts with the factors ``wrong``: the filter's final mass [kg], its largest mass correction by one
+    reading [kg] and its final covariance."""
     plan, planner = nominal_plan(case)
     problem, ts, kg = planner.problem, planner.problem.scales.time_s, planner.problem.scales.mass_kg
-    sensors = Sensors(Truth(case, zero_draw(case)))
-    nav = NavigationFilter(problem, case.guidance, sensors.sigma, mass_sigma_kg=300.0)
+    navigating = with_settings(case, [*REALISTIC, f"guidance.nav_mass_consider={str(consider).lower()}"])
+    sensors = Sensors(Truth(navigating, zero_draw(navigating)))
+    nav = NavigationFilter(problem, navigating.guidance, sensors.sigma, mass_sigma_kg=300.0)
     x = problem.x0.copy()
     nav.start(x[:6], x[7])
     largest = 0.0
@@ -147,22 +146,26 @@ def fly_with_a_wrong_model(case, wrong: np.ndarray, consider: bool) -> tuple[np.
         before = nav.x[6]
         nav.update(x[:6], x[7])
         largest = max(largest, abs(nav.x[6] - before) * kg)
-    return x, nav.x[6] * kg, largest, nav.P
+    assert x[6] * kg == pytest.approx(burnt_by_hand(plan, planner.problem), abs=1e-6)  # one thrust factor: the same
+    return nav.x[6] * kg, largest, nav.P
+
+
+def burnt_by_hand(plan, problem) -> float:
+    """The wet mass less ``plan``'s commanded burn [kg], summed from its throttle pieces (RK4 is exact for a mass
+    rate that is constant over a piece)."""
+    p, s = problem.params, problem.scales
+    burn = sum(dt * u[0] * p.thrust_max / p.exhaust_velocity for dt, u in plan.pieces(0.0, plan.duration_s, s.time_s))
+    return (problem.x0[6] - burn) * s.mass_kg
 
 
 @pytest.mark.parametrize("consider", [False, True])
 def test_a_consider_mass_is_the_commanded_burn_whatever_the_model_gets_wrong(small_case, consider):
     """The filter's model has 30 % more drag than the truth (the mismatch's kind of error): readings then pull the
     corrected mass by hundreds of kilograms per interval (measured: up to 391 kg; it ends 6.45 t heavy), while the
-    consider mass is the wet mass less the commanded burn, summed by hand from the throttle pieces (RK4 is exact
-    for a mass rate that is constant over a piece), and its variance stays positive."""
-    wrong = np.array([1.0, 1.3, 0.0])
-    x, mass_kg, largest_kg, P = fly_with_a_wrong_model(small_case, wrong, consider)
+    consider mass is the wet mass less the commanded burn, summed by hand, and its variance stays positive."""
+    mass_kg, largest_kg, P = fly_with_a_wrong_model(small_case, np.array([1.0, 1.3, 0.0]), consider)
     plan, planner = nominal_plan(small_case)
-    p, s = planner.problem.params, planner.problem.scales
-    burn = sum(dt * u[0] * p.thrust_max / p.exhaust_velocity for dt, u in plan.pieces(0.0, plan.duration_s, s.time_s))
-    by_hand_kg = (planner.problem.x0[6] - burn) * s.mass_kg
-    assert x[6] * s.mass_kg == pytest.approx(by_hand_kg, abs=1e-6)  # the truth burns the same (one thrust factor)
+    by_hand_kg = burnt_by_hand(plan, planner.problem)
     if consider:
         assert largest_kg == 0.0 and mass_kg == pytest.approx(by_hand_kg, abs=1e-6)
         assert P[6, 6] > 0 and np.all(np.linalg.eigvalsh(0.5 * (P + P.T)) > -1e-15)
