@@ -26,7 +26,8 @@ from flipnlp import load_case
 from flipnlp.solvers.codegen import Evaluation
 from flipnlp.studies.batch import read_rows
 from flipnlp.studies.closed_loop.guidance import fly_closed_loop
-from flipnlp.studies.closed_loop.study import draw_runs, nominal_plan, touchdown
+from flipnlp.studies.closed_loop.nominal import nominal_plan
+from flipnlp.studies.closed_loop.study import draw_runs, touchdown
 from flipnlp.studies.closed_loop.truth import Truth
 
 
@@ -34,7 +35,7 @@ class KnownFactors:
     """An "estimator" that holds the truth's constant thrust factor, aerodynamic factor and steady wind."""
 
     def __init__(self, draw):
-        self.estimate = np.array([1.0 + draw.thrust_bias, 1.0 + draw.aero_factor, draw.wind_mps])
+        self.estimate = np.array([1.0 + draw.thrust_bias, 1.0 + draw.aero_factor, draw.wind_mps, 0.0, 0.0])
 
     def update(self, *_) -> np.ndarray:
         return self.estimate

@@ -37,8 +37,8 @@ from scipy.stats import binomtest
 
 from flipnlp import load_case
 from flipnlp.solvers.codegen import Evaluation
+from flipnlp.studies.closed_loop.nominal import nominal_plan
 from flipnlp.studies.closed_loop.oracle import oracle_verdict
-from flipnlp.studies.closed_loop.study import nominal_plan
 
 VERDICTS = ("fixed landing time", "free landing time only", "no solution")
 

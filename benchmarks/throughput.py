@@ -24,8 +24,9 @@ from pathlib import Path
 from flipnlp.case import load_case
 from flipnlp.solvers.codegen import Evaluation
 from flipnlp.studies.batch import Batch
+from flipnlp.studies.closed_loop.nominal import nominal_plan
 from flipnlp.studies.closed_loop.oracle import landable
-from flipnlp.studies.closed_loop.study import METHODS, draw_runs, fly_methods, nominal_plan, run_batch
+from flipnlp.studies.closed_loop.study import METHODS, draw_runs, fly_methods, run_batch
 
 
 def per_method_seconds(case, runs: int, seed: int) -> dict[str, float]:

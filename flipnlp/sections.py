@@ -219,6 +219,7 @@ class Guidance:
     estimation_drift: float
     estimation_aero_drift: float  # the aerodynamic factor's random walk per square-root second
     estimation_wind_mps: float
+    estimation_shape_prior: float  # the aerodynamics' crossflow blend and axial ratio: prior std around 0 (0: none)
     estimation_noise_mps: float
     estimation_noise_kg: float
     nav_accel_noise_mps2: float

@@ -17,7 +17,7 @@ from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics
 from flipnlp.solvers.nlp import FlipNlp
 from flipnlp.studies.batch import Batch, read_rows
-from flipnlp.studies.closed_loop.estimation import FactorEstimator
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, FactorEstimator
 from flipnlp.studies.closed_loop.guidance import fly_closed_loop
 from flipnlp.studies.closed_loop.study import (
     METHODS,
@@ -150,7 +150,8 @@ def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misse
     assert not open_loop["landed"] and open_loop["velocity_mps"] > 10 * small_case.touchdown.velocity_mps
     assert guided["landed"] and guided["position_m"] < 0.1 * small_case.touchdown.position_m
     flight = flights["closed_loop"]
-    _t, thrust, aero, wind = flight.estimates[-1]
+    _t, thrust, aero, wind, *shape = flight.estimates[-1]
+    assert shape == [0.0, 0.0]  # the small case does not estimate the aerodynamics' shape (its prior is 0)
     assert thrust == pytest.approx(0.97, abs=0.005)  # the mass flow tells the thrust within I_sp's 0 % error
     assert aero == pytest.approx(1.0, abs=0.03)
     assert wind == pytest.approx(4.0, abs=1.0)  # m/s: seen only through the drag, weakly at the end
@@ -158,12 +159,12 @@ def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misse
 
 
 def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
 
     class Known:
-        estimate = np.array([0.97, 1.1, 2.0])  # thrust and aero factors [-], wind [m/s]
+        estimate = np.array([0.97, 1.1, 2.0, 0.0, 0.0])  # thrust and aero factors [-], wind [m/s], shape [-]
         updates = 0
 
         def update(self, *_):
@@ -188,15 +189,18 @@ def test_a_given_estimator_is_what_the_planner_flies_with(small_case, monkeypatc
 
 
 def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direction(small_case):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     _, planner = nominal_plan(small_case)
-    estimator = FactorEstimator(planner.problem, small_case.guidance, 0.05)
+    shaped = with_settings(small_case, ["guidance.estimation_shape_prior=0.3"])  # every direction estimated
+    free = dataclasses.replace(planner.problem.params, aero_shape_free=True)
+    estimator = FactorEstimator(dataclasses.replace(planner.problem, params=free), shaped.guidance, 0.05)
     x = planner.problem.x0.copy()  # falling towards -x: a wind towards +x opposes it
     assert x[3] < 0 and estimator.alternative(x, 1.0) is None  # no measurement yet: no direction stands out
     rng = np.random.default_rng(0)
-    root = np.array([[0.01], [0.02], [1.0]]) * rng.normal(size=(3, 3))  # factors to a few %, wind to m/s
+    root = np.array([[0.01], [0.02], [1.0], [0.05], [0.05]]) * rng.normal(size=(5, 5))  # factors, shape, wind [m/s]
     estimator.covariance, estimator.measurements = root @ root.T, 1
+    estimator.estimate[3:] = 0.5, 0.0  # a shape inside its range: neither side is clipped
     step = estimator.alternative(x, 2.0) - estimator.estimate
     assert step @ np.linalg.solve(estimator.covariance, step) == pytest.approx(4.0, rel=1e-9)  # 2 sigma
     assert step[2] > 0  # the wind side that opposes the horizontal velocity
@@ -211,24 +215,25 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
         return n @ normalised @ n / (n @ n)
 
     assert share(step) == pytest.approx(np.linalg.eigvalsh(normalised)[-1], rel=1e-9)
-    assert all(share(step) >= share(d) for d in rng.normal(size=(200, 3)) * prior)
+    assert all(share(step) >= share(d) for d in rng.normal(size=(200, 5)) * prior)
     # an estimate at the edge of the factors' range: the alternative stays inside it, as the estimate does
-    estimator.estimate = np.array([1.5, 0.5, 0.0])
+    estimator.estimate = np.array([1.5, 0.5, 0.0, 1.0, -0.95])
     estimator.covariance = np.diag(estimator.prior_std**2)
     estimator.covariance[0, 1] = estimator.covariance[1, 0] = -0.9 * estimator.prior_std[0] * estimator.prior_std[1]
     for vx in (-1.0, 1.0):  # both sides of the doubt: 3 sigma outwards on one of them
         x[3] = vx
         edge = estimator.alternative(x, 3.0)
-        assert np.all((edge[:2] >= 0.5) & (edge[:2] <= 1.5))
+        assert np.all((edge[:2] >= 0.5) & (edge[:2] <= 1.5)) and 0 <= edge[3] <= 1 and -0.95 <= edge[4] <= 1
 
 
 def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import method_row, nominal_plan, touchdown
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
+    from flipnlp.studies.closed_loop.study import method_row, touchdown
 
     plan, planner = nominal_plan(small_case)
 
     class Doubtful:
-        estimate = np.array([0.5, 1.0, 0.0])  # half the thrust: no plan can land
+        estimate = np.array([0.5, 1.0, 0.0, 0.0, 0.0])  # half the thrust: no plan can land
         asked = 0
 
         def update(self, *_):
@@ -236,7 +241,7 @@ def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small
 
         def alternative(self, *_):
             Doubtful.asked += 1
-            return np.array([1.0, 1.0, 0.0])  # the truth
+            return NOMINAL_ESTIMATE  # the truth
 
     real, thrusts, limits = FlipNlp.solve, [], []
 
@@ -268,7 +273,7 @@ def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small
 
 
 def test_a_failed_resolve_keeps_the_previous_plan_and_is_counted(small_case, calm, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     _, _flights = calm
     plan, planner = nominal_plan(small_case)
@@ -310,7 +315,7 @@ def every_attempt_fails(monkeypatch, record) -> None:
 
 
 def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     calls, left = [], []
@@ -343,7 +348,7 @@ def test_ptrs_retiming_after_a_failed_replan_may_run_longer(small_case, monkeypa
     """With PTR every attempt runs ``ptr_iterations`` subproblems, but the free landing time tried after a re-plan
     that failed may go on to ``ptr_max_iterations`` while its iterate cannot be flown."""
     from flipnlp.studies.closed_loop import guidance
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     case = with_settings(small_case, ["guidance.solver=ptr", "guidance.ptr_iterations=2",
                                       "guidance.ptr_max_iterations=5"])  # fmt: skip
@@ -367,7 +372,7 @@ def test_ptrs_retiming_after_a_failed_replan_may_run_longer(small_case, monkeypa
 
 
 def test_a_reserve_that_fails_is_halved_before_its_release(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     caps = []
@@ -383,7 +388,7 @@ def test_a_reserve_that_fails_is_halved_before_its_release(small_case, monkeypat
 
 
 def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []
@@ -402,7 +407,7 @@ def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, mo
 
 
 def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []
@@ -425,7 +430,8 @@ def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_
 
 
 def test_a_late_resolve_keeps_the_previous_plan_until_its_result_arrives(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import method_row, nominal_plan, touchdown
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
+    from flipnlp.studies.closed_loop.study import method_row, touchdown
 
     plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []
@@ -506,7 +512,7 @@ def test_with_zero_latency_the_first_plan_is_the_nominal_optimum_flown_from_the_
     """The ablation: a plan flown from the instant of its measurement. Calm and without a reserve, the first
     re-solve is the open-loop optimum from itself: Ipopt stops within its KKT tolerance (1e-8), where the
     smoothness term lets the throttle move by ~1e-5 at a flat objective."""
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     instant = with_settings(small_case, ["guidance.latency_intervals=0"])
     nominal, planner = nominal_plan(instant)
@@ -521,7 +527,7 @@ def test_with_zero_latency_the_first_plan_is_the_nominal_optimum_flown_from_the_
 
 def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
     from flipnlp.solvers.nlp import Guess, shared_nlp
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     problem = planner.problem  # the plan's own (the planner's objective: its throttle effort)
@@ -538,8 +544,8 @@ def test_multipliers_move_between_the_fixed_and_free_time_nlps(small_case):
 
 
 def test_landable_says_whether_any_guidance_could_land(small_case):
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
     from flipnlp.studies.closed_loop.oracle import landable
-    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     assert landable(Truth(small_case, zero_draw(small_case)), planner, plan) is True
@@ -583,8 +589,8 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
 
 
 def test_the_oracle_asks_ipopt_whoever_replans(small_case):
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
     from flipnlp.studies.closed_loop.oracle import landable
-    from flipnlp.studies.closed_loop.study import nominal_plan
 
     case = with_settings(small_case, ["guidance.solver=ptr"])
     plan, planner = nominal_plan(case)
@@ -595,8 +601,8 @@ def test_the_oracle_asks_ipopt_whoever_replans(small_case):
 
 def test_landable_tries_the_fixed_time_then_free_times_from_later_landings(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.guidance import Planner
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
     from flipnlp.studies.closed_loop.oracle import ORACLE_ITERATIONS, landable
-    from flipnlp.studies.closed_loop.study import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     starts = []
@@ -787,7 +793,7 @@ def test_bad_run_selections_get_one_line_and_exit_2(flags, fragment, tmp_path):
 
 
 def test_the_final_replans_aim_inside_the_envelopes_box_in_one_attempt(small_case, monkeypatch):
-    from flipnlp.studies.closed_loop.study import nominal_plan
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
     real, calls = FlipNlp.solve, []

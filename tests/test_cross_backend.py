@@ -23,19 +23,38 @@ def random_points(problem, n=25, seed=0):
     return x, u
 
 
-@pytest.mark.parametrize("cd", [0.5, 1.0, 1.5])
-def test_dynamics_agree_across_backends(cd):
+@pytest.mark.parametrize("cd, shape", [(0.5, (0.0, 0.0)), (1.0, (0.0, 0.0)), (1.5, (0.0, 0.0)), (1.0, (0.7, -0.6))])
+def test_dynamics_agree_across_backends(cd, shape):
     problem = small_problem(cd)
-    f_ca = continuous_rhs(problem)
+    problem = dataclasses.replace(problem, params=dataclasses.replace(problem.params, aero_shape_free=True))
+    f_ca = continuous_rhs(problem)  # built with the shape's two parameters: their values come with theta
+    aero = dataclasses.replace(problem.params.aero, crossflow=shape[0], axial_ratio=shape[1])
+    params = dataclasses.replace(problem.params, aero=aero)
     xs, us = random_points(problem)
     for x, u in zip(xs.T, us.T, strict=True):
-        ref = dynamics(x, u, problem.params, numpy_ops)
-        via_torch = dynamics(torch.tensor(x), torch.tensor(u), problem.params, torch_ops).numpy()
-        via_casadi = np.asarray(f_ca(x, u, model_parameter_values(problem.params))).ravel()
-        via_floats = dynamics(x.tolist(), u.tolist(), problem.params, scalar_ops)  # the verifier's route
+        ref = dynamics(x, u, params, numpy_ops)
+        via_torch = dynamics(torch.tensor(x), torch.tensor(u), params, torch_ops).numpy()
+        via_casadi = np.asarray(f_ca(x, u, model_parameter_values(params))).ravel()
+        via_floats = dynamics(x.tolist(), u.tolist(), params, scalar_ops)  # the verifier's route
         np.testing.assert_allclose(via_torch, ref, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(via_casadi, ref, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(via_floats, ref, rtol=1e-14, atol=1e-15)  # libm's sin and cos against numpy's
+
+
+def test_a_solver_ignores_the_shape_unless_it_is_free(problem1):
+    """Without ``aero_shape_free`` the built function is the paper's drag, whatever theta's shape entries say."""
+    f_ca = continuous_rhs(problem1)
+    theta = model_parameter_values(problem1.params)
+    theta[-2:] = 0.7, -0.6
+    xs, us = random_points(problem1, n=5)
+    for x, u in zip(xs.T, us.T, strict=True):
+        ref = dynamics(x, u, problem1.params, numpy_ops)
+        np.testing.assert_allclose(np.asarray(f_ca(x, u, theta)).ravel(), ref, rtol=1e-12, atol=1e-15)
+    free = dataclasses.replace(problem1, params=dataclasses.replace(problem1.params, aero_shape_free=True))
+    t = ca.SX.sym("theta", len(theta))
+    for problem, depends in ((problem1, False), (free, True)):
+        xdot = continuous_rhs(problem)(ca.SX.sym("x", 8), ca.SX.sym("u", 2), t)
+        assert ca.depends_on(xdot, t[-2:]) == depends
 
 
 def test_batched_numpy_matches_pointwise(problem1):

@@ -14,11 +14,13 @@ from flipnlp import FlipNlp
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
 from flipnlp.problem import hover_throttle, upright_nodes
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE
 from flipnlp.studies.closed_loop.flight import Flight
 from flipnlp.studies.closed_loop.guidance import Attempt, Planner
 from flipnlp.studies.closed_loop.lqr import descend
 from flipnlp.studies.closed_loop.navigation import Navigation
-from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, nominal_plan, planner_problem, touchdown
+from flipnlp.studies.closed_loop.nominal import nominal_plan, planner_problem
+from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, touchdown
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 
 from helpers import small_problem
@@ -57,7 +59,7 @@ def sink_from_the_gate(case, pitch_deg: float = 0.0, rate_degps: float = 0.0) ->
     pitch = math.pi / 2 + math.radians(pitch_deg)
     z[[0, 1, 2, 3, 4, 5, 7]] = [*problem.target[:2], pitch, 0.0, problem.target[4], rate, 0.0]
     flight, navigation = Flight("closed_loop"), Navigation(truth, problem, case.guidance)
-    descend(truth, flight, navigation, problem, (z, z[:8].copy(), math.nan), np.array([1.0, 1.0, 0.0]), 0.0)
+    descend(truth, flight, navigation, problem, (z, z[:8].copy(), math.nan), NOMINAL_ESTIMATE, 0.0)
     return flight, z
 
 
@@ -127,7 +129,7 @@ def test_a_throttle_band_makes_the_plans_reach_the_gate_in_a_steady_sink(small_c
     hover = hover_throttle(planner.problem, nominal.states[6, -1])
     assert first < planner.problem.nodes
     assert np.max(np.abs(nominal.controls[0, first:] - hover)) > 2 * band
-    attempt = Attempt(nominal.states[:, 0], 0.0, nominal.end_s, np.array([1.0, 1.0, 0.0]), nominal)
+    attempt = Attempt(nominal.states[:, 0], 0.0, nominal.end_s, NOMINAL_ESTIMATE, nominal)
     plan, status, _ = banded.solve(attempt)
     assert plan is not None, status
     assert np.max(np.abs(plan.controls[0, first:] - hover)) <= band + 1e-8  # Ipopt's bound tolerance

@@ -8,7 +8,7 @@ import pytest
 
 from flipnlp.case import with_settings
 from flipnlp.studies.closed_loop.engine import PIECE_SHARE, delivered
-from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, propagate
 from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
 from flipnlp.studies.closed_loop.lqr import with_engine_lag
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods
@@ -49,7 +49,7 @@ def test_the_engine_model_predicts_the_truths_lagged_engine(small_case):
     z, flown = fly(truth, flight, flight.start(truth), 0.0, 1.0, plan)
     pieces, throttle = delivered(flown, math.nan, 0.2 / ts)
     assert throttle == pytest.approx(z[8], abs=1e-7)  # the delivered throttle at the end, by both codes
-    with_model, without = propagate(p, np.array([1.0, 1.0, 0.0]), p.x0, pieces), propagate(p, [1, 1, 0], p.x0, flown)
+    with_model, without = propagate(p, NOMINAL_ESTIMATE, p.x0, pieces), propagate(p, NOMINAL_ESTIMATE, p.x0, flown)
     v = p.scales.velocity_mps
     # m/s: RK4 on 0.05-0.1 s pieces against DOP853 (3.3e-4 measured); the unmodelled lag costs 1.01 m/s
     assert np.abs(with_model[3:5] - z[3:5]).max() * v < 2e-3

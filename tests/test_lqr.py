@@ -15,7 +15,8 @@ from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, rk4_step
 from flipnlp.studies.batch import read_rows
 from flipnlp.studies.closed_loop.lqr import bryson_weights, linearise, riccati_gains
-from flipnlp.studies.closed_loop.study import METHODS, RunSpec, draw_runs, fly_methods, nominal_plan, touchdown
+from flipnlp.studies.closed_loop.nominal import nominal_plan
+from flipnlp.studies.closed_loop.study import METHODS, RunSpec, draw_runs, fly_methods, touchdown
 from flipnlp.studies.closed_loop.truth import zero_draw
 
 from helpers import run_cli, small_case_file

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from flipnlp import build_problem, load_case
 from flipnlp.model.backends import numpy_ops
 from flipnlp.model.dynamics import dynamics, engine_torque, gimbal_error_at_rate, gimbal_rate
 
@@ -80,3 +81,23 @@ def test_the_servo_reaches_a_rate_at_the_error_computed_for_it(problem1):
     assert gimbal_error_at_rate(3.0, problem1.params) == pytest.approx(3.0 * lag, rel=1e-15)  # the lag alone
     small = 1e-4  # a small error: the servo is the lag, to (error / (T_d r))^2 / 3
     assert gimbal_rate(small, p, numpy_ops) == pytest.approx(small / lag, rel=(small / lag / 2.0) ** 2)
+
+
+@pytest.mark.parametrize("case_number", [1, 2])
+def test_the_crossflow_blend_moves_the_force_to_a_crossflow_bodys(case_number):
+    """Blended fully (c = 1) the aerodynamics gain, by hand in body axes, a normal force k V² (sin α |sin α| − sin α)
+    and an axial one k V² ((1 + r) cos α |cos α| − cos α), k the force scale, V the air speed; 0 along the body."""
+    problem = build_problem(load_case(case_number))
+    aero, r = problem.params.aero, -0.74
+    blended = dataclasses.replace(aero, crossflow=1.0, axial_ratio=r)
+    k = getattr(aero, aero.factor_field)  # ½ρ C_D S (case 1) or ½ρ S (case 2), non-dimensional
+    V = 50.0 / problem.scales.velocity_mps  # the speed floor (1 mm/s) moves it by (0.001 / 50)², below 1e-9
+    for alpha_deg in (0.0, 45.0, 90.0, 120.0, 180.0, 240.0):
+        a = math.radians(alpha_deg)
+        direction = math.pi / 2 + a  # the body points up (θ = 90°): α from it, counter-clockwise
+        x = state(problem, 90.0, *(50.0 * np.array([math.cos(direction), math.sin(direction)])))
+        normal = k * V**2 * (math.sin(a) * abs(math.sin(a)) - math.sin(a))  # along e_n = -x
+        axial = k * V**2 * ((1 + r) * math.cos(a) * abs(math.cos(a)) - math.cos(a))  # along e_x = +y
+        expected = -np.array([-normal, axial])
+        with_blend, without = (np.array(model(x, numpy_ops)[:2]) for model in (blended, aero))
+        np.testing.assert_allclose(with_blend - without, expected, rtol=1e-9, atol=1e-9 * k * V**2)

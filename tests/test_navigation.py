@@ -9,9 +9,9 @@ import pytest
 from scipy.stats import chi2
 
 from flipnlp.case import with_settings
-from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, propagate
 from flipnlp.studies.closed_loop.navigation import Navigation, NavigationFilter, Sensors
-from flipnlp.studies.closed_loop.study import nominal_plan
+from flipnlp.studies.closed_loop.nominal import nominal_plan
 from flipnlp.studies.closed_loop.truth import NAV_AXES, Truth, draw_disturbances, zero_draw
 
 REALISTIC = [
@@ -20,7 +20,6 @@ REALISTIC = [
     "disturbance.nav_pitch_deg=0.1",
     "disturbance.nav_pitch_rate_degps=0.05",
 ]
-NOMINAL_FACTORS = np.array([1.0, 1.0, 0.0])
 
 
 def test_the_filter_error_lies_within_its_covariance(small_case):
@@ -43,10 +42,10 @@ def test_the_filter_error_lies_within_its_covariance(small_case):
         for k in range(steps):
             pieces = plan.pieces(0.25 * k, 0.25 * (k + 1), ts)
             Q = nav.process_noise(sum(dt for dt, _ in pieces))
-            x = propagate(problem, NOMINAL_FACTORS, x, pieces)
+            x = propagate(problem, NOMINAL_ESTIMATE, x, pieces)
             keep = [i for i in range(8) if Q[i, i] > 0]
             x[keep] += np.linalg.cholesky(Q[np.ix_(keep, keep)]) @ rng.standard_normal(len(keep))
-            nav.predict(pieces, NOMINAL_FACTORS)
+            nav.predict(pieces, NOMINAL_ESTIMATE)
             estimate = nav.update(x[:6] + sensors.sigma * rng.standard_normal(6), x[7])
             error = (estimate - x)[:n]
             nees.append(error @ np.linalg.solve(nav.P[:n, :n], error))
@@ -74,7 +73,7 @@ def test_without_a_mass_reading_the_mass_follows_the_commanded_thrust(small_case
     estimate = navigation.start(z)
     for k in range(int(plan.duration_s / 0.25)):
         z, flown = fly(truth, flight, z, 0.25 * k, 0.25 * (k + 1), plan)
-        estimate = navigation.step(z, flown, NOMINAL_FACTORS)
+        estimate = navigation.step(z, flown, NOMINAL_ESTIMATE)
     s = planner.problem.scales
     assert (estimate[6] - z[6]) * s.mass_kg == pytest.approx(0.0, abs=5.0)  # kg, of a 8.6 t burn
     assert navigation.filter.P[6, 6] * s.mass_kg**2 > 1.0
@@ -141,7 +140,7 @@ def fly_with_a_wrong_model(case, wrong: np.ndarray, consider: bool) -> tuple[flo
     largest = 0.0
     for k in range(int(plan.duration_s / 0.25)):
         pieces = plan.pieces(0.25 * k, 0.25 * (k + 1), ts)
-        x = propagate(problem, NOMINAL_FACTORS, x, pieces)
+        x = propagate(problem, NOMINAL_ESTIMATE, x, pieces)
         nav.predict(pieces, wrong)
         before = nav.x[6]
         nav.update(x[:6], x[7])
@@ -163,7 +162,7 @@ def test_a_consider_mass_is_the_commanded_burn_whatever_the_model_gets_wrong(sma
     """The filter's model has 30 % more drag than the truth (the mismatch's kind of error): readings then pull the
     corrected mass by hundreds of kilograms per interval (measured: up to 391 kg; it ends 6.45 t heavy), while the
     consider mass is the wet mass less the commanded burn, summed by hand, and its variance stays positive."""
-    mass_kg, largest_kg, P = fly_with_a_wrong_model(small_case, np.array([1.0, 1.3, 0.0]), consider)
+    mass_kg, largest_kg, P = fly_with_a_wrong_model(small_case, np.array([1.0, 1.3, 0.0, 0.0, 0.0]), consider)
     plan, planner = nominal_plan(small_case)
     by_hand_kg = burnt_by_hand(plan, planner.problem)
     if consider:

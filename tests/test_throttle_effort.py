@@ -13,7 +13,7 @@ from flipnlp import FlipNlp
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
 from flipnlp.problem import objective, parameter_vector
-from flipnlp.studies.closed_loop.study import planner_problem
+from flipnlp.studies.closed_loop.nominal import planner_problem
 
 from helpers import small_problem
 

@@ -10,14 +10,12 @@ import pytest
 
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
-from flipnlp.studies.closed_loop.estimation import propagate
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, propagate
 from flipnlp.studies.closed_loop.flight import Flight, fly
 from flipnlp.studies.closed_loop.lqr import linearise
-from flipnlp.studies.closed_loop.study import nominal_plan
+from flipnlp.studies.closed_loop.nominal import nominal_plan
 from flipnlp.studies.closed_loop.tracking import PlanTracker, window_maps
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
-
-CALM = np.array([1.0, 1.0, 0.0])  # the estimate's factors: the planner's model as it is
 
 
 def test_the_window_maps_equal_finite_differences_of_the_planners_model(small_case):
@@ -30,7 +28,7 @@ def test_the_window_maps_equal_finite_differences_of_the_planners_model(small_ca
     h = plan.duration_s / problem.scales.time_s / plan.controls.shape[1]
 
     def flown(x, correction):
-        return propagate(problem, CALM, x, [(h, plan.controls[:, k] + correction) for k in range(10, 15)])
+        return propagate(problem, NOMINAL_ESTIMATE, x, [(h, plan.controls[:, k] + correction) for k in range(10, 15)])
 
     x0, eps = plan.states[:, 10], 1e-6
     for i in range(8):
@@ -57,7 +55,7 @@ def fly_offset(case, mode: str, offset_m: float) -> np.ndarray:
     flight, t, step = Flight("closed_loop"), 0.0, case.guidance.replan_every_s
     while t < plan.end_s - 1e-9 and flight.contact_s is None:
         t_next = min(t + step, plan.end_s)
-        z, _ = fly(truth, flight, z, t, t_next, tracker.corrected(plan, z[:8], t, CALM))
+        z, _ = fly(truth, flight, z, t, t_next, tracker.corrected(plan, z[:8], t, NOMINAL_ESTIMATE))
         t = t_next
     return np.array(flight.states[-1])
 

@@ -10,7 +10,7 @@ from flipnlp.case import with_settings
 from flipnlp.errors import InputError
 from flipnlp.studies.closed_loop.flight import Flight, fly
 from flipnlp.studies.closed_loop.guidance import fly_closed_loop
-from flipnlp.studies.closed_loop.study import nominal_plan, planner_problem
+from flipnlp.studies.closed_loop.nominal import nominal_plan, planner_problem
 from flipnlp.studies.closed_loop.trim import GimbalTrim
 from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 

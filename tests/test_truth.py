@@ -12,8 +12,9 @@ from scipy.integrate import solve_ivp
 from flipnlp.case import with_settings
 from flipnlp.model.backends import casadi_ops
 from flipnlp.model.dynamics import dynamics
-from flipnlp.studies.closed_loop.estimation import propagate
-from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, planner_problem, run_document, touchdown
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, propagate
+from flipnlp.studies.closed_loop.nominal import planner_problem
+from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, run_document, touchdown
 from flipnlp.studies.closed_loop.truth import Truth, refly, zero_draw
 
 G = 9.80665  # m/s², the case's gravity
@@ -87,7 +88,7 @@ def test_the_guidances_servo_model_slews_as_the_rate_limited_gimbal_does(small_c
     sinh(e / (2°)) = sinh(5) exp(-10 t / s) for the 10° step at 20 °/s, so the gimbal is at
     10° - 2° asinh(sinh(5) e^-2) = 3.9958° after 0.2 s, near the truth's clipped 4° and far from the lag's 8.65°."""
     case = with_settings(small_case, ["truth.gimbal_rate_max_degps=20", "guidance.gimbal_rate_max_degps=20"])
-    problem, factors = planner_problem(case), np.array([1.0, 1.0, 0.0])
+    problem, factors = planner_problem(case), NOMINAL_ESTIMATE
     start = state(Truth(case, zero_draw(case)), 500.0, 0.0, 0.5)[:8]
     pieces = [(0.2 / problem.scales.time_s / 40, np.array([0.5, math.radians(10.0)]))] * 40
     by_hand = 10.0 - 2.0 * math.asinh(math.sinh(5.0) * math.exp(-2.0))
@@ -135,7 +136,7 @@ def test_the_guidances_atmosphere_is_the_truths_thin_air_when_they_agree(small_c
     truth = Truth(case, zero_draw(case))
     start = state(truth, 1000.0, -60.0, 0.0)
     z, _ = truth.fly(start, segment(8.0, 0.0))
-    problem, factors = planner_problem(case), np.array([1.0, 1.0, 0.0])
+    problem, factors = planner_problem(case), NOMINAL_ESTIMATE
     pieces = [(8.0 / problem.scales.time_s / 400, np.array([0.0, 0.0]))] * 400
     s = problem.scales.state_si
     planned = propagate(problem, factors, start[:8], pieces)
@@ -194,7 +195,7 @@ def test_the_planner_holds_the_vehicle_upright_over_its_last_stretch():
     from flipnlp.case import load_case
     from flipnlp.problem import build_problem, upright_nodes
     from flipnlp.solvers.nlp import shared_nlp
-    from flipnlp.studies.closed_loop.study import planner_problem
+    from flipnlp.studies.closed_loop.nominal import planner_problem
 
     case = load_case("1")
     planner, paper = planner_problem(case), build_problem(case)

@@ -27,6 +27,8 @@ N_CONTROLS = len(CONTROL_NAMES)
 
 class AeroModel(Protocol):
     factor_field: ClassVar[str]  # the field that scales every aerodynamic force (an NLP parameter)
+    crossflow: float  # the blend towards a crossflow body's aerodynamics, see :func:`crossflow_correction`
+    axial_ratio: float  # ... and that body's axial force over its normal force, less 1 (both NLP parameters)
 
     def __call__(self, x, ops) -> tuple:
         """Return aerodynamic force ``(fx, fy)`` and moment about the CG ``m``."""
@@ -41,19 +43,56 @@ class ConstantDrag:
     drag_factor : ½ ρ C_D S_ref, non-dimensional.
     cp_arm : distance from the CG to the centre of pressure towards the nose.
     speed_floor : regularisation of ``|v|`` so its gradient is finite at rest.
+    crossflow, axial_ratio : the blend towards a crossflow body, :func:`crossflow_correction` (0, 0: the
+        paper's model; the closed loop's estimator may fit them).
     """
 
     drag_factor: float
     cp_arm: float
     speed_floor: float
+    crossflow: float = 0.0
+    axial_ratio: float = 0.0
     factor_field: ClassVar[str] = "drag_factor"
 
     def __call__(self, x, ops):
         vx, vy = x[3], x[4]
         speed = ops.sqrt(vx * vx + vy * vy + self.speed_floor**2)
-        fx = -self.drag_factor * speed * vx
-        fy = -self.drag_factor * speed * vy
+        fx, fy = -self.drag_factor * speed * vx, -self.drag_factor * speed * vy
+        fx, fy = with_crossflow(self, self.drag_factor, fx, fy, x, speed, ops)
         return fx, fy, moment_about_cg(x[2], self.cp_arm, fx, fy, ops)
+
+
+def with_crossflow(aero: AeroModel, scale, fx, fy, x, speed, ops):
+    """``(fx, fy)`` plus :func:`crossflow_correction` with ``aero``'s blend on the force ``scale``; unchanged
+    (the same graph) when both its numbers are exactly 0."""
+    if is_zero(aero.crossflow) and is_zero(aero.axial_ratio):
+        return fx, fy
+    dfx, dfy = crossflow_correction(scale, aero.crossflow, aero.axial_ratio, x, speed, ops)
+    return fx + dfx, fy + dfy
+
+
+def crossflow_correction(scale, crossflow, axial_ratio, x, speed, ops):
+    """The force ``(fx, fy)`` that blends a drag ``-k |v| v`` (``k`` = ``scale``) towards a crossflow body.
+
+    In body axes (``e_x`` to the nose, ``e_n`` turned +90°), with α from ``e_x`` to the air-relative
+    velocity of ``x`` (``speed`` its norm) and ``c`` = ``crossflow``, ``r`` = ``axial_ratio``, the
+    blended force is ``-k |v|² [((1 - c) sin α + c sin α |sin α|) e_n + ((1 - c) cos α + c (1 + r)
+    cos α |cos α|) e_x]``: at ``c = 0`` the drag alone, at ``c = 1`` the normal force of a body in
+    crossflow (``sin α |sin α|``, Jorgensen's viscous term; its lift peaks near 125°) with an axial
+    force ``1 + r`` times as large (docs/model.md). Returned: the blend less the drag.
+    """
+    cos_t, sin_t = ops.cos(x[2]), ops.sin(x[2])
+    vx, vy = x[3], x[4]
+    along, across = (vx * cos_t + vy * sin_t) / speed, (vy * cos_t - vx * sin_t) / speed  # cos α, sin α
+    k = scale * speed * speed
+    normal = -k * crossflow * (across * ops.abs(across) - across)
+    axial = -k * crossflow * ((1.0 + axial_ratio) * along * ops.abs(along) - along)
+    return axial * cos_t - normal * sin_t, axial * sin_t + normal * cos_t
+
+
+def is_zero(value) -> bool:
+    """A number that is exactly 0 (a symbol never is): the term it scales is left out of the graph."""
+    return isinstance(value, (int, float)) and value == 0.0
 
 
 def moment_about_cg(theta, arm, fx, fy, ops):
@@ -77,23 +116,33 @@ class ModelParams:
     wind_y: float = 0.0
     density_scale_height: float = math.inf  # air density rho0 exp(-(y - density_base_y) / this) (inf: constant)
     density_base_y: float = 0.0  # where the density is the aerodynamics' own (rho0)
+    aero_shape_free: bool = False  # the aero's crossflow blend and axial ratio are solver parameters (else constants)
 
 
-MODEL_PARAMETERS = ("thrust_max", "exhaust_velocity", "inertia", "aero_factor", "wind_x", "wind_y")
-"""The vehicle and air numbers that enter a built solver as parameters, not constants (in this order)."""
+MODEL_PARAMETERS = (
+    *("thrust_max", "exhaust_velocity", "inertia", "aero_factor", "wind_x", "wind_y"),
+    *("crossflow", "axial_ratio"),
+)
+"""The vehicle and air numbers that enter a built solver as parameters, not constants (in this order); the
+last two only with ``aero_shape_free`` (:class:`ModelParams`), else they are ignored and the graph is the
+paper's drag."""
 
 
 def model_parameter_values(p: ModelParams) -> list[float]:
     """The values of :data:`MODEL_PARAMETERS` in ``p`` (non-dimensional)."""
-    return [p.thrust_max, p.exhaust_velocity, p.inertia, getattr(p.aero, p.aero.factor_field), p.wind_x, p.wind_y]
+    aero_factor = getattr(p.aero, p.aero.factor_field)
+    shape = [p.aero.crossflow, p.aero.axial_ratio]
+    return [p.thrust_max, p.exhaust_velocity, p.inertia, aero_factor, p.wind_x, p.wind_y, *shape]
 
 
 def with_model_parameters(p: ModelParams, theta) -> ModelParams:
-    """``p`` with the :data:`MODEL_PARAMETERS` taken from ``theta`` (numbers or symbols)."""
-    thrust_max, exhaust_velocity, inertia, aero_factor, wind_x, wind_y = (
+    """``p`` with the :data:`MODEL_PARAMETERS` taken from ``theta`` (numbers or symbols; the aerodynamics'
+    shape only when ``p.aero_shape_free``)."""
+    thrust_max, exhaust_velocity, inertia, aero_factor, wind_x, wind_y, crossflow, axial_ratio = (
         theta[i] for i in range(len(MODEL_PARAMETERS))
     )
-    aero = dataclasses.replace(p.aero, **{p.aero.factor_field: aero_factor})
+    shape = {"crossflow": crossflow, "axial_ratio": axial_ratio} if p.aero_shape_free else {}
+    aero = dataclasses.replace(p.aero, **{p.aero.factor_field: aero_factor}, **shape)
     return dataclasses.replace(
         p,
         thrust_max=thrust_max,
@@ -155,7 +204,7 @@ def gimbal_error_at_rate(rate: float, p: ModelParams) -> float:
 
 def air_relative(x, p: ModelParams, ops):
     """``x`` with the velocity over the ground replaced by the velocity through the air."""
-    if isinstance(p.wind_x, float) and isinstance(p.wind_y, float) and p.wind_x == 0.0 and p.wind_y == 0.0:
+    if is_zero(p.wind_x) and is_zero(p.wind_y):
         return x  # still air: the same graph as a model without wind
     return ops.stack([x[0], x[1], x[2], x[3] - p.wind_x, x[4] - p.wind_y, x[5], x[6], x[7]])
 

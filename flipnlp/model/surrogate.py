@@ -15,7 +15,7 @@ import numpy as np
 
 from flipnlp.case import CASES_DIR, DATA_DIR
 from flipnlp.errors import InputError
-from flipnlp.model.dynamics import moment_about_cg
+from flipnlp.model.dynamics import moment_about_cg, with_crossflow
 from flipnlp.model.mlp import MlpWeights, load_weights, mlp_forward
 
 SURROGATE_DIR = DATA_DIR / "surrogate"  # the shipped weights and tables
@@ -36,6 +36,8 @@ class SurrogateAero:
     reference_length : L_ref of the moment coefficient (non-dimensional).
     ref_arm : distance from the CG to the moment reference point towards the nose.
     speed_floor : regularisation of ``|v|``.
+    crossflow, axial_ratio : a correction towards a crossflow body on the force scale ½ ρ S_ref (0, 0: the
+        network alone; :func:`~flipnlp.model.dynamics.crossflow_correction`).
     """
 
     mlp: MlpWeights
@@ -43,6 +45,8 @@ class SurrogateAero:
     reference_length: float
     ref_arm: float
     speed_floor: float
+    crossflow: float = 0.0
+    axial_ratio: float = 0.0
     factor_field: ClassVar[str] = "force_factor"
 
     def coefficients(self, x, ops):
@@ -59,6 +63,7 @@ class SurrogateAero:
         k = self.force_factor * speed
         fx = k * (-cd * vx - cl * vy)
         fy = k * (-cd * vy + cl * vx)
+        fx, fy = with_crossflow(self, self.force_factor, fx, fy, x, speed, ops)
         moment = k * speed * self.reference_length * cm + moment_about_cg(x[2], self.ref_arm, fx, fy, ops)
         return fx, fy, moment
 

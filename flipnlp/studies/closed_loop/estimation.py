@@ -1,10 +1,11 @@
 """What the guidance believes about the vehicle: the planner's model with estimated factors, flown ahead.
 
-:data:`ESTIMATED` names the three unknowns (thrust factor, aerodynamic factor, horizontal
-wind); :func:`planner_parameters` applies them to the planner's model and :func:`propagate`
-flies that model (RK4, the case's substeps) over commanded pieces. :class:`FactorEstimator`
-is the Kalman filter that estimates them in flight; the guidance uses :func:`propagate`
-again to predict the state at the time a new plan will be applied.
+:data:`ESTIMATED` names the unknowns (thrust factor, aerodynamic factor, horizontal
+wind, the aerodynamics' blend towards a crossflow body); :func:`planner_parameters`
+applies them to the planner's model and :func:`propagate` flies that model (RK4, the
+case's substeps) over commanded pieces. :class:`FactorEstimator` is the Kalman filter
+that estimates them in flight; the guidance uses :func:`propagate` again to predict
+the state at the time a new plan will be applied.
 """
 
 from __future__ import annotations
@@ -14,13 +15,17 @@ import math
 import numpy as np
 
 from flipnlp.model.backends import numpy_ops
-from flipnlp.model.dynamics import dynamics, model_parameter_values, rk4_step, with_model_parameters
+from flipnlp.model.dynamics import MODEL_PARAMETERS, dynamics, model_parameter_values, rk4_step, with_model_parameters
 from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 
-ESTIMATED = ("thrust_factor", "aero_factor", "wind_x_mps")
-"""What the guidance estimates: thrust and aerodynamic forces over their nominal values [-], horizontal wind [m/s]."""
+ESTIMATED = ("thrust_factor", "aero_factor", "wind_x_mps", "crossflow", "axial_ratio")
+"""What the guidance estimates: thrust and aerodynamic forces over their nominal values [-], horizontal wind
+[m/s], and the blend of the aerodynamics towards a crossflow body with its axial ratio
+(:func:`~flipnlp.model.dynamics.crossflow_correction`) [-]."""
+NOMINAL_ESTIMATE = np.array([1.0, 1.0, 0.0, 0.0, 0.0])  # the planner's model as it is
 FACTOR_RANGE = (0.5, 1.5)  # the thrust and aerodynamic factors a hypothesis may take [-]
+SHAPE_RANGE = np.array([[0.0, -0.95], [1.0, 1.0]])  # the blend (0-1) and axial ratio (an axial force > 0) [-]
 
 
 def planner_parameters(problem: Problem, estimate: np.ndarray):
@@ -29,6 +34,7 @@ def planner_parameters(problem: Problem, estimate: np.ndarray):
     theta[0] *= estimate[0]
     theta[3] *= estimate[1]
     theta[4] = estimate[2] / problem.scales.velocity_mps
+    theta[MODEL_PARAMETERS.index("crossflow") :] = estimate[3:]
     return with_model_parameters(problem.params, theta)
 
 
@@ -41,11 +47,14 @@ def propagate(problem: Problem, estimate: np.ndarray, x: np.ndarray, pieces: lis
 
 
 class FactorEstimator:
-    """A Kalman filter on the thrust and aerodynamic factors and the horizontal wind.
+    """A Kalman filter on the thrust and aerodynamic factors, the horizontal wind and the aerodynamics' shape.
 
     The estimate (:data:`ESTIMATED`) follows a random walk of ``drift`` per
-    square-root second (the wind: ``drift`` times its prior) from a prior of
-    standard deviation ``prior`` around 1 (the wind ``wind_prior_mps`` around 0).
+    square-root second (the wind: ``drift`` times its prior; the shape: the
+    aerodynamic factor's) from a prior of standard deviation ``prior`` around 1
+    (the wind ``wind_prior_mps`` around 0, the crossflow blend and axial ratio
+    ``estimation_shape_prior`` around 0 when the planner's problem has them free,
+    ``aero_shape_free``; else they stay 0: the planner's drag).
     Each flown interval is one measurement: the read end velocity (and, with
     ``mass_read``, mass) against the planner's model flown from the navigation's
     start reading under the commands actually sent (:func:`propagate`), linearised
@@ -65,9 +74,12 @@ class FactorEstimator:
         v_noise = noise_mps / s.velocity_mps
         self.measured = list(self.MEASURED if mass_read else self.MEASURED[:2])  # without a mass reading: vx, vy
         self.noise = np.array([v_noise, v_noise, g.estimation_noise_kg / s.mass_kg])[: len(self.measured)]
-        self.drift = np.array([g.estimation_drift, g.estimation_aero_drift, g.estimation_drift * g.estimation_wind_mps])
-        self.estimate = np.array([1.0, 1.0, 0.0])
-        self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps])
+        shape = g.estimation_shape_prior if problem.params.aero_shape_free else 0.0  # else the solver ignores it
+        shape_drift = g.estimation_aero_drift if shape > 0 else 0.0
+        wind_drift = g.estimation_drift * g.estimation_wind_mps
+        self.drift = np.array([g.estimation_drift, g.estimation_aero_drift, wind_drift, shape_drift, shape_drift])
+        self.estimate = NOMINAL_ESTIMATE.copy()
+        self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps, shape, shape])
         self.covariance = np.diag(self.prior_std**2)
         self.measurements = 0
 
@@ -76,7 +88,7 @@ class FactorEstimator:
 
     def update(self, duration_s: float, x_start: np.ndarray, pieces: list, x_end: np.ndarray) -> np.ndarray:
         """Fold in one measured interval (states non-dimensional, ``(dt, u)`` pieces); return the estimate."""
-        steps = np.array([1e-4, 1e-4, 1e-2])
+        steps = np.array([1e-4, 1e-4, 1e-2, 1e-4, 1e-4])
         base = self._predict(self.estimate, x_start, pieces)
         columns = [self._predict(self.estimate + step, x_start, pieces) for step in np.diag(steps)]
         H = (np.column_stack(columns) - base[:, None]) / steps
@@ -84,21 +96,24 @@ class FactorEstimator:
         S = H @ P @ H.T + np.diag(self.noise**2)
         gain = P @ H.T @ np.linalg.inv(S)
         self.estimate = self.estimate + gain @ (x_end[self.measured] - base)
-        self.estimate[:2] = np.clip(self.estimate[:2], *FACTOR_RANGE)
-        self.covariance = (np.eye(3) - gain @ H) @ P
+        self.estimate = in_range(self.estimate)
+        self.covariance = (np.eye(len(ESTIMATED)) - gain @ H) @ P
         self.measurements += 1
         return self.estimate
 
     def alternative(self, x: np.ndarray, sigmas: float) -> np.ndarray | None:
         """The estimate moved ``sigmas`` standard deviations along its least-certain direction, to the side
         where the wind opposes the horizontal velocity of ``x``: the same drag now, more as the vehicle slows.
-        Its factors are kept in :data:`FACTOR_RANGE`, as the estimate's are.
+        Kept in range (:func:`in_range`), as the estimate is.
         None before the first measurement (every direction is as uncertain as the prior)."""
         if not self.measurements:
             return None
-        prior = self.prior_std  # directions compared in prior standard deviations, not units
+        prior = np.where(self.prior_std > 0, self.prior_std, 1.0)  # directions in prior standard deviations
         variances, directions = np.linalg.eigh(self.covariance / np.outer(prior, prior))
         step = sigmas * math.sqrt(variances[-1]) * directions[:, -1] * prior
-        moved = self.estimate + (step if step[2] * x[3] < 0 else -step)
-        moved[:2] = np.clip(moved[:2], *FACTOR_RANGE)
-        return moved
+        return in_range(self.estimate + (step if step[2] * x[3] < 0 else -step))
+
+
+def in_range(estimate: np.ndarray) -> np.ndarray:
+    """``estimate`` with its factors in :data:`FACTOR_RANGE` and its shape in :data:`SHAPE_RANGE`."""
+    return np.concatenate([np.clip(estimate[:2], *FACTOR_RANGE), estimate[2:3], np.clip(estimate[3:], *SHAPE_RANGE)])

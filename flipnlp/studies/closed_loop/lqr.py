@@ -13,7 +13,7 @@ mass and the gimbal's own state are not tracked), ``R = diag(1 / du_max^2)``.
 
 **The terminal descent** (:func:`descend`), flown by LQR and by the re-planning guidance alike: with
 ``guidance.gate_height_m`` the plans end that high above the pad, upright and sinking at
-``guidance.gate_speed_mps`` (:func:`~flipnlp.studies.closed_loop.study.planner_problem`), so that a
+``guidance.gate_speed_mps`` (:func:`~flipnlp.studies.closed_loop.nominal.planner_problem`), so that a
 navigation error in height does not meet the ground fast. From the plan's end the flight computer
 sinks on at the target's sink rate until the truth reaches the pad, for at most
 ``guidance.descent_hold_s``: it tracks a hover sinking above the target (the planner's model with the
@@ -36,14 +36,11 @@ from flipnlp.model.dynamics import model_parameter_values
 from flipnlp.problem import Problem, hover_throttle, structure_key
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
-from flipnlp.studies.closed_loop.estimation import planner_parameters, propagate
+from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, planner_parameters, propagate
 from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
 from flipnlp.transcription.schemes import interval_expression, interval_symbols
-
-NOMINAL_FACTORS = np.array([1.0, 1.0, 0.0])  # LQR's filter flies the planner's model as it is (no estimation)
-
 
 _JACOBIANS: dict[str, ca.Function] = {}  # the RK4 map's Jacobians per structure (structure_key)
 
@@ -123,7 +120,7 @@ def fly_lqr(truth: Truth, problem: Problem, nominal: Plan, gains: np.ndarray) ->
     z = flight.start(truth)
     end = track(truth, flight, navigation, problem, nominal, gains, (z, navigation.start(z), math.nan))
     if flight.contact_s is None and truth.case.guidance.descent_hold_s > 0:
-        descend(truth, flight, navigation, problem, end, NOMINAL_FACTORS, nominal.end_s)
+        descend(truth, flight, navigation, problem, end, NOMINAL_ESTIMATE, nominal.end_s)
     return flight
 
 
@@ -135,7 +132,7 @@ def track(
     nominal: Plan,
     gains: np.ndarray,
     start: tuple,
-    factors: np.ndarray = NOMINAL_FACTORS,
+    factors: np.ndarray = NOMINAL_ESTIMATE,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Fly ``nominal`` from ``start`` = (the truth's state, its estimate, the engine model's throttle [-]) with
     the feedback ``gains`` (K, 2, 8) on ``navigation``'s estimate, once per node, until contact or its end; the
@@ -164,7 +161,7 @@ def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, s
     weight; in calm air (the estimated wind is left to the feedback: no trim tilt)."""
     g = problem.case.guidance
     steps = max(1, math.ceil(g.descent_hold_s / g.replan_every_s - 1e-9))
-    calm = np.array([factors[0], factors[1], 0.0])
+    calm = np.where(np.arange(len(factors)) == 2, 0.0, factors)  # the estimate without its wind
     params, h = planner_parameters(problem, calm), g.replan_every_s / problem.scales.time_s
     x = estimate.copy()
     x[[0, 2, 3, 4, 5]] = problem.target[[0, 2, 3, 4, 5]]

@@ -50,5 +50,5 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     if truth.case.disturbance.truth_aero:
         return None
     d = truth.draw
-    factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps])
+    factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps, 0.0, 0.0])
     return oracle_verdict(planner, truth.problem.x0, nominal.end_s, factors, nominal) is not None
