@@ -78,7 +78,7 @@ def test_a_crossflow_body_is_read_as_wind_unless_its_shape_is_estimated(small_ca
 def test_the_planner_has_the_shape_as_parameters_only_when_the_estimator_fits_it(small_case):
     from flipnlp.studies.closed_loop.nominal import planner_problem
 
-    settings = {(): False, ("guidance.estimation_shape_prior=0.5",): True}
+    settings = {("guidance.estimation_shape_prior=0",): False, ("guidance.estimation_shape_prior=0.5",): True}
     settings[("guidance.estimation_shape_prior=0.5", "guidance.estimate=false")] = False
     for keys, free in settings.items():
         assert planner_problem(with_settings(small_case, list(keys))).params.aero_shape_free is free
