@@ -27,6 +27,7 @@ from flipnlp.solvers.codegen import Evaluation
 from flipnlp.studies.batch import read_rows
 from flipnlp.studies.closed_loop.guidance import fly_closed_loop
 from flipnlp.studies.closed_loop.nominal import nominal_plan
+from flipnlp.studies.closed_loop.oracle import known_estimate
 from flipnlp.studies.closed_loop.study import draw_runs, touchdown
 from flipnlp.studies.closed_loop.truth import Truth
 
@@ -35,7 +36,7 @@ class KnownFactors:
     """An "estimator" that holds the truth's constant thrust factor, aerodynamic factor and steady wind."""
 
     def __init__(self, draw):
-        self.estimate = np.array([1.0 + draw.thrust_bias, 1.0 + draw.aero_factor, draw.wind_mps, 0.0, 0.0])
+        self.estimate = known_estimate(draw)
 
     def update(self, *_) -> np.ndarray:
         return self.estimate

@@ -24,6 +24,11 @@ def small_problem(cd: float = 1.0, nodes: int = 30, substeps: int = 6):
     return build_problem(case)
 
 
+def shape_free(problem):
+    """``problem`` with the aerodynamics' crossflow blend and axial ratio as solver parameters."""
+    return dataclasses.replace(problem, params=dataclasses.replace(problem.params, aero_shape_free=True))
+
+
 REFINED_GRID = (0.1, 0.25, 0.1, 0.3, 0.15, 0.1)
 """Shares of t_f of a K = 6 grid as refinement makes them: short intervals beside long ones."""
 

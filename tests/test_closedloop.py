@@ -32,7 +32,7 @@ from flipnlp.studies.closed_loop.study import (
 )
 from flipnlp.studies.closed_loop.truth import Truth, draw_disturbances, refly, zero_draw
 
-from helpers import run_cli, small_case_file
+from helpers import run_cli, shape_free, small_case_file
 
 TIMING = ("resolve_p50_s", "resolve_max_s", "resolve_times_s")
 # Naive re-planning fails most re-plans of a disturbed run (27 of its 31 s on a mild draw); the tests that
@@ -193,8 +193,7 @@ def test_the_alternative_is_one_standard_deviation_along_the_least_certain_direc
 
     _, planner = nominal_plan(small_case)
     shaped = with_settings(small_case, ["guidance.estimation_shape_prior=0.3"])  # every direction estimated
-    free = dataclasses.replace(planner.problem.params, aero_shape_free=True)
-    estimator = FactorEstimator(dataclasses.replace(planner.problem, params=free), shaped.guidance, 0.05)
+    estimator = FactorEstimator(shape_free(planner.problem), shaped.guidance, 0.05)
     x = planner.problem.x0.copy()  # falling towards -x: a wind towards +x opposes it
     assert x[3] < 0 and estimator.alternative(x, 1.0) is None  # no measurement yet: no direction stands out
     rng = np.random.default_rng(0)

@@ -12,7 +12,7 @@ from flipnlp.model.backends import numpy_ops, scalar_ops, torch_ops
 from flipnlp.model.dynamics import dynamics, model_parameter_values, rk4_step
 from flipnlp.transcription.schemes import continuous_rhs, discrete_map
 
-from helpers import small_problem
+from helpers import shape_free, small_problem
 
 
 def random_points(problem, n=25, seed=0):
@@ -25,8 +25,7 @@ def random_points(problem, n=25, seed=0):
 
 @pytest.mark.parametrize("cd, shape", [(0.5, (0.0, 0.0)), (1.0, (0.0, 0.0)), (1.5, (0.0, 0.0)), (1.0, (0.7, -0.6))])
 def test_dynamics_agree_across_backends(cd, shape):
-    problem = small_problem(cd)
-    problem = dataclasses.replace(problem, params=dataclasses.replace(problem.params, aero_shape_free=True))
+    problem = shape_free(small_problem(cd))
     f_ca = continuous_rhs(problem)  # built with the shape's two parameters: their values come with theta
     aero = dataclasses.replace(problem.params.aero, crossflow=shape[0], axial_ratio=shape[1])
     params = dataclasses.replace(problem.params, aero=aero)
@@ -50,9 +49,8 @@ def test_a_solver_ignores_the_shape_unless_it_is_free(problem1):
     for x, u in zip(xs.T, us.T, strict=True):
         ref = dynamics(x, u, problem1.params, numpy_ops)
         np.testing.assert_allclose(np.asarray(f_ca(x, u, theta)).ravel(), ref, rtol=1e-12, atol=1e-15)
-    free = dataclasses.replace(problem1, params=dataclasses.replace(problem1.params, aero_shape_free=True))
     t = ca.SX.sym("theta", len(theta))
-    for problem, depends in ((problem1, False), (free, True)):
+    for problem, depends in ((problem1, False), (shape_free(problem1), True)):
         xdot = continuous_rhs(problem)(ca.SX.sym("x", 8), ca.SX.sym("u", 2), t)
         assert ca.depends_on(xdot, t[-2:]) == depends
 

@@ -1,4 +1,5 @@
-"""The factor estimator's random walk: a drag that thins with the air is followed as fast as its walk allows."""
+"""The factor estimator's random walk: a drag that thins with the air is followed as fast as its walk allows; the
+aerodynamics' shape, fitted when estimated."""
 
 import dataclasses
 
@@ -8,6 +9,8 @@ import pytest
 from flipnlp.case import with_settings
 from flipnlp.problem import build_problem
 from flipnlp.studies.closed_loop.estimation import FactorEstimator, propagate
+
+from helpers import shape_free
 
 
 def track_a_ramping_drag(case, intervals: int = 40, dt_s: float = 0.25) -> float:
@@ -49,16 +52,14 @@ def fly_a_crossflow_flip(small_case, shape_prior: float, shape=(1.0, -0.74)) -> 
     from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
-    params = dataclasses.replace(planner.problem.params, aero_shape_free=True)  # the shape a solver parameter
-    free = dataclasses.replace(planner.problem, params=params)
-    problem, truth = free if shape_prior > 0 else planner.problem, np.array([1.0, 1.0, 0.0, *shape])
+    problem, truth = shape_free(planner.problem), np.array([1.0, 1.0, 0.0, *shape])  # the truth flies the shape
     guidance = with_settings(small_case, [f"guidance.estimation_shape_prior={shape_prior}"]).guidance
-    estimator = FactorEstimator(problem, guidance, 0.05)
+    estimator = FactorEstimator(problem, guidance, 0.05)  # a prior of 0 keeps the planner's drag
     h_s = plan.duration_s / plan.controls.shape[1]
     x = plan.states[:, 0]
     for u in plan.controls.T:
         pieces = [(h_s / problem.scales.time_s, u)]
-        end = propagate(free, truth, x, pieces)
+        end = propagate(problem, truth, x, pieces)
         estimator.update(h_s, x, pieces, end)
         x = end
     return estimator.estimate

@@ -81,6 +81,7 @@ class FactorEstimator:
         self.estimate = NOMINAL_ESTIMATE.copy()
         self.prior_std = np.array([g.estimation_prior, g.estimation_prior, g.estimation_wind_mps, shape, shape])
         self.covariance = np.diag(self.prior_std**2)
+        self.estimated = np.flatnonzero((self.prior_std > 0) | (self.drift > 0))  # the others' columns of H are 0
         self.measurements = 0
 
     def _predict(self, estimate: np.ndarray, x: np.ndarray, pieces: list) -> np.ndarray:
@@ -88,10 +89,11 @@ class FactorEstimator:
 
     def update(self, duration_s: float, x_start: np.ndarray, pieces: list, x_end: np.ndarray) -> np.ndarray:
         """Fold in one measured interval (states non-dimensional, ``(dt, u)`` pieces); return the estimate."""
-        steps = np.array([1e-4, 1e-4, 1e-2, 1e-4, 1e-4])
+        steps = np.diag([1e-4, 1e-4, 1e-2, 1e-4, 1e-4])
         base = self._predict(self.estimate, x_start, pieces)
-        columns = [self._predict(self.estimate + step, x_start, pieces) for step in np.diag(steps)]
-        H = (np.column_stack(columns) - base[:, None]) / steps
+        H = np.zeros((len(self.measured), len(ESTIMATED)))
+        for i in self.estimated:  # finite differences, only along what is estimated (a fixed shape stays 0)
+            H[:, i] = (self._predict(self.estimate + steps[i], x_start, pieces) - base) / steps[i, i]
         P = self.covariance + np.diag(self.drift**2) * duration_s
         S = H @ P @ H.T + np.diag(self.noise**2)
         gain = P @ H.T @ np.linalg.inv(S)

@@ -36,7 +36,7 @@ from flipnlp.model.dynamics import model_parameter_values
 from flipnlp.problem import Problem, hover_throttle, structure_key
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
-from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE, planner_parameters, propagate
+from flipnlp.studies.closed_loop.estimation import ESTIMATED, NOMINAL_ESTIMATE, planner_parameters, propagate
 from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
@@ -161,7 +161,8 @@ def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, s
     weight; in calm air (the estimated wind is left to the feedback: no trim tilt)."""
     g = problem.case.guidance
     steps = max(1, math.ceil(g.descent_hold_s / g.replan_every_s - 1e-9))
-    calm = np.where(np.arange(len(factors)) == 2, 0.0, factors)  # the estimate without its wind
+    calm = np.array(factors, dtype=float)
+    calm[ESTIMATED.index("wind_x_mps")] = 0.0  # the estimate without its wind
     params, h = planner_parameters(problem, calm), g.replan_every_s / problem.scales.time_s
     x = estimate.copy()
     x[[0, 2, 3, 4, 5]] = problem.target[[0, 2, 3, 4, 5]]

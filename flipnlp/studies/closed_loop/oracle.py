@@ -49,6 +49,10 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     """
     if truth.case.disturbance.truth_aero:
         return None
-    d = truth.draw
-    factors = np.array([1.0 + d.thrust_bias, 1.0 + d.aero_factor, d.wind_mps, 0.0, 0.0])
-    return oracle_verdict(planner, truth.problem.x0, nominal.end_s, factors, nominal) is not None
+    return oracle_verdict(planner, truth.problem.x0, nominal.end_s, known_estimate(truth.draw), nominal) is not None
+
+
+def known_estimate(draw) -> np.ndarray:
+    """The draw's constant thrust factor, aerodynamic factor and steady wind as an estimate
+    (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`; the planner's own shape)."""
+    return np.array([1.0 + draw.thrust_bias, 1.0 + draw.aero_factor, draw.wind_mps, 0.0, 0.0])
