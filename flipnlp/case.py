@@ -305,11 +305,14 @@ def _validate_closed_loop(case: Case) -> None:
            'needs guidance.solver = "ipopt" (PTR aims at the exact target)')  # fmt: skip
     lead_s = g.latency_intervals * g.replan_every_s
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
+    calm = g.descent_calm_fraction
+    _check(0 <= calm <= 1, "guidance.descent_calm_fraction", f"must be in [0, 1] (of the envelope), got {calm}")
     shape = g.estimation_shape_prior
     _check(0 <= shape <= 1, "guidance.estimation_shape_prior", f"must be in [0, 1] (the blend's range), got {shape}")
     for name in ("estimation_prior", "estimation_wind_mps", "estimation_noise_mps", "estimation_noise_kg",
                  "nav_accel_noise_mps2", "nav_angular_accel_noise_degps2", "nav_mass_flow_noise_kgps",
-                 "gate_speed_mps", "descent_velocity_mps", "descent_gimbal_deg", "gimbal_trim_noise_deg"):  # fmt: skip
+                 "gate_speed_mps", "descent_position_m", "descent_velocity_mps", "descent_gimbal_deg",
+                 "gimbal_trim_noise_deg"):  # fmt: skip
         _check(getattr(g, name) > 0, f"guidance.{name}", f"must be > 0, got {getattr(g, name)}")
     for key, reserve in (
         ("guidance.thrust_reserve", g.thrust_reserve),

@@ -17,7 +17,7 @@ from flipnlp.problem import hover_throttle, upright_nodes
 from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE
 from flipnlp.studies.closed_loop.flight import Flight
 from flipnlp.studies.closed_loop.guidance import Attempt, Planner
-from flipnlp.studies.closed_loop.lqr import descend
+from flipnlp.studies.closed_loop.lqr import descend, is_calm
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.nominal import nominal_plan, planner_problem
 from flipnlp.studies.closed_loop.study import RunSpec, fly_methods, touchdown
@@ -26,6 +26,16 @@ from flipnlp.studies.closed_loop.truth import Truth, zero_draw
 from helpers import small_problem
 
 GATE = ["guidance.gate_height_m=0.5", "guidance.gate_speed_mps=0.3", "guidance.descent_hold_s=4"]
+AT_ONCE = [  # the descent of 2026-12-24: it sinks at once, its LQR weighing position to 1 m and the gimbal to 2 deg
+    "guidance.descent_calm_fraction=0",
+    "guidance.descent_position_m=1",
+    "guidance.descent_gimbal_deg=2",
+]
+CALM = [  # case 1's since 2026-12-25: a hover until within half the envelope, position to 0.5 m, the gimbal to 0.5 deg
+    "guidance.descent_calm_fraction=0.5",
+    "guidance.descent_position_m=0.5",
+    "guidance.descent_gimbal_deg=0.5",
+]
 
 
 def hand_contact(case, height_m: float, speed_mps: float, mass_kg: float) -> tuple[float, float, float]:
@@ -75,19 +85,72 @@ def test_from_the_gate_the_descent_sinks_to_contact_at_the_gates_speed(small_cas
     assert abs(end[3]) < 1e-3 and abs(math.degrees(end[2]) - 90.0) < 1e-2
 
 
-@pytest.mark.parametrize(("weights", "sideways_max"), [([], 0.1), (["velocity_mps=0.5", "gimbal_deg=0.5"], None)])
-def test_the_descents_own_weights_take_out_the_gates_allowed_tilt(small_case, weights, sideways_max):
-    """From the upright stretch's worst allowed gate state (1° off, 1 °/s), sinking 0.5 m at 0.3 m/s, one
-    command per 0.25 s: the descent's weights (velocity 0.1 m/s, gimbal 2°) leave 0.06 m/s sideways at
-    contact (measured), the ``[lqr]`` baseline's (0.5 m/s, 0.5°) 0.29 m/s."""
-    settings = [*GATE, "guidance.replan_every_s=0.25", *(f"guidance.descent_{w}" for w in weights)]
+@pytest.mark.parametrize(
+    ("weights", "sideways_range"),
+    [
+        (AT_ONCE, (0.0, 0.1)),
+        (CALM, (0.1, 0.15)),
+        ([*AT_ONCE, "guidance.descent_velocity_mps=0.5", "guidance.descent_gimbal_deg=0.5"], (0.2, 0.5)),
+    ],
+)
+def test_the_descents_own_weights_take_out_the_gates_allowed_tilt(small_case, weights, sideways_range):
+    """From the upright stretch's worst allowed gate state (1° off, 1 °/s: calm at half the envelope, so no
+    hover), sinking 0.5 m at 0.3 m/s, one command per 0.25 s, without the slew limit: the descent's weights of
+    2026-12-24 (velocity 0.1 m/s, gimbal 2°) leave 0.06 m/s sideways at contact (measured), case 1's gentler
+    ones (gimbal 0.5°, position 0.5 m) 0.12 m/s, the ``[lqr]`` baseline's (0.5 m/s, 0.5°) 0.29 m/s."""
+    settings = [*GATE, "guidance.replan_every_s=0.25", *weights]
     flight, _ = sink_from_the_gate(with_settings(small_case, settings), 1.0, 1.0)
     sideways = abs(flight.states[-1][3])
     assert flight.contact_s is not None
-    if sideways_max is not None:
-        assert sideways < sideways_max
-    else:
-        assert sideways > 0.2  # the baseline's weights: the tilt is taken out too late
+    assert sideways_range[0] < sideways < sideways_range[1]
+
+
+SWING = [  # a 1 m gate, one command per 0.25 s, and the gimbal servo's 20 deg/s slew limit in the truth and the planner
+    "guidance.gate_height_m=1.0",
+    "guidance.gate_speed_mps=0.3",
+    "guidance.descent_hold_s=10",
+    "guidance.replan_every_s=0.25",
+    "truth.gimbal_rate_max_degps=20",
+    "guidance.gimbal_rate_max_degps=20",
+]
+
+
+def test_calm_reads_the_fraction_of_the_touchdown_envelope(small_case):
+    """With the fraction 0.5 of case 1's envelope (2 deg, 2 deg/s, 0.5 m/s): 1 deg, 1 deg/s, 0.25 m/s sideways."""
+    problem = planner_problem(with_settings(small_case, ["guidance.descent_calm_fraction=0.5"]))
+    s = problem.scales.state_si
+    upright = np.concatenate([problem.target, [problem.x0[6], 0.0]])
+
+    def moved(index: int, si: float) -> np.ndarray:
+        x = upright.copy()
+        x[index] += si / s[index]
+        return x
+
+    assert is_calm(problem, upright)
+    assert is_calm(problem, moved(4, -5.0))  # the sink rate is not the calm's business
+    for index, limit in ((2, math.radians(1.0)), (5, math.radians(1.0)), (3, 0.25)):
+        assert is_calm(problem, moved(index, 0.99 * limit)) and is_calm(problem, moved(index, -0.99 * limit))
+        assert not is_calm(problem, moved(index, 1.01 * limit)) and not is_calm(problem, moved(index, -1.01 * limit))
+
+
+def test_a_swinging_handover_hovers_until_calm_and_then_lands(small_case):
+    """Handed over at the gate 1 deg off upright and turning at 4 deg/s, in the calm truth with the slew limit:
+    sinking at once (:data:`AT_ONCE`) the descent touches down turning at 5.9 deg/s (measured), outside the
+    2 deg/s envelope; hovering until calm (:data:`CALM`) it sinks only once the turn is out and touches down
+    inside it (measured after 9.0 s: 0.32 m/s, 0.4 deg, 0.04 deg/s, 0.2 m off the pad; the hover swings out to
+    1.4 m and comes back, hence the 10 s hold)."""
+    td = small_case.touchdown
+    old, _ = sink_from_the_gate(with_settings(small_case, [*SWING, *AT_ONCE]), 1.0, 4.0)
+    flight, _ = sink_from_the_gate(with_settings(small_case, [*SWING, *CALM]), 1.0, 4.0)
+    assert old.contact_s is not None and abs(math.degrees(old.states[-1][5])) > 2 * td.pitch_rate_degps
+    assert flight.contact_s is not None
+    end = flight.states[-1]
+    assert math.hypot(end[3], end[4]) < td.velocity_mps and abs(math.degrees(end[5])) < td.pitch_rate_degps
+    assert abs(math.degrees(end[2]) - 90.0) < td.pitch_deg and abs(end[0] - small_case.target.position_m[0]) < 1.0
+    pad = small_case.target.position_m[1]
+    states = np.array(flight.states)
+    turning = np.abs(np.degrees(states[:, 5])) > 1.0  # outside the calm: the hover holds the gate's height
+    assert turning.any() and np.all(states[turning, 1] > pad + 0.6)
 
 
 def test_without_disturbances_the_closed_loop_touches_down_after_its_gate(small_case):

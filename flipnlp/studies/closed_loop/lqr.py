@@ -18,15 +18,19 @@ navigation error in height does not meet the ground fast. From the plan's end th
 sinks on at the target's sink rate until the truth reaches the pad, for at most
 ``guidance.descent_hold_s``: it tracks a hover sinking above the target (the planner's model with the
 current estimate, each interval's throttle holding the estimated weight) with LQR feedback of its
-own velocity and gimbal weights (``guidance.descent_velocity_mps``, ``descent_gimbal_deg``; the rest
-``[lqr]``'s), once per re-plan interval. That nominal continues below the pad: where the ground
-really is, the truth's contact event ends the flight. With the guidance's engine model
+own position, velocity and gimbal weights (``guidance.descent_position_m``, ``descent_velocity_mps``,
+``descent_gimbal_deg``; the rest ``[lqr]``'s), once per re-plan interval. That nominal continues below
+the pad: where the ground really is, the truth's contact event ends the flight. With
+``guidance.descent_calm_fraction`` a vehicle handed over outside that fraction of the ``[touchdown]``
+envelope in pitch, pitch rate or sideways speed first hovers where it is and sinks from the first
+estimate within it (:func:`is_calm`). With the guidance's engine model
 (``guidance.engine_time_constant_s``) the descent's LQR is designed on it (:func:`with_engine_lag`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import casadi as ca
@@ -37,7 +41,7 @@ from flipnlp.problem import Problem, hover_throttle, structure_key
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.estimation import ESTIMATED, NOMINAL_ESTIMATE, planner_parameters, propagate
-from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
+from flipnlp.studies.closed_loop.flight import EPS_S, Flight, Plan, fly
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
 from flipnlp.transcription.schemes import interval_expression, interval_symbols
@@ -133,11 +137,12 @@ def track(
     gains: np.ndarray,
     start: tuple,
     factors: np.ndarray = NOMINAL_ESTIMATE,
+    until=None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Fly ``nominal`` from ``start`` = (the truth's state, its estimate, the engine model's throttle [-]) with
-    the feedback ``gains`` (K, 2, 8) on ``navigation``'s estimate, once per node, until contact or its end; the
-    filter predicts with the :data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED` ``factors``. Returns
-    the same triple at the end."""
+    the feedback ``gains`` (K, 2, 8) on ``navigation``'s estimate, once per node, until contact, its end or an
+    estimate for which ``until`` holds; the filter predicts with the
+    :data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED` ``factors``. Returns the same triple at the end."""
     engine_time_constant = truth.case.guidance.engine_time_constant_s / problem.scales.time_s
     z, estimate, throttle = start
     times = nominal.node_times_s
@@ -152,20 +157,26 @@ def track(
         if flight.contact_s is not None:
             break
         estimate = navigation.step(z, flown, factors)
+        if until is not None and until(estimate):
+            break
     return z, estimate, throttle
 
 
-def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, start_s: float) -> Plan:
-    """The descent's nominal from ``start_s`` [s]: above the target at the estimate's height and mass, upright,
-    at rest but for the target's sink (``problem.target``), each interval's throttle holding that interval's
+def sinking_hover(
+    problem: Problem, factors: np.ndarray, estimate: np.ndarray, start_s: float, hold_s: float, sink: bool = True
+) -> Plan:
+    """The descent's nominal from ``start_s`` [s] for ``hold_s`` [s] (whole re-plan intervals, rounded up): above
+    the target at the estimate's height and mass, upright, at rest but for the target's sink
+    (``problem.target``; none when not ``sink``: a hover), each interval's throttle holding that interval's
     weight; in calm air (the estimated wind is left to the feedback: no trim tilt)."""
     g = problem.case.guidance
-    steps = max(1, math.ceil(g.descent_hold_s / g.replan_every_s - 1e-9))
+    steps = max(1, math.ceil(hold_s / g.replan_every_s - 1e-9))
     calm = np.array(factors, dtype=float)
     calm[ESTIMATED.index("wind_x_mps")] = 0.0  # the estimate without its wind
     params, h = planner_parameters(problem, calm), g.replan_every_s / problem.scales.time_s
     x = estimate.copy()
     x[[0, 2, 3, 4, 5]] = problem.target[[0, 2, 3, 4, 5]]
+    x[4] = x[4] if sink else 0.0
     x[7] = 0.0
     states, controls = [x], []
     for _ in range(steps):
@@ -174,14 +185,42 @@ def sinking_hover(problem: Problem, factors: np.ndarray, estimate: np.ndarray, s
     return Plan(start_s, steps * g.replan_every_s, np.array(states).T, np.array(controls).T)
 
 
+def is_calm(problem: Problem, estimate: np.ndarray) -> bool:
+    """Whether the estimate (8,) lies within ``guidance.descent_calm_fraction`` of the ``[touchdown]`` envelope in
+    pitch (from the target's), pitch rate and sideways speed: calm enough to sink to the ground."""
+    fraction, td = problem.case.guidance.descent_calm_fraction, problem.case.touchdown
+    s = problem.scales.state_si
+    return bool(
+        abs(estimate[2] - problem.target[2]) * s[2] <= fraction * math.radians(td.pitch_deg)
+        and abs(estimate[5]) * s[5] <= fraction * math.radians(td.pitch_rate_degps)
+        and abs(estimate[3]) * s[3] <= fraction * td.velocity_mps
+    )
+
+
 def descend(
     truth: Truth, flight: Flight, navigation: Navigation, problem: Problem, start: tuple, factors, t_s: float
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Fly the terminal descent from ``t_s`` [s] (the module docstring) with the estimate's ``factors``
-    (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`); ``start`` and the result as :func:`track`'s."""
-    nominal = sinking_hover(problem, factors, start[1], t_s)
-    estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
+    (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`): a hover until :func:`is_calm` (with
+    ``guidance.descent_calm_fraction``), then the sink; ``start`` and the result as :func:`track`'s."""
+    g = problem.case.guidance
+    end_s = t_s + g.descent_hold_s
+    if g.descent_calm_fraction > 0 and not is_calm(problem, start[1]):
+        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, end_s), sink=False)
+        t_s = flight.segments["t_end_s"][-1]
+    if flight.contact_s is None and t_s < end_s - EPS_S:
+        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, end_s), sink=True)
+    return start
+
+
+def _descent_leg(truth, flight, navigation, problem: Problem, start: tuple, factors, span: tuple, sink: bool):
+    """One leg of :func:`descend` over ``span`` = (start, end) [s]: the sink, or a hover that ends once calm."""
     g, lqr = problem.case.guidance, problem.case.lqr
-    weights = dataclasses.replace(lqr, velocity_mps=g.descent_velocity_mps, gimbal_deg=g.descent_gimbal_deg)
+    nominal = sinking_hover(problem, factors, start[1], span[0], span[1] - span[0], sink)
+    estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
+    weights = dataclasses.replace(
+        lqr, position_m=g.descent_position_m, velocity_mps=g.descent_velocity_mps, gimbal_deg=g.descent_gimbal_deg
+    )
     gains = tracking_gains(estimated, nominal, weights, g.engine_time_constant_s / problem.scales.time_s)
-    return track(truth, flight, navigation, problem, nominal, gains, start, factors)
+    until = None if sink else functools.partial(is_calm, problem)
+    return track(truth, flight, navigation, problem, nominal, gains, start, factors, until)
