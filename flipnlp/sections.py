@@ -240,7 +240,8 @@ class Guidance:
     descent_position_m: float  # the descent's LQR: Bryson's position deviation [m] (the rest: [lqr]'s) ...
     descent_velocity_mps: float  # ... velocity [m/s] ...
     descent_gimbal_deg: float  # ... and gimbal command [deg]
-    descent_calm_fraction: float  # the descent hovers until within this fraction of [touchdown] (0: sinks at once)
+    descent_calm_fraction: float  # the descent hovers until within this fraction of [touchdown] (0: sinks at once) ...
+    descent_hover_max_s: float  # ... for at most this long [s]; then it sinks, for at most descent_hold_s
     gate_throttle_band: float  # plans reach the gate at the weight's throttle, within this over the upright stretch [-]
     tracking: str  # LQR feedback around the plan flown: "off", "stale" (plans flown on) or "always"
 

@@ -151,7 +151,9 @@ def test_a_disturbed_run_lands_with_guidance_where_the_played_back_optimum_misse
     assert guided["landed"] and guided["position_m"] < 0.1 * small_case.touchdown.position_m
     flight = flights["closed_loop"]
     _t, thrust, aero, wind, *shape = flight.estimates[-1]
-    assert shape == [0.0, 0.0]  # the small case does not estimate the aerodynamics' shape (its prior is 0)
+    # case 1 estimates the aerodynamics' shape (prior 0.5); the truth flies the planner's drag, and the shape stays
+    # within 2 % of its prior at zero (crossflow 4e-6, axial ratio -1.1e-3 measured)
+    assert np.max(np.abs(shape)) < 0.01
     assert thrust == pytest.approx(0.97, abs=0.005)  # the mass flow tells the thrust within I_sp's 0 % error
     assert aero == pytest.approx(1.0, abs=0.03)
     assert wind == pytest.approx(4.0, abs=1.0)  # m/s: seen only through the drag, weakly at the end

@@ -31,8 +31,9 @@ AT_ONCE = [  # the descent of 2026-12-24: it sinks at once, its LQR weighing pos
     "guidance.descent_position_m=1",
     "guidance.descent_gimbal_deg=2",
 ]
-CALM = [  # case 1's since 2026-12-25: a hover until within half the envelope, position to 0.5 m, the gimbal to 0.5 deg
-    "guidance.descent_calm_fraction=0.5",
+CALM = [  # case 1's since 2026-12-25: a hover (at most 4 s) until within half the envelope, position to 0.5 m, the
+    "guidance.descent_calm_fraction=0.5",  # gimbal to 0.5 deg
+    "guidance.descent_hover_max_s=4",
     "guidance.descent_position_m=0.5",
     "guidance.descent_gimbal_deg=0.5",
 ]
@@ -108,7 +109,7 @@ def test_the_descents_own_weights_take_out_the_gates_allowed_tilt(small_case, we
 SWING = [  # a 1 m gate, one command per 0.25 s, and the gimbal servo's 20 deg/s slew limit in the truth and the planner
     "guidance.gate_height_m=1.0",
     "guidance.gate_speed_mps=0.3",
-    "guidance.descent_hold_s=10",
+    "guidance.descent_hold_s=6",
     "guidance.replan_every_s=0.25",
     "truth.gimbal_rate_max_degps=20",
     "guidance.gimbal_rate_max_degps=20",
@@ -136,9 +137,9 @@ def test_calm_reads_the_fraction_of_the_touchdown_envelope(small_case):
 def test_a_swinging_handover_hovers_until_calm_and_then_lands(small_case):
     """Handed over at the gate 1 deg off upright and turning at 4 deg/s, in the calm truth with the slew limit:
     sinking at once (:data:`AT_ONCE`) the descent touches down turning at 5.9 deg/s (measured), outside the
-    2 deg/s envelope; hovering until calm (:data:`CALM`) it sinks only once the turn is out and touches down
-    inside it (measured after 9.0 s: 0.32 m/s, 0.4 deg, 0.04 deg/s, 0.2 m off the pad; the hover swings out to
-    1.4 m and comes back, hence the 10 s hold)."""
+    2 deg/s envelope; hovering until calm (:data:`CALM`, case 1's longest hover of 4 s) it sinks only once the
+    turn is out and touches down inside it (measured after 7.2 s: 0.40 m/s, 0.1 deg, 0.6 deg/s, 0.7 m off the
+    pad; the hover swings out to 1.4 m and is coming back when its 4 s are up)."""
     td = small_case.touchdown
     old, _ = sink_from_the_gate(with_settings(small_case, [*SWING, *AT_ONCE]), 1.0, 4.0)
     flight, _ = sink_from_the_gate(with_settings(small_case, [*SWING, *CALM]), 1.0, 4.0)
@@ -173,6 +174,9 @@ def test_a_gate_speed_must_be_positive(small_case):
         with_settings(small_case, ["guidance.gate_speed_mps=0"])
     with pytest.raises(InputError, match=r"guidance\.descent_hold_s"):
         with_settings(small_case, ["guidance.descent_hold_s=-1"])
+    for setting in ("descent_calm_fraction=1.5", "descent_hover_max_s=-1", "descent_position_m=0"):
+        with pytest.raises(InputError, match=rf"guidance\.{setting.split('=')[0]}"):
+            with_settings(small_case, [f"guidance.{setting}"])
 
 
 def test_a_throttle_band_makes_the_plans_reach_the_gate_in_a_steady_sink(small_case):

@@ -68,9 +68,9 @@ def test_a_flight_sends_its_commands_less_the_offset_and_the_gimbal_reaches_them
 def test_the_trim_takes_out_the_descents_standing_tilt(small_case):
     """A calm flight with a 0.3° misalignment, re-planning without estimation, the gate and the terminal descent on:
     without the trim nothing explains the offset's force and torque (the re-plans' model has none, the descent's
-    LQR no integral action): the descent that sinks at once reaches the ground off the pad and tilted, and case 1's,
-    which hovers until calm, never sinks (its standing tilt is outside the calm) and ends in the air; with the trim
-    both reach the ground on the pad's centre and upright. The same draw, only the trim and the descent differ."""
+    LQR no integral action): the descent that sinks at once reaches the ground off the pad and tilted, and so does
+    case 1's, which hovers until calm, after its longest hover (the standing tilt keeps it outside the calm); with the
+    trim both reach the ground on the pad's centre and upright. The same draw, only the trim and the descent differ."""
     base = ["guidance.gate_height_m=1.0", "guidance.descent_hold_s=6", "guidance.gimbal_trim_prior_deg=0.3"]
     (pad_x, _, upright) = nominal_plan(with_settings(small_case, base))[1].problem.target[:3]
     for calm in (0.0, 0.5):
@@ -82,13 +82,11 @@ def test_the_trim_takes_out_the_descents_standing_tilt(small_case):
             flight = fly_closed_loop(misaligned_truth(case), planner, plan, estimate=False, reserve=0.0, trim=trim)
             ends[trim] = flight.contact_s, flight.states[-1]
         off = {trim: (abs(end[0] - pad_x * si[0]), abs(end[2] - upright * si[2])) for trim, (_, end) in ends.items()}
-        assert ends[True][0] is not None
+        assert ends[True][0] is not None and ends[False][0] is not None
         assert off[True][0] < 0.05 and off[True][1] < math.radians(0.1)  # here 7 mm and 0.003°
-        assert off[True][0] < off[False][0] and off[True][1] < off[False][1]
-        if calm:
-            assert ends[False][0] is None and off[False][1] > math.radians(1.0)  # 3.2° and 0.8 m off, 1.1 m up
-        else:
-            assert ends[False][0] is not None  # 3.9 m and 7.4° off at contact
+        # without: 3.9 m and 7.4° (at once), 3.6 m and 4.8° (hovering 4 s first, down 8.6 s later)
+        assert off[False][0] > 1.0 and off[False][1] > math.radians(2.0)
+        assert ends[False][0] > ends[True][0] + (4.0 if calm else 0.0)
 
 
 def test_bad_trim_settings_name_their_key(small_case):

@@ -22,9 +22,10 @@ own position, velocity and gimbal weights (``guidance.descent_position_m``, ``de
 ``descent_gimbal_deg``; the rest ``[lqr]``'s), once per re-plan interval. That nominal continues below
 the pad: where the ground really is, the truth's contact event ends the flight. With
 ``guidance.descent_calm_fraction`` a vehicle handed over outside that fraction of the ``[touchdown]``
-envelope in pitch, pitch rate or sideways speed first hovers where it is and sinks from the first
-estimate within it (:func:`is_calm`). With the guidance's engine model
-(``guidance.engine_time_constant_s``) the descent's LQR is designed on it (:func:`with_engine_lag`).
+envelope in pitch, pitch rate or sideways speed first hovers where it is, for at most
+``guidance.descent_hover_max_s``, and sinks from the first estimate within it (:func:`is_calm`) or once
+that time is spent. With the guidance's engine model (``guidance.engine_time_constant_s``) the descent's
+LQR is designed on it (:func:`with_engine_lag`).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from flipnlp.problem import Problem, hover_throttle, structure_key
 from flipnlp.sections import Lqr
 from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.estimation import ESTIMATED, NOMINAL_ESTIMATE, planner_parameters, propagate
-from flipnlp.studies.closed_loop.flight import EPS_S, Flight, Plan, fly
+from flipnlp.studies.closed_loop.flight import Flight, Plan, fly
 from flipnlp.studies.closed_loop.navigation import Navigation
 from flipnlp.studies.closed_loop.truth import Truth
 from flipnlp.transcription.schemes import interval_expression, interval_symbols
@@ -202,14 +203,15 @@ def descend(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Fly the terminal descent from ``t_s`` [s] (the module docstring) with the estimate's ``factors``
     (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`): a hover until :func:`is_calm` (with
-    ``guidance.descent_calm_fraction``), then the sink; ``start`` and the result as :func:`track`'s."""
+    ``guidance.descent_calm_fraction``), for at most ``guidance.descent_hover_max_s``, then the sink, for at most
+    ``guidance.descent_hold_s``; ``start`` and the result as :func:`track`'s."""
     g = problem.case.guidance
-    end_s = t_s + g.descent_hold_s
-    if g.descent_calm_fraction > 0 and not is_calm(problem, start[1]):
-        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, end_s), sink=False)
+    if g.descent_calm_fraction > 0 and g.descent_hover_max_s > 0 and not is_calm(problem, start[1]):
+        span = (t_s, t_s + g.descent_hover_max_s)
+        start = _descent_leg(truth, flight, navigation, problem, start, factors, span, sink=False)
         t_s = flight.segments["t_end_s"][-1]
-    if flight.contact_s is None and t_s < end_s - EPS_S:
-        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, end_s), sink=True)
+    if flight.contact_s is None:
+        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, t_s + g.descent_hold_s), True)
     return start
 
 
