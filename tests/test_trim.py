@@ -72,11 +72,10 @@ def test_the_trim_takes_out_the_descents_standing_tilt(small_case):
     case 1's, which hovers until calm, after its longest hover (the standing tilt keeps it outside the calm); with the
     trim both reach the ground on the pad's centre and upright. The same draw, only the trim and the descent differ."""
     base = ["guidance.gate_height_m=1.0", "guidance.descent_hold_s=6", "guidance.gimbal_trim_prior_deg=0.3"]
-    (pad_x, _, upright) = nominal_plan(with_settings(small_case, base))[1].problem.target[:3]
     for calm in (0.0, 0.5):
         case = with_settings(small_case, [*base, f"guidance.descent_calm_fraction={calm}"])
         plan, planner = nominal_plan(case)
-        si = planner.problem.scales.state_si
+        (pad_x, _, upright), si = planner.problem.target[:3], planner.problem.scales.state_si
         ends = {}
         for trim in (False, True):
             flight = fly_closed_loop(misaligned_truth(case), planner, plan, estimate=False, reserve=0.0, trim=trim)

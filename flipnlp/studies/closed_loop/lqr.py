@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -138,7 +139,7 @@ def track(
     gains: np.ndarray,
     start: tuple,
     factors: np.ndarray = NOMINAL_ESTIMATE,
-    until=None,
+    until: Callable[[np.ndarray], bool] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Fly ``nominal`` from ``start`` = (the truth's state, its estimate, the engine model's throttle [-]) with
     the feedback ``gains`` (K, 2, 8) on ``navigation``'s estimate, once per node, until contact, its end or an
@@ -177,7 +178,8 @@ def sinking_hover(
     params, h = planner_parameters(problem, calm), g.replan_every_s / problem.scales.time_s
     x = estimate.copy()
     x[[0, 2, 3, 4, 5]] = problem.target[[0, 2, 3, 4, 5]]
-    x[4] = x[4] if sink else 0.0
+    if not sink:
+        x[4] = 0.0
     x[7] = 0.0
     states, controls = [x], []
     for _ in range(steps):
@@ -207,18 +209,19 @@ def descend(
     ``guidance.descent_hold_s``; ``start`` and the result as :func:`track`'s."""
     g = problem.case.guidance
     if g.descent_calm_fraction > 0 and g.descent_hover_max_s > 0 and not is_calm(problem, start[1]):
-        span = (t_s, t_s + g.descent_hover_max_s)
-        start = _descent_leg(truth, flight, navigation, problem, start, factors, span, sink=False)
+        hover = (t_s, g.descent_hover_max_s)
+        start = _descent_leg(truth, flight, navigation, problem, start, factors, hover, sink=False)
         t_s = flight.segments["t_end_s"][-1]
     if flight.contact_s is None:
-        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, t_s + g.descent_hold_s), True)
+        start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, g.descent_hold_s), sink=True)
     return start
 
 
-def _descent_leg(truth, flight, navigation, problem: Problem, start: tuple, factors, span: tuple, sink: bool):
-    """One leg of :func:`descend` over ``span`` = (start, end) [s]: the sink, or a hover that ends once calm."""
+def _descent_leg(truth, flight, navigation, problem: Problem, start: tuple, factors, leg: tuple, sink: bool):
+    """One leg of :func:`descend`, ``leg`` = (its start, its longest duration) [s]: the sink, or a hover that ends
+    once calm."""
     g, lqr = problem.case.guidance, problem.case.lqr
-    nominal = sinking_hover(problem, factors, start[1], span[0], span[1] - span[0], sink)
+    nominal = sinking_hover(problem, factors, start[1], *leg, sink)
     estimated = dataclasses.replace(problem, params=planner_parameters(problem, factors))
     weights = dataclasses.replace(
         lqr, position_m=g.descent_position_m, velocity_mps=g.descent_velocity_mps, gimbal_deg=g.descent_gimbal_deg
