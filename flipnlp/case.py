@@ -305,6 +305,8 @@ def _validate_closed_loop(case: Case) -> None:
            'needs guidance.solver = "ipopt" (PTR aims at the exact target)')  # fmt: skip
     lead_s = g.latency_intervals * g.replan_every_s
     _check(g.flyout_s > lead_s, "guidance.flyout_s", f"must exceed the latency ({lead_s:g} s), got {g.flyout_s}")
+    _check(not g.handover_below_gate or g.descent_hold_s > 0, "guidance.handover_below_gate",
+           "needs guidance.descent_hold_s > 0 (the descent it hands over to)")  # fmt: skip
     calm = g.descent_calm_fraction
     _check(0 <= calm <= 1, "guidance.descent_calm_fraction", f"must be in [0, 1] (of the envelope), got {calm}")
     shape = g.estimation_shape_prior

@@ -242,6 +242,7 @@ class Guidance:
     descent_gimbal_deg: float  # ... and gimbal command [deg]
     descent_calm_fraction: float  # the descent hovers until within this fraction of [touchdown] (0: sinks at once) ...
     descent_hover_max_s: float  # ... for at most this long [s]; then it sinks, for at most descent_hold_s
+    handover_below_gate: bool  # the descent takes over once the navigation's height is at the gate or below it
     gate_throttle_band: float  # plans reach the gate at the weight's throttle, within this over the upright stretch [-]
     tracking: str  # LQR feedback around the plan flown: "off", "stale" (plans flown on) or "always"
 

@@ -82,14 +82,22 @@ def write_case(tmp_path: Path, table: dict, name: str = "case.toml") -> Path:
 def small_case_file(tmp_path: Path) -> Path:
     """Case 1 as a file with the closed-loop tests' small settings: K = 30 with six RK4 substeps, a re-plan
     every second, the last 1.5 s flown out, and the re-planning alone: plans end on the pad, no terminal
-    descent, no tracking feedback, perfect navigation and the planner's physics in the truth (the
-    ``perfect-navigation`` and ``planner-truth`` ablations; the tests of each switch its part on, as
-    ``test_descent.py`` and ``test_tracking.py`` do theirs; the one definition of ``conftest.small_case``)."""
+    descent (nor its handover below the gate), no tracking feedback, perfect navigation and the planner's
+    physics in the truth (the ``perfect-navigation`` and ``planner-truth`` ablations; the tests of each switch
+    its part on, as ``test_descent.py`` and ``test_tracking.py`` do theirs; the one definition of
+    ``conftest.small_case``)."""
     from flipnlp.studies.closed_loop.ablations import GUIDANCE_MODEL_KEYS, NAVIGATION_KEYS, TRUTH_PHYSICS_KEYS
 
     table = case1_table()
     table["time"].update(nodes=30, rk4_substeps=6)
-    table["guidance"].update(replan_every_s=1.0, flyout_s=1.5, gate_height_m=0.0, descent_hold_s=0.0, tracking="off")
+    table["guidance"].update(
+        replan_every_s=1.0,
+        flyout_s=1.5,
+        gate_height_m=0.0,
+        descent_hold_s=0.0,
+        tracking="off",
+        handover_below_gate=False,
+    )
     table["disturbance"].update(dict.fromkeys(NAVIGATION_KEYS, 0.0))
     table["truth"].update(dict.fromkeys(TRUTH_PHYSICS_KEYS, 0.0))
     table["guidance"].update(dict.fromkeys(GUIDANCE_MODEL_KEYS, 0.0))

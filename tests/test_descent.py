@@ -169,6 +169,37 @@ def test_without_disturbances_the_closed_loop_touches_down_after_its_gate(small_
     assert final_s + t_hand - 0.01 < flight.contact_s < final_s + t_hand * speed_hand / (speed_hand - drift - 0.03)
 
 
+def test_a_flight_low_on_its_plan_hands_over_at_the_gate(small_case, monkeypatch):
+    """A truth 1 % short of thrust and no estimate: the re-plans cannot see why the vehicle sinks below them,
+    and the last plan flown out meets the ground before its end at 0.53 m/s (measured), outside the envelope.
+    With ``guidance.handover_below_gate`` the descent takes over at the first interval's end whose height is
+    at the gate or below it (19 s, 0.1 m below the 0.5 m gate, sinking at 0.50 m/s: measured) and lands
+    (0.27 m/s)."""
+    import flipnlp.studies.closed_loop.guidance as guidance
+
+    handovers, real = [], guidance.descend
+
+    def spy(truth, flight, navigation, problem, start, factors, t_s):
+        handovers.append((t_s, (start[1][1] - problem.target[1]) * problem.scales.length_m))
+        return real(truth, flight, navigation, problem, start, factors, t_s)
+
+    monkeypatch.setattr(guidance, "descend", spy)
+    short = [*GATE, "guidance.estimate=false", "guidance.thrust_reserve=0"]
+    final_s, td = small_case.time.final_time_s, small_case.touchdown
+    verdicts = {}
+    for handover in (False, True):
+        case = with_settings(small_case, [*short, f"guidance.handover_below_gate={str(handover).lower()}"])
+        draw = dataclasses.replace(zero_draw(case), thrust_bias=-0.01)
+        flights = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))
+        verdicts[handover] = flights["closed_loop"].contact_s, touchdown(flights["truth"], flights["closed_loop"], case)
+    contact_s, landing = verdicts[False]
+    assert contact_s < final_s and landing["velocity_mps"] > td.velocity_mps  # into the ground on the last plan
+    ((handover_s, height_m),) = handovers  # one descent: the flight with the handover
+    assert handover_s < final_s - case.guidance.replan_every_s + 1e-9 and -0.5 < height_m <= 0.0
+    contact_s, landing = verdicts[True]
+    assert contact_s > handover_s and landing["landed"] and landing["velocity_mps"] < 0.6 * td.velocity_mps
+
+
 def test_a_gate_speed_must_be_positive(small_case):
     with pytest.raises(InputError, match=r"guidance\.gate_speed_mps"):
         with_settings(small_case, ["guidance.gate_speed_mps=0"])
@@ -177,6 +208,8 @@ def test_a_gate_speed_must_be_positive(small_case):
     for setting in ("descent_calm_fraction=1.5", "descent_hover_max_s=-1", "descent_position_m=0"):
         with pytest.raises(InputError, match=rf"guidance\.{setting.split('=')[0]}"):
             with_settings(small_case, [f"guidance.{setting}"])
+    with pytest.raises(InputError, match=r"guidance\.handover_below_gate: needs guidance\.descent_hold_s > 0"):
+        with_settings(small_case, ["guidance.handover_below_gate=true"])  # the small case has no descent
 
 
 def test_a_throttle_band_makes_the_plans_reach_the_gate_in_a_steady_sink(small_case):

@@ -24,7 +24,9 @@ plan with LQR feedback on the navigation's estimate added at every re-plan insta
 (:mod:`~flipnlp.studies.closed_loop.tracking`); the predictor flies those corrected commands.
 
 **The terminal descent.** With ``guidance.descent_hold_s`` a flight that has not reached the pad
-when its last plan ends sinks on to ground contact (:func:`~flipnlp.studies.closed_loop.lqr.descend`).
+when its last plan ends sinks on to ground contact (:func:`~flipnlp.studies.closed_loop.lqr.descend`);
+with ``guidance.handover_below_gate`` the descent takes over earlier, at the first interval's end whose
+navigation height is at the gate (``guidance.gate_height_m``) or below it.
 
 **The engine's lag.** With ``guidance.engine_time_constant_s`` the filters and the
 predictor fly the throttle the engine delivered (:mod:`~flipnlp.studies.closed_loop.engine`)
@@ -352,7 +354,10 @@ def fly_closed_loop(
                 flown_plan = tracker.corrected(plan, measured, t, estimator.estimate)
         tf = plan.end_s
         # less than the fly-out left after this interval: to the end on this plan, whatever arrives meanwhile
-        t_next = t + g.replan_every_s if tf - t - g.replan_every_s > g.flyout_s + EPS_S else tf
+        # (with the handover below the gate, interval by interval, so that the descent may take over)
+        flyout = tf - t - g.replan_every_s <= g.flyout_s + EPS_S
+        t_next = tf if flyout and not g.handover_below_gate else min(t + g.replan_every_s, tf)
+        arrival = None if flyout else arrival
         z, flown = fly(truth, flight, z, t, t_next, flown_plan, replanner.throttle_lead_s, navigation.trim)
         flown, throttle = replanner.delivered(flown, throttle)
         previous, measured = measured, navigation.step(z, flown, estimator.estimate)
@@ -361,6 +366,8 @@ def fly_closed_loop(
             factors = estimator.update(t_next - t, start, flown, end)
             flight.estimates.append((t_next, *factors.tolist()))
         t = t_next
+        if g.handover_below_gate and measured[1] <= p.target[1]:
+            break  # at the gate's height or below it: the descent takes over
     if flight.contact_s is None and g.descent_hold_s > 0:
         descend(truth, flight, navigation, p, (z, measured, throttle), estimator.estimate, t)
     return flight
