@@ -296,7 +296,8 @@ def _validate_closed_loop(case: Case) -> None:
                                         "engine_time_constant_s", "throttle_rate_max_per_s", "throttle_effort_weight",
                                         "density_scale_height_m", "gimbal_rate_max_degps", "final_box_s",
                                         "gate_height_m", "descent_hold_s", "descent_hover_max_s", "gate_throttle_band",
-                                        "reserve_halvings", "gimbal_trim_prior_deg"))  # fmt: skip
+                                        "reserve_halvings", "gimbal_trim_prior_deg",
+                                        "replan_budget_intervals"))  # fmt: skip
     _check(g.gate_throttle_band == 0 or g.upright_final_s > 0, "guidance.gate_throttle_band",
            "needs guidance.upright_final_s > 0 (the stretch it holds)")  # fmt: skip
     fraction = g.final_box_fraction

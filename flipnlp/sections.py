@@ -205,6 +205,7 @@ class Guidance:
     ptr_max_iterations: int  # PTR: the re-timing after a failed re-plan: at most this many while not flyable
     ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
     ptr_trust_region_weight: float  # PTR: the re-plans' trust-region weight w_tr (the cold solve's is [ptr]'s)
+    replan_budget_intervals: int  # a re-plan's attempts share this many intervals' iterations (0: each its own limit)
     free_time_fallback: bool
     retime_guess_s: float
     final_box_s: float  # with less than this left [s], re-plans aim inside the envelope's box (0: off)

@@ -407,6 +407,40 @@ def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, mo
     assert calls[:3] == [(4, True, False), (10, False, False), (10, False, True)]
 
 
+def test_a_replans_attempts_share_its_budget(small_case, monkeypatch):
+    """With ``replan_budget_intervals`` the attempts of one re-plan together spend at most that many intervals'
+    iterations: the last one is cut short, the rest are not tried, and no re-plan is late."""
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
+
+    plan, planner = nominal_plan(small_case)
+    real, calls = FlipNlp.solve, []
+
+    def spends_its_limit(self, guess, **kwargs):
+        calls.append((kwargs["max_iter"], kwargs["throttle_cap"] is not None, self.free_time))
+        result = real(self, guess, **kwargs)
+        result.status, result.iterations = "Maximum_Iterations_Exceeded", kwargs["max_iter"]
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", spends_its_limit)
+    # 20 iterations per 1 s interval, 8 per attempt
+    budget = dataclasses.replace(small_case.guidance, max_iterations=8, solver_iterations_per_s=20.0,
+                                 reserve_halvings=0, replan_budget_intervals=1)  # fmt: skip
+    monkeypatch.setattr(planner, "guidance", budget)
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
+    # the first re-plan: the reserve's 8, the fixed t_f's 8, the free t_f's last 4 of the 20
+    assert calls[:3] == [(8, True, False), (8, False, False), (4, False, True)]
+    # the next (the reserve released): the fixed t_f's 8, the free t_f's 8; none is late
+    assert calls[3:5] == [(8, False, False), (8, False, True)]
+    assert [r["iterations"] for r in flight.resolves[:2]] == [20, 16]
+    assert len(flight.resolves) > 3 and not any(r["late"] for r in flight.resolves)
+    # without the budget the same first re-plan spends 24 iterations, two intervals: late
+    calls.clear()
+    monkeypatch.setattr(planner, "guidance", dataclasses.replace(budget, replan_budget_intervals=0))
+    flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
+    assert calls[:3] == [(8, True, False), (8, False, False), (8, False, True)]
+    assert flight.resolves[0]["iterations"] == 24 and flight.resolves[0]["late"]
+
+
 def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.nominal import nominal_plan
 
@@ -669,6 +703,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),
         ("guidance.reserve_halvings=1.5", "guidance.reserve_halvings: expected an integer, got 1.5"),
         ("guidance.reserve_halvings=-1", "guidance.reserve_halvings: must be >= 0"),
+        ("guidance.replan_budget_intervals=-1", "guidance.replan_budget_intervals: must be >= 0"),
         ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
         ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
         ("guidance.alternative_sigmas=-1", "guidance.alternative_sigmas: must be >= 0"),

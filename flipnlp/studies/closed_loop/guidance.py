@@ -196,6 +196,8 @@ class Replanner:
         ptr = self.guidance.solver == "ptr"
         rate = self.guidance.ptr_iterations_per_s if ptr else self.guidance.solver_iterations_per_s
         self.per_interval = rate * self.guidance.replan_every_s
+        intervals = self.guidance.replan_budget_intervals
+        self.budget = max(int(intervals * self.per_interval), 1) if intervals and self.per_interval else None
         self.engine_time_constant = self.guidance.engine_time_constant_s / p.scales.time_s
         self.throttle_lead_s = self.guidance.engine_time_constant_s  # a lag of tau delays a slow command by tau
 
@@ -256,8 +258,10 @@ class Replanner:
         spend ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at most one re-plan
         interval's; with PTR each runs ``guidance.ptr_iterations`` subproblems, the free landing time after a
         re-plan that failed up to ``guidance.ptr_max_iterations`` while its iterate does not meet the dynamics.
-        Every attempt starts from the previous plan and its multipliers; after a re-plan that failed every attempt,
-        the free-time attempt starts from a landing ``guidance.retime_guess_s`` later than the plan's.
+        With ``guidance.replan_budget_intervals`` the attempts together spend at most that many intervals'
+        iterations (the last one cut short, the rest not tried). Every attempt starts from the previous plan and its
+        multipliers; after a re-plan that failed every attempt, the free-time attempt starts from a landing
+        ``guidance.retime_guess_s`` later than the plan's.
         """
         g, flight = self.guidance, self.flight
         stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
@@ -280,6 +284,10 @@ class Replanner:
                 limit = g.ptr_max_iterations if free_time and stuck else g.ptr_iterations
             else:
                 limit = reserve_limit if cap is not None else g.max_iterations
+            if self.budget is not None:  # what the attempts before left of the re-plan's iterations
+                if iterations >= self.budget:
+                    break
+                limit = min(limit, self.budget - iterations)
             factors = alternative if on_alternative else self.estimator.estimate
             x = initial(factors)
             asked = Attempt(x, t_s, landing_s, factors, plan, cap, free_time, limit, box=box, throttle_now=throttle)
