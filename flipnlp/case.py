@@ -288,6 +288,8 @@ def _validate_closed_loop(case: Case) -> None:
     _check(g.ptr_max_iterations >= g.ptr_iterations, "guidance.ptr_max_iterations",
            f"must be >= guidance.ptr_iterations ({g.ptr_iterations}), got {g.ptr_max_iterations}")  # fmt: skip
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
+    share = g.reserve_attempt_intervals
+    _check(share > 0, "guidance.reserve_attempt_intervals", f"must be > 0, got {share}")
     weight = g.ptr_trust_region_weight
     _check(weight > 0, "guidance.ptr_trust_region_weight", f"must be > 0, got {weight}")
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",

@@ -232,6 +232,7 @@ class Guidance:
     alternative_sigmas: float
     thrust_reserve: float
     reserve_halvings: int  # a reserve that makes a re-plan infeasible is halved this often before its release
+    reserve_attempt_intervals: float  # Ipopt: the reserve's attempt spends at most this many intervals' iterations
     upright_final_s: float
     upright_pitch_deg: float
     upright_pitch_rate_degps: float

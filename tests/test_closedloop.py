@@ -252,8 +252,9 @@ def test_once_the_reserve_is_released_a_replan_tries_the_alternative_first(small
         return real(self, guess, **kwargs)
 
     monkeypatch.setattr(FlipNlp, "solve", recording)
-    # 20 iterations per 1 s interval; a reserve that fails is released for good (no halvings)
-    slow = dataclasses.replace(small_case.guidance, solver_iterations_per_s=20.0, reserve_halvings=0)
+    # 20 iterations per 1 s interval, all of them the reserve's; a reserve that fails is released for good
+    slow = dataclasses.replace(small_case.guidance, solver_iterations_per_s=20.0, reserve_halvings=0,
+                               reserve_attempt_intervals=1.0)  # fmt: skip
     monkeypatch.setattr(planner, "guidance", slow)
     truth = Truth(small_case, zero_draw(small_case))
     flight = fly_closed_loop(truth, planner, plan, estimate=True, reserve=0.05, estimator=Doubtful())
@@ -388,7 +389,7 @@ def test_a_reserve_that_fails_is_halved_before_its_release(small_case, monkeypat
     assert all(r["released"] for r in flight.resolves[:3]) and not flight.resolves[3]["released"]
 
 
-def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, monkeypatch):
+def test_the_reserve_attempt_may_spend_its_share_of_an_interval(small_case, monkeypatch):
     from flipnlp.studies.closed_loop.nominal import nominal_plan
 
     plan, planner = nominal_plan(small_case)
@@ -401,10 +402,13 @@ def test_the_reserve_attempt_may_spend_one_interval_of_the_solver(small_case, mo
         return result
 
     monkeypatch.setattr(FlipNlp, "solve", failing)
-    slow = dataclasses.replace(small_case.guidance, max_iterations=10, solver_iterations_per_s=4.0)  # 4 per 1 s
-    monkeypatch.setattr(planner, "guidance", slow)
-    fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
-    assert calls[:3] == [(4, True, False), (10, False, False), (10, False, True)]
+    for share, limit in ((1.0, 4), (0.5, 2)):  # 4 iterations per 1 s interval
+        calls.clear()
+        slow = dataclasses.replace(small_case.guidance, max_iterations=10, solver_iterations_per_s=4.0,
+                                   reserve_attempt_intervals=share)  # fmt: skip
+        monkeypatch.setattr(planner, "guidance", slow)
+        fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
+        assert calls[:3] == [(limit, True, False), (10, False, False), (10, False, True)]
 
 
 def test_a_replans_attempts_share_its_budget(small_case, monkeypatch):
@@ -704,6 +708,7 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.reserve_halvings=1.5", "guidance.reserve_halvings: expected an integer, got 1.5"),
         ("guidance.reserve_halvings=-1", "guidance.reserve_halvings: must be >= 0"),
         ("guidance.replan_budget_intervals=-1", "guidance.replan_budget_intervals: must be >= 0"),
+        ("guidance.reserve_attempt_intervals=0", "guidance.reserve_attempt_intervals: must be > 0, got 0"),
         ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
         ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
         ("guidance.alternative_sigmas=-1", "guidance.alternative_sigmas: must be >= 0"),

@@ -255,9 +255,10 @@ class Replanner:
         ``guidance.final_box_s`` left, one attempt only: the plan's landing time, no reserve, ending inside
         :attr:`Planner.terminal_box`. Once a free landing time has been needed, the next re-plan tries it first
         and the fixed time second: the problem that just failed would most likely fail again. Each attempt may
-        spend ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at most one re-plan
-        interval's; with PTR each runs ``guidance.ptr_iterations`` subproblems, the free landing time after a
-        re-plan that failed up to ``guidance.ptr_max_iterations`` while its iterate does not meet the dynamics.
+        spend ``guidance.max_iterations`` Ipopt iterations, the one with the reserve at most
+        ``guidance.reserve_attempt_intervals`` re-plan intervals'; with PTR each runs ``guidance.ptr_iterations``
+        subproblems, the free landing time after a re-plan that failed up to ``guidance.ptr_max_iterations`` while
+        its iterate does not meet the dynamics.
         With ``guidance.replan_budget_intervals`` the attempts together spend at most that many intervals'
         iterations (the last one cut short, the rest not tried). Every attempt starts from the previous plan and its
         multipliers; after a re-plan that failed every attempt, the free-time attempt starts from a landing
@@ -276,7 +277,8 @@ class Replanner:
             attempts = [free, fixed]
         else:
             attempts = [(self.cap, False, False, False)] * (self.cap is not None) + [*others, fixed, *frees]
-        reserve_limit = min(g.max_iterations, max(int(self.per_interval), 1)) if self.per_interval else g.max_iterations
+        share = g.reserve_attempt_intervals * self.per_interval  # the attempt with the reserve may spend this much
+        reserve_limit = min(g.max_iterations, max(int(share), 1)) if self.per_interval else g.max_iterations
         iterations, released, retimed = 0, False, False
         for cap, free_time, on_alternative, box in attempts:
             landing_s = plan.end_s + later_s if free_time else plan.end_s
