@@ -224,12 +224,13 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
     table = Table(title=title, title_justify="left")
     confidence = next(iter(summary.values()))["confidence"] if summary else 0.95
     columns = ("method", "landed", f"rate [%] ({100 * confidence:g} % CI)", "of landable [%]", "miss p50/p95 [m]",
-               "speed p50/p95 [m/s]", "fuel p50 [kg]", "re-solve p50/p95 [s]", "failed/late re-solves")  # fmt: skip
+               "speed p50/p95 [m/s]", "fuel p50 [kg]", "re-solve p50/p95 [s]", "charged p95 [s]",
+               "failed/late re-solves")  # fmt: skip
     for col in columns:
         table.add_column(escape(col), justify="right", no_wrap=col == "method")
     for method, s in summary.items():
         pos, vel, fuel = s["position_m"], s["velocity_mps"], s["fuel_kg"]["p50"]
-        times = s.get("resolve_time_s")
+        times, charged = s.get("resolve_time_s"), s.get("resolve_charged_s")
         table.add_row(
             method,
             f"{s['landed']}/{s['runs']}",
@@ -242,6 +243,7 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
             "—" if vel["p50"] is None else f"{_short(vel['p50'])}/{_short(vel['p95'])}",
             "—" if fuel is None else f"{fuel:.0f}",
             "—" if not times or times["p50"] is None else "{p50:.3f}/{p95:.3f}".format(**times),
+            "—" if not charged or charged["p95"] is None else f"{charged['p95']:.3f}",
             "—" if times is None else f"{s['failed_resolves']}/{s['late_resolves']}",
         )
     return table

@@ -436,13 +436,16 @@ def test_a_replans_attempts_share_its_budget(small_case, monkeypatch):
     # the next (the reserve released): the fixed t_f's 8, the free t_f's 8; none is late
     assert calls[3:5] == [(8, False, False), (8, False, True)]
     assert [r["iterations"] for r in flight.resolves[:2]] == [20, 16]
+    # the charged time: the iterations at the solver's 20 per second
+    assert [r["charged_s"] for r in flight.resolves[:2]] == pytest.approx([1.0, 0.8], abs=1e-12)
     assert len(flight.resolves) > 3 and not any(r["late"] for r in flight.resolves)
     # without the budget the same first re-plan spends 24 iterations, two intervals: late
     calls.clear()
     monkeypatch.setattr(planner, "guidance", dataclasses.replace(budget, replan_budget_intervals=0))
     flight = fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.05)
     assert calls[:3] == [(8, True, False), (8, False, False), (8, False, True)]
-    assert flight.resolves[0]["iterations"] == 24 and flight.resolves[0]["late"]
+    first = flight.resolves[0]
+    assert first["iterations"] == 24 and first["late"] and first["charged_s"] == pytest.approx(1.2, abs=1e-12)
 
 
 def test_after_a_free_time_plan_the_next_replan_tries_the_free_time_first(small_case, monkeypatch):

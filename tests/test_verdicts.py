@@ -183,16 +183,17 @@ def test_without_oracle_verdicts_the_landable_counts_are_unknown(case1):
 
 
 def test_resolve_statistics_are_those_of_every_resolve_of_the_replanning_methods(case1):
-    times = [[0.01, 0.02, 0.03], [0.04, 0.05]]
+    times, charged = [[0.01, 0.02, 0.03], [0.04, 0.05]], [[0.1, 0.2, 0.3], [0.4, 0.5]]
     rows = [
-        row("closed_loop", i, True, resolve_times_s=t, failed_replans=i, late_replans=2 * i)
-        for i, t in enumerate(times)
+        row("closed_loop", i, True, resolve_times_s=t, resolve_charged_s=c, failed_replans=i, late_replans=2 * i)
+        for i, (t, c) in enumerate(zip(times, charged, strict=True))
     ]
     rows += [row("lqr", 0, True), errored("closed_loop", 2)]  # a crashed run has no re-solve counts
     s = summarize(rows, case1)
     walls = s["closed_loop"]["resolve_time_s"]
     assert walls["p50"] == pytest.approx(0.03) and walls["max"] == 0.05
     assert walls["p95"] == pytest.approx(0.04 + 0.8 * 0.01)  # the 95th of five: 0.8 of the way from 4th to 5th
+    assert s["closed_loop"]["resolve_charged_s"] == {"p50": pytest.approx(0.3), "p95": pytest.approx(0.48), "max": 0.5}
     assert s["closed_loop"]["failed_resolves"] == 1 and s["closed_loop"]["late_resolves"] == 2
     assert s["closed_loop"]["replan_interval_s"] == case1.guidance.replan_every_s
     assert "resolve_time_s" not in s["lqr"]  # LQR never re-solves

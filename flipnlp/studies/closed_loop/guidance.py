@@ -195,7 +195,7 @@ class Replanner:
         # the solver's iterations the flight computer runs per re-plan interval
         ptr = self.guidance.solver == "ptr"
         rate = self.guidance.ptr_iterations_per_s if ptr else self.guidance.solver_iterations_per_s
-        self.per_interval = rate * self.guidance.replan_every_s
+        self.iterations_per_s, self.per_interval = rate, rate * self.guidance.replan_every_s
         intervals = self.guidance.replan_budget_intervals
         self.budget = max(int(intervals * self.per_interval), 1) if intervals and self.per_interval else None
         self.engine_time_constant = self.guidance.engine_time_constant_s / p.scales.time_s
@@ -237,7 +237,9 @@ class Replanner:
         intervals = math.ceil(record["iterations"] / self.per_interval) if self.per_interval else 1
         extra_s = g.replan_every_s * max(intervals - 1, 0)
         latency_s = start_s - t_s + extra_s
-        record.update(t_s=t_s, wall_s=time.perf_counter() - start, latency_s=latency_s, late=extra_s > 0)
+        charged_s = record["iterations"] / self.iterations_per_s if self.iterations_per_s else 0.0
+        record.update(t_s=t_s, wall_s=time.perf_counter() - start, charged_s=charged_s, latency_s=latency_s)
+        record.update(late=extra_s > 0)
         self.flight.resolves.append(record)
         if new is not None and self.record_plans:
             self.flight.plans.append(new)

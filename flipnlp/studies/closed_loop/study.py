@@ -186,6 +186,7 @@ def method_row(spec: RunSpec, flight, landing: dict) -> dict:
         resolve_p50_s=float(np.median(walls)) if walls else None,
         resolve_max_s=max(walls) if walls else None,
         resolve_times_s=walls,
+        resolve_charged_s=[r["charged_s"] for r in resolves],
     )
     if flight.estimates:
         from flipnlp.studies.closed_loop.estimation import ESTIMATED
@@ -330,8 +331,10 @@ def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
         }
         if method in REPLANNING:
             walls = [w for r in group for w in r.get("resolve_times_s", [])]
+            charged = [c for r in group for c in r.get("resolve_charged_s", [])]
             entry.update(
                 resolve_time_s=_percentiles(walls),
+                resolve_charged_s=_percentiles(charged),
                 failed_resolves=sum(r.get("failed_replans", 0) for r in group),
                 late_resolves=sum(r.get("late_replans", 0) for r in group),
                 replan_interval_s=case.guidance.replan_every_s,
