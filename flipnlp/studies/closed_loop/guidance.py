@@ -238,8 +238,8 @@ class Replanner:
         extra_s = g.replan_every_s * max(intervals - 1, 0)
         latency_s = start_s - t_s + extra_s
         charged_s = record["iterations"] / self.iterations_per_s if self.iterations_per_s else 0.0
-        record.update(t_s=t_s, wall_s=time.perf_counter() - start, charged_s=charged_s, latency_s=latency_s)
-        record.update(late=extra_s > 0)
+        wall_s = time.perf_counter() - start
+        record.update(t_s=t_s, wall_s=wall_s, charged_s=charged_s, latency_s=latency_s, late=extra_s > 0)
         self.flight.resolves.append(record)
         if new is not None and self.record_plans:
             self.flight.plans.append(new)
