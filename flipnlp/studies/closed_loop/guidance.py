@@ -196,8 +196,12 @@ class Replanner:
         ptr = self.guidance.solver == "ptr"
         rate = self.guidance.ptr_iterations_per_s if ptr else self.guidance.solver_iterations_per_s
         self.iterations_per_s, self.per_interval = rate, rate * self.guidance.replan_every_s
-        intervals = self.guidance.replan_budget_intervals
-        self.budget = max(int(intervals * self.per_interval), 1) if intervals and self.per_interval else None
+        # the iteration limits of a re-plan: the attempt with the reserve's (Ipopt), and all its attempts' together
+        g, counted = self.guidance, self.per_interval > 0
+        share = g.reserve_attempt_intervals * self.per_interval
+        self.reserve_limit = min(g.max_iterations, max(int(share), 1)) if counted else g.max_iterations
+        budget = g.replan_budget_intervals * self.per_interval
+        self.budget = max(int(budget), 1) if g.replan_budget_intervals and counted else None
         self.engine_time_constant = self.guidance.engine_time_constant_s / p.scales.time_s
         self.throttle_lead_s = self.guidance.engine_time_constant_s  # a lag of tau delays a slow command by tau
 
@@ -279,15 +283,13 @@ class Replanner:
             attempts = [free, fixed]
         else:
             attempts = [(self.cap, False, False, False)] * (self.cap is not None) + [*others, fixed, *frees]
-        share = g.reserve_attempt_intervals * self.per_interval  # the attempt with the reserve may spend this much
-        reserve_limit = min(g.max_iterations, max(int(share), 1)) if self.per_interval else g.max_iterations
         iterations, released, retimed = 0, False, False
         for cap, free_time, on_alternative, box in attempts:
             landing_s = plan.end_s + later_s if free_time else plan.end_s
             if g.solver == "ptr":  # the re-timing after a failed re-plan may go on while it cannot be flown
                 limit = g.ptr_max_iterations if free_time and stuck else g.ptr_iterations
             else:
-                limit = reserve_limit if cap is not None else g.max_iterations
+                limit = self.reserve_limit if cap is not None else g.max_iterations
             if self.budget is not None:  # what the attempts before left of the re-plan's iterations
                 if iterations >= self.budget:
                     break
