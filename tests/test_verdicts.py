@@ -167,6 +167,24 @@ def test_summary_counts_landings_landable_draws_and_errors_by_hand(case1):
     assert summarize(rows, case1, confidence=0.9)[m]["landing_rate_ci"] == clopper_pearson(2, 5, 0.9)
 
 
+def test_landings_that_ended_in_the_air_are_counted_and_shown_apart(case1):
+    """A flight counted landed whose path never reached the pad (its terminal descent ran out while in the air) is
+    listed in ``landed_in_air`` and named in the table's landed cell; a miss in the air is not listed."""
+    from rich.console import Console
+
+    from flipnlp.report import closed_loop_table
+
+    m = "closed_loop"
+    rows = [row(m, 0, True, contact=True), row(m, 1, True, contact=False), row(m, 2, False, contact=False)]
+    rows += [row("lqr", 0, True, contact=True)]
+    s = summarize(rows, case1)
+    assert s[m]["landed"] == 2 and s[m]["landed_in_air"] == [1] and s["lqr"]["landed_in_air"] == []
+    console = Console(width=400, record=True)
+    console.print(closed_loop_table(s, case1, runs=3, seed=2000))
+    text = console.export_text()
+    assert "2/3 (1 in air)" in text and "1/1 (" not in text
+
+
 def test_an_errored_or_failed_row_never_counts_as_landed(case1):
     rows = [errored(m, 0) for m in METHODS] + [row(m, 1, False) for m in METHODS]
     s = summarize(rows, case1)

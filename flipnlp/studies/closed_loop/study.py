@@ -303,8 +303,9 @@ def _ellipses(group: list[dict], probability: float = 0.9973) -> dict:
 def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
     """``summary.json``: per method, runs, landings with their exact ``confidence`` interval (of all draws,
     ``landing_rate_ci``, and of those the oracle judged landable, ``landable_rate_ci``), touchdown error and
-    fuel percentiles, the touchdowns' 99.73 % ellipses (position and velocity), re-solve times, and the runs
-    that did not land (``missed_runs``, their indices: re-flown with :func:`run_study`'s ``only``)."""
+    fuel percentiles, the touchdowns' 99.73 % ellipses (position and velocity), re-solve times, the runs
+    that did not land (``missed_runs``, their indices: re-flown with :func:`run_study`'s ``only``) and those
+    counted landed that never reached the ground (``landed_in_air``: judged where the flight ended, in the air)."""
     out = {}
     for method in METHODS:
         group = [r for r in rows if r["method"] == method]
@@ -328,6 +329,7 @@ def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
             "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
             "errors": sum("error" in r for r in group),
             "missed_runs": [r["run"] for r in group if not r.get("landed")],
+            "landed_in_air": [r["run"] for r in group if r.get("landed") and r.get("contact") is False],
         }
         if method in REPLANNING:
             walls = [w for r in group for w in r.get("resolve_times_s", [])]
