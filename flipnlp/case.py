@@ -293,13 +293,17 @@ def _validate_closed_loop(case: Case) -> None:
     weight = g.ptr_trust_region_weight
     _check(weight > 0, "guidance.ptr_trust_region_weight", f"must be > 0, got {weight}")
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
+                                        "retime_guess_fraction",
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
                                         "upright_final_s", "upright_pitch_deg", "upright_pitch_rate_degps",
                                         "engine_time_constant_s", "throttle_rate_max_per_s", "throttle_effort_weight",
                                         "density_scale_height_m", "gimbal_rate_max_degps", "final_box_s",
                                         "gate_height_m", "descent_hold_s", "descent_hover_max_s", "gate_throttle_band",
-                                        "reserve_halvings", "gimbal_trim_prior_deg",
+                                        "reserve_halvings", "gimbal_trim_prior_deg", "approach_floor_mps",
+                                        "approach_floor_s", "fuel_reserve_kg",
                                         "replan_budget_intervals"))  # fmt: skip
+    _check(g.approach_floor_mps == 0 or g.approach_floor_s > 0, "guidance.approach_floor_s",
+           "must be > 0 when guidance.approach_floor_mps > 0 (the stretch the floor slopes over)")  # fmt: skip
     _check(g.gate_throttle_band == 0 or g.upright_final_s > 0, "guidance.gate_throttle_band",
            "needs guidance.upright_final_s > 0 (the stretch it holds)")  # fmt: skip
     fraction = g.final_box_fraction

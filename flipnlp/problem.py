@@ -104,6 +104,8 @@ class Problem:
     # largest pitch error [rad] and rate there (non-dimensional); a closed-loop planner's choice, 0 s = off
     steady_end: tuple[float, float] = (0.0, 0.0)  # over that stretch the throttle holds the weight of this mass
     # (non-dimensional) within this band [-]: a closed-loop planner's gate, (0, 0) = off
+    approach_floor: tuple[float, float] = (0.0, 0.0)  # heights at the nodes stay above the target's + the first
+    # x the time left there, at most the second (non-dimensional speed and time; a closed-loop planner's, 0 = off)
     throttle_rate_max: float = math.inf  # the plans' throttle slew (non-dimensional; a closed-loop planner's choice)
     phases: tuple[PhaseSpec, ...] = ()  # the [[phase]] tables (flipnlp.phases); (): one phase, the vehicle's limits
     fuel_weight: float = 1.0  # J counts this x the fuel used (M_ref / objective.fuel_reference_kg)
@@ -177,7 +179,7 @@ def structure_key(problem: Problem) -> str:
     t_f bounds, which are solver inputs too, and the verdict's tolerances.
     """
     varying = ("case", "x0", "target", "final_time", "mass_bounds", "height_min", "vertical_speed_max", "upright")
-    varying += ("steady_end",)
+    varying += ("steady_end", "approach_floor")
     varying += ("final_time_bounds",)
     varying += ("tolerance", "flip_band_deg", "flip_limit")  # the verdict's, or bounds (not the NLP's graph)
     neutral = dataclasses.replace(
@@ -331,6 +333,22 @@ def hover_throttle(problem: Problem, mass: float, params: ModelParams | None = N
     problem's), clipped to the throttle bounds."""
     p = problem.params if params is None else params
     return float(np.clip(mass * p.gravity / p.thrust_max, *problem.throttle_bounds))
+
+
+def approach_floor(problem: Problem) -> np.ndarray:
+    """The lowest height at each node (K+1,), non-dimensional: with ``problem.approach_floor = (rate, longest)`` the
+    target's plus ``rate`` times the time left there, counted up to ``longest``, never above what the start can
+    reach sinking at ``problem.vertical_speed_max`` (so that a start below the line is not made infeasible by it);
+    the start's own node unbounded (-inf). All -inf when off (rate 0)."""
+    floor = np.full(problem.nodes + 1, -np.inf)
+    rate, longest = problem.approach_floor
+    if rate <= 0.0:
+        return floor
+    t = problem.node_times()
+    line = problem.target[1] + rate * np.minimum(t[-1] - t, longest)
+    reachable = problem.x0[1] + problem.vertical_speed_max * t
+    floor[1:] = np.minimum(line, reachable)[1:]
+    return floor
 
 
 def upright_nodes(problem: Problem, skip: int = 2) -> int:

@@ -208,6 +208,7 @@ class Guidance:
     replan_budget_intervals: int  # a re-plan's attempts share this many intervals' iterations (0: each its own limit)
     free_time_fallback: bool
     retime_guess_s: float
+    retime_guess_fraction: float  # ... or this share of the time left, if longer [-]
     final_box_s: float  # with less than this left [s], re-plans aim inside the envelope's box (0: off)
     final_box_fraction: float  # that box's half-widths as a fraction of the [touchdown] envelope [-]
     engine_time_constant_s: float  # the guidance's model of the engine's throttle lag [s] (0: it follows at once)
@@ -236,6 +237,9 @@ class Guidance:
     upright_final_s: float
     upright_pitch_deg: float
     upright_pitch_rate_degps: float
+    fuel_reserve_kg: float  # plans end with this much fuel above the dry mass, for the descent after them [kg]
+    approach_floor_mps: float  # fixed-time plans stay above the gate + this x their time left [m/s] (0: off) ...
+    approach_floor_s: float  # ... counted up to this long [s]: before, the floor is flat
     gate_height_m: float  # plans end this high above the pad [m] (0: on it) ...
     gate_speed_mps: float  # ... sinking this fast [m/s]: from there the terminal descent holds that speed ...
     descent_hold_s: float  # ... until contact, for at most this long [s] (0: none, the flight ends with its plan)

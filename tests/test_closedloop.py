@@ -346,6 +346,60 @@ def test_a_replan_falls_back_in_order_and_releases_the_reserve_for_good(small_ca
     assert not any(r["accepted"] for r in flight.resolves)
 
 
+def test_a_first_retiming_starts_a_share_of_the_time_left_later(small_case, monkeypatch):
+    """With ``guidance.retime_guess_fraction`` a free landing time tried from a fixed-time plan starts from a landing
+    that share of the time left later, even in the re-plan's first failure; after a wholly failed re-plan the
+    longer of it and ``retime_guess_s``."""
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
+
+    plan, planner = nominal_plan(small_case)
+    left, ts = [], planner.problem.scales.time_s
+    every_attempt_fails(monkeypatch, lambda nlp, guess, kwargs: left.append((nlp.free_time, guess.final_time * ts)))
+    g = dataclasses.replace(small_case.guidance, max_iterations=10, retime_guess_fraction=0.5)
+    monkeypatch.setattr(planner, "guidance", g)
+    fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.0)
+    pairs = list(zip(left[::2], left[1::2], strict=False))  # (fixed, free) per re-plan, each from the plan's landing
+    assert all(not fixed and free for (fixed, _), (free, _) in pairs) and len(pairs) > 3
+    (_, first_left), (_, first_free) = pairs[0]
+    assert first_left == pytest.approx(19.0, abs=1e-9)  # the state predicted 1 s on, the landing at 20 s
+    assert first_free == pytest.approx(19.0 + 0.5 * 19.0, abs=1e-9)  # not yet failed: the share alone
+    for (_, fixed_left), (_, free_left) in pairs[1:]:
+        assert free_left == pytest.approx(fixed_left + max(5.0, 0.5 * fixed_left), abs=1e-9)
+    assert any(0.5 * fixed < 5.0 for (_, fixed), _ in pairs[1:])  # late on, retime_guess_s is the longer
+
+
+def test_a_retiming_from_a_free_time_plan_starts_only_retime_guess_s_later(small_case, monkeypatch):
+    """Once a free landing time was flown, the share of the time left is not added again: a re-plan after a wholly
+    failed one starts its free-time attempt from a landing ``retime_guess_s`` later than the plan's, as before."""
+    from flipnlp.studies.closed_loop.nominal import nominal_plan
+
+    plan, planner = nominal_plan(small_case)
+    left, ts, real, accepted = [], planner.problem.scales.time_s, FlipNlp.solve, []
+
+    def first_free_time_only(self, guess, **kwargs):  # the first converged free-time attempt is flown, no other
+        left.append((self.free_time, guess.final_time * ts))
+        result = real(self, guess, **kwargs)
+        if self.free_time and result.converged and not accepted:
+            accepted.append(len(left))
+            return result
+        result.status, result.iterations = "Infeasible_Problem_Detected", 3
+        return result
+
+    monkeypatch.setattr(FlipNlp, "solve", first_free_time_only)
+    g = dataclasses.replace(small_case.guidance, max_iterations=30, retime_guess_fraction=1.0)
+    monkeypatch.setattr(planner, "guidance", g)
+    fly_closed_loop(Truth(small_case, zero_draw(small_case)), planner, plan, estimate=False, reserve=0.0)
+    assert accepted, "no free-time attempt converged"
+    after = left[accepted[0] :]  # (free, fixed) per re-plan from the free-time plan
+    pairs = list(zip(after[::2], after[1::2], strict=False))
+    assert len(pairs) >= 3 and all(free and not fixed for (free, _), (fixed, _) in pairs)
+    (_, free_left), (_, fixed_left) = pairs[0]
+    assert free_left == pytest.approx(fixed_left, abs=1e-9)  # not yet failed: from the plan's own landing
+    for (_, free_left), (_, fixed_left) in pairs[1:]:
+        assert free_left == pytest.approx(fixed_left + 5.0, abs=1e-9)
+    assert any(1.0 * fixed > 5.0 for _, (_, fixed) in pairs[1:])  # where the share would be the longer
+
+
 def test_ptrs_retiming_after_a_failed_replan_may_run_longer(small_case, monkeypatch):
     """With PTR every attempt runs ``ptr_iterations`` subproblems, but the free landing time tried after a re-plan
     that failed may go on to ``ptr_max_iterations`` while its iterate cannot be flown."""
@@ -713,6 +767,8 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.replan_budget_intervals=-1", "guidance.replan_budget_intervals: must be >= 0"),
         ("guidance.reserve_attempt_intervals=0", "guidance.reserve_attempt_intervals: must be > 0, got 0"),
         ("guidance.retime_guess_s=-1", "guidance.retime_guess_s: must be >= 0"),
+        ("guidance.retime_guess_fraction=-1", "guidance.retime_guess_fraction: must be >= 0"),
+        ("guidance.approach_floor_mps=0.5", "guidance.approach_floor_s: must be > 0 when guidance.approach_floor_mps"),
         ("guidance.solver_iterations_per_s=-5", "guidance.solver_iterations_per_s: must be >= 0"),
         ("guidance.alternative_sigmas=-1", "guidance.alternative_sigmas: must be >= 0"),
         ("vehicle.isp_s=300", "--set vehicle.isp_s: only disturbance, truth, guidance, touchdown"),

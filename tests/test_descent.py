@@ -13,7 +13,7 @@ import pytest
 from flipnlp import FlipNlp
 from flipnlp.case import with_settings
 from flipnlp.errors import InputError
-from flipnlp.problem import hover_throttle, upright_nodes
+from flipnlp.problem import approach_floor, hover_throttle, upright_nodes
 from flipnlp.studies.closed_loop.estimation import NOMINAL_ESTIMATE
 from flipnlp.studies.closed_loop.flight import Flight
 from flipnlp.studies.closed_loop.guidance import Attempt, Planner
@@ -247,3 +247,46 @@ def test_under_a_reserve_below_the_band_the_steady_end_collapses_onto_the_cap():
         lo, hi = (nlp.unflatten(b)["U"][0] for b in nlp.bounds(steady, throttle_cap=cap))
         np.testing.assert_allclose([lo[first:], hi[first:]], np.repeat(np.array(expected)[:, None], 30 - first, 1))
         assert lo[first - 1] == steady.throttle_bounds[0] and hi[first - 1] == min(cap, steady.throttle_bounds[1])
+
+
+def test_the_approach_floor_bounds_each_fixed_time_node_by_hand():
+    """``approach_floor = (rate, longest)``: node k's height stays above the target's + rate x min(time left,
+    longest), never above what the start reaches sinking at the slowest allowed rate, the start itself free; the
+    fixed-time NLP bounds its heights so, the free-time one (whose landing time is unknown) does not."""
+    problem = small_problem()  # K = 30, t_f 20 s
+    s = problem.scales
+    rate, longest = 0.5 / s.velocity_mps, 3.0 / s.time_s  # 0.5 m/s over the last 3 s: 1.5 m above the target
+    x0 = problem.x0.copy()
+    x0[1] = problem.target[1] + 1.0 / s.length_m  # start 1 m above the target: below the floor's flat 1.5 m
+    floored = dataclasses.replace(problem, approach_floor=(rate, longest), x0=x0)
+    floor = approach_floor(floored)
+    T, K, sink = floored.final_time, floored.nodes, floored.vertical_speed_max
+    assert floor[0] == -math.inf
+    for k in range(1, K + 1):
+        t = T * k / K
+        line = floored.target[1] + rate * min(T - t, longest)
+        assert floor[k] == pytest.approx(min(line, x0[1] + sink * t), abs=1e-12)
+    assert floor[1] < x0[1] and floor[K // 2] == pytest.approx(x0[1] + sink * T / 2)  # the start's reach binds
+    lo_fixed = FlipNlp(floored).unflatten(FlipNlp(floored).bounds(floored)[0])["X"][1]
+    lo_free = FlipNlp(floored, free_time=True).unflatten(FlipNlp(floored, free_time=True).bounds(floored)[0])["X"][1]
+    np.testing.assert_allclose(lo_fixed, np.maximum(floor, floored.height_min))
+    np.testing.assert_allclose(lo_free, floored.height_min)
+    assert np.all(approach_floor(problem) == -math.inf)  # off by default
+
+
+def test_the_oracle_asks_the_planner_without_the_guidances_margins(small_case):
+    """The landable oracle's planner and nominal have neither the approach floor nor the fuel reserve (a verdict
+    that moved with the guidance's margins would move the share of landable draws landed); the NLPs are shared."""
+    from flipnlp.studies.closed_loop.oracle import oracle_case
+
+    margins = ["guidance.approach_floor_mps=0.5", "guidance.approach_floor_s=3", "guidance.fuel_reserve_kg=1400"]
+    case = with_settings(small_case, margins)
+    (_, planner), (bare_nominal, bare) = nominal_plan(case), nominal_plan(oracle_case(case))
+    p, s = planner.problem, planner.problem.scales
+    dry = small_case.vehicle.mass_dry_kg
+    assert p.mass_bounds[0] * s.mass_kg == pytest.approx(dry + 1400.0, abs=1e-6)
+    assert p.approach_floor == pytest.approx((0.5 / s.velocity_mps, 3.0 / s.time_s))
+    assert bare.problem.mass_bounds[0] * s.mass_kg == pytest.approx(dry, abs=1e-6)
+    assert np.all(approach_floor(bare.problem) == -math.inf) and bare.nlp is planner.nlp
+    margin_free, _ = nominal_plan(small_case)  # the oracle's nominal is the case's without the margins
+    np.testing.assert_allclose(bare_nominal.states, margin_free.states, rtol=0, atol=1e-12)

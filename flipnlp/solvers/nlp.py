@@ -28,6 +28,7 @@ from flipnlp.problem import (
     N_PARAMETERS,
     TERMINAL_STATES,
     Problem,
+    approach_floor,
     hover_throttle,
     objective,
     parameter_vector,
@@ -284,6 +285,8 @@ class FlipNlp:
                 if name in lo:
                     lo[name][row, :], hi[name][row, :] = lower, upper
         hi["X"][4, 1:] = p.vertical_speed_max  # always sinking after the start: at the pad only at t_f
+        if not self.free_time:  # above the approach's floor (off: -inf), drawn back from a known landing time
+            lo["X"][1, :] = np.maximum(lo["X"][1, :], approach_floor(p))
         if "Xc" in hi:
             hi["Xc"][4, :] = p.vertical_speed_max
         lo["U"][:] = p.control_lower[:, None]

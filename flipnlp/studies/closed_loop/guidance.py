@@ -268,11 +268,14 @@ class Replanner:
         With ``guidance.replan_budget_intervals`` the attempts together spend at most that many intervals'
         iterations (the last one cut short, the rest not tried). Every attempt starts from the previous plan and its
         multipliers; after a re-plan that failed every attempt, the free-time attempt starts from a landing
-        ``guidance.retime_guess_s`` later than the plan's.
+        ``guidance.retime_guess_s`` later than the plan's, and then or from a fixed-time plan at least
+        ``guidance.retime_guess_fraction`` of the time left later.
         """
         g, flight = self.guidance, self.flight
         stuck = bool(flight.resolves) and not flight.resolves[-1]["accepted"]
         later_s = g.retime_guess_s if stuck else 0.0
+        if not plan.free_time:  # a first re-timing: a share of the time left later (not again from its landing)
+            later_s = max(later_s, g.retime_guess_fraction * (plan.end_s - t_s))
         # cap, free time, alternative, box
         fixed, free, other = (None, False, False, False), (None, True, False, False), (None, False, True, False)
         boxed = (None, False, False, True)

@@ -25,7 +25,8 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 def planner_problem(case: Case):
     """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its throttle
     slew limit and effort, atmosphere (density falling from the pad's), gimbal servo, aerodynamic shape (parameters
-    when estimated) and gate (the plans end ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``)."""
+    when estimated), gate (the plans end ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``) and approach
+    floor (``approach_floor_mps``, ``approach_floor_s``: :func:`flipnlp.problem.approach_floor`)."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
@@ -39,9 +40,12 @@ def planner_problem(case: Case):
     if g.gimbal_rate_max_degps:
         params = dataclasses.replace(params, gimbal_rate_max=math.radians(g.gimbal_rate_max_degps) * s.time_s)
     effort = g.throttle_effort_weight * problem.fuel_weight * params.thrust_max / params.exhaust_velocity
+    floor = (g.approach_floor_mps / s.velocity_mps, g.approach_floor_s / s.time_s)
+    m_dry, m_wet = problem.mass_bounds
     problem = dataclasses.replace(
-        problem, upright=upright, throttle_rate_max=slew, params=params, throttle_effort=effort
-    )
+        problem, upright=upright, throttle_rate_max=slew, params=params, throttle_effort=effort, approach_floor=floor,
+        mass_bounds=(m_dry + g.fuel_reserve_kg / s.mass_kg, m_wet),
+    )  # fmt: skip
     if not g.gate_height_m:
         return problem
     target = problem.target.copy()

@@ -7,8 +7,11 @@ planner could have landed it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from flipnlp.case import Case
 from flipnlp.studies.closed_loop.flight import Plan
 from flipnlp.studies.closed_loop.guidance import Attempt, Planner
 from flipnlp.studies.closed_loop.truth import Truth
@@ -41,7 +44,9 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     """Could any guidance land this run? The planner's NLP from the truth's initial state at t = 0,
     given the truth's constant thrust and aerodynamic factors and steady wind (not its drift, gusts,
     I_sp, lag or misalignment), has a solution from one of :func:`oracle_verdict`'s starts (the
-    nominal landing time fixed, or free from it and from later landings).
+    nominal landing time fixed, or free from it and from later landings). ``planner`` and ``nominal`` are
+    those of :func:`oracle_case`, without the guidance's own margins: a verdict that moved with them would
+    move the share of landable draws landed.
 
     ``False`` means that no start converged: a local solver's verdict, very likely but not provably
     beyond the vehicle. ``None`` when the truth flies another aerodynamic model: the planner's
@@ -50,6 +55,13 @@ def landable(truth: Truth, planner: Planner, nominal: Plan) -> bool | None:
     if truth.case.disturbance.truth_aero:
         return None
     return oracle_verdict(planner, truth.problem.x0, nominal.end_s, known_estimate(truth.draw), nominal) is not None
+
+
+def oracle_case(case: Case) -> Case:
+    """``case`` without the guidance's margins, whose planner and nominal the oracle asks: no approach floor and no
+    fuel reserve (the same built NLPs: both are per-solve bounds)."""
+    bare = dataclasses.replace(case.guidance, approach_floor_mps=0.0, fuel_reserve_kg=0.0)
+    return dataclasses.replace(case, guidance=bare)
 
 
 def known_estimate(draw) -> np.ndarray:

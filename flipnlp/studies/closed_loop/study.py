@@ -227,11 +227,11 @@ def run_document(spec: RunSpec, flights: dict, landings: dict) -> dict:
 
 def fly_run(spec: RunSpec) -> list[dict]:
     """The rows of one run (one per method, each with the run's ``landable``); never raises (errors: failed rows)."""
-    from flipnlp.studies.closed_loop.oracle import landable
+    from flipnlp.studies.closed_loop.oracle import landable, oracle_case
 
     try:
         flights = fly_methods(spec)
-        plan, planner = nominal_plan(spec.case, spec.evaluation)  # cached: the flights' own
+        plan, planner = nominal_plan(oracle_case(spec.case), spec.evaluation)  # cached; the flights' without margins
         judged = landable(flights["truth"], planner, plan)
         landings = {m: touchdown(flights["truth"], flights[m], spec.case) for m in spec.methods}
         rows = [{**method_row(spec, flights[m], landings[m]), "landable": judged} for m in spec.methods]
