@@ -25,8 +25,9 @@ def _nominal_key(case: Case, evaluation: Evaluation) -> tuple:
 def planner_problem(case: Case):
     """The closed-loop planner's problem: the case's, with ``[guidance]``'s upright stretch before t_f, its throttle
     slew limit and effort, atmosphere (density falling from the pad's), gimbal servo, aerodynamic shape (parameters
-    when estimated), gate (the plans end ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``) and approach
-    floor (``approach_floor_mps``, ``approach_floor_s``: :func:`flipnlp.problem.approach_floor`)."""
+    when estimated), gate (the plans end ``gate_height_m`` above the pad, sinking at ``gate_speed_mps``), approach
+    floor (``approach_floor_mps``, ``approach_floor_s``: :func:`flipnlp.problem.approach_floor`) and fuel reserve
+    (the lowest mass ``fuel_reserve_kg`` above the dry mass)."""
     from flipnlp.problem import build_problem
 
     problem, g = build_problem(case), case.guidance
