@@ -267,8 +267,8 @@ def test_the_approach_floor_bounds_each_fixed_time_node_by_hand():
         line = floored.target[1] + rate * min(T - t, longest)
         assert floor[k] == pytest.approx(min(line, x0[1] + sink * t), abs=1e-12)
     assert floor[1] < x0[1] and floor[K // 2] == pytest.approx(x0[1] + sink * T / 2)  # the start's reach binds
-    lo_fixed = FlipNlp(floored).unflatten(FlipNlp(floored).bounds(floored)[0])["X"][1]
-    lo_free = FlipNlp(floored, free_time=True).unflatten(FlipNlp(floored, free_time=True).bounds(floored)[0])["X"][1]
+    fixed, free = FlipNlp(floored), FlipNlp(floored, free_time=True)
+    lo_fixed, lo_free = (nlp.unflatten(nlp.bounds(floored)[0])["X"][1] for nlp in (fixed, free))
     np.testing.assert_allclose(lo_fixed, np.maximum(floor, floored.height_min))
     np.testing.assert_allclose(lo_free, floored.height_min)
     assert np.all(approach_floor(problem) == -math.inf)  # off by default

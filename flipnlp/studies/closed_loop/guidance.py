@@ -187,23 +187,22 @@ class Replanner:
     """
 
     def __init__(self, planner: Planner, flight: Flight, estimator, *, estimate: bool, reserve: float, record_plans):
-        p, self.guidance = planner.problem, planner.guidance
+        p, g = planner.problem, planner.guidance
         self.planner, self.flight, self.estimator, self.record_plans = planner, flight, estimator, record_plans
-        self.throttle_max, self.halvings_left = p.throttle_bounds[1], self.guidance.reserve_halvings
+        self.guidance, self.throttle_max, self.halvings_left = g, p.throttle_bounds[1], g.reserve_halvings
         self.cap = self.throttle_max - reserve if reserve > 0 else None
-        self.use_alternative = estimate and self.guidance.alternative_sigmas > 0
+        self.use_alternative = estimate and g.alternative_sigmas > 0
         # the solver's iterations the flight computer runs per re-plan interval
-        ptr = self.guidance.solver == "ptr"
-        rate = self.guidance.ptr_iterations_per_s if ptr else self.guidance.solver_iterations_per_s
-        self.iterations_per_s, self.per_interval = rate, rate * self.guidance.replan_every_s
+        rate = g.ptr_iterations_per_s if g.solver == "ptr" else g.solver_iterations_per_s
+        self.iterations_per_s, self.per_interval = rate, rate * g.replan_every_s
         # the iteration limits of a re-plan: the attempt with the reserve's (Ipopt), and all its attempts' together
-        g, counted = self.guidance, self.per_interval > 0
+        counted = self.per_interval > 0
         share = g.reserve_attempt_intervals * self.per_interval
         self.reserve_limit = min(g.max_iterations, max(int(share), 1)) if counted else g.max_iterations
         budget = g.replan_budget_intervals * self.per_interval
         self.budget = max(int(budget), 1) if g.replan_budget_intervals and counted else None
-        self.engine_time_constant = self.guidance.engine_time_constant_s / p.scales.time_s
-        self.throttle_lead_s = self.guidance.engine_time_constant_s  # a lag of tau delays a slow command by tau
+        self.engine_time_constant = g.engine_time_constant_s / p.scales.time_s
+        self.throttle_lead_s = g.engine_time_constant_s  # a lag of tau delays a slow command by tau
 
     @property
     def lead_s(self) -> float:
