@@ -233,7 +233,7 @@ def closed_loop_table(summary: dict, case, runs: int, seed: int, tuning: bool = 
         times, charged = s.get("resolve_time_s"), s.get("resolve_charged_s")
         table.add_row(
             method,
-            f"{s['landed']}/{s['runs']}" + (f" ({len(s['landed_in_air'])} in air)" if s.get("landed_in_air") else ""),
+            f"{s['landed']}/{s['runs']}" + (f" ({len(s['in_air'])} in air)" if s.get("in_air") else ""),
             _rate(s["landing_rate"], s["landing_rate_ci"]),
             "—"
             if not s["landable"]

@@ -74,8 +74,11 @@ def sink_from_the_gate(case, pitch_deg: float = 0.0, rate_degps: float = 0.0) ->
     return flight, z
 
 
-def test_from_the_gate_the_descent_sinks_to_contact_at_the_gates_speed(small_case):
-    case = with_settings(small_case, GATE)
+@pytest.mark.parametrize("hold_s", [4.0, 0.5])
+def test_from_the_gate_the_descent_sinks_to_contact_at_the_gates_speed(small_case, hold_s):
+    """From 0.5 m at 0.3 m/s contact comes after 1.67 s: within one leg of a 4 s hold, or after the second leg
+    of a 0.5 s hold (each leg one whole 1 s interval): the descent sinks on leg after leg to the ground."""
+    case = with_settings(small_case, [*GATE, f"guidance.descent_hold_s={hold_s}"])
     flight, z = sink_from_the_gate(case)
     assert flight.contact_s is not None
     t_hand, speed_hand, drift = hand_contact(case, 0.5, 0.3, z[6] * planner_problem(case).scales.mass_kg)

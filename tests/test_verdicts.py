@@ -44,7 +44,7 @@ def flight_ending(end: dict, middle: dict | None = None):
 
     start = state(TARGET + np.array([0.0, 500.0, 0.0, 0.0, -50.0, 0.0]), {"mass": 135_000.0})
     states = [start, state(TARGET, middle or {"y": 50.0}), state(TARGET, end)]
-    return SimpleNamespace(states=states, segments={"t_end_s": [5.0, 12.0, 20.0]}, contact_s=None)
+    return SimpleNamespace(states=states, segments={"t_end_s": [5.0, 12.0, 20.0]}, contact_s=20.0)
 
 
 def test_the_exact_target_lands_and_reports_its_fuel(truth, case1):
@@ -167,22 +167,36 @@ def test_summary_counts_landings_landable_draws_and_errors_by_hand(case1):
     assert summarize(rows, case1, confidence=0.9)[m]["landing_rate_ci"] == clopper_pearson(2, 5, 0.9)
 
 
-def test_landings_that_ended_in_the_air_are_counted_and_shown_apart(case1):
-    """A flight counted landed whose path never reached the pad (its terminal descent ran out while in the air) is
-    listed in ``landed_in_air`` and named in the table's landed cell; a miss in the air is not listed."""
+def test_flights_that_ended_in_the_air_are_listed_and_shown(case1):
+    """Runs whose path never reached the pad are listed in ``in_air`` and counted in the table's landed cell."""
     from rich.console import Console
 
     from flipnlp.report import closed_loop_table
 
     m = "closed_loop"
-    rows = [row(m, 0, True, contact=True), row(m, 1, True, contact=False), row(m, 2, False, contact=False)]
+    rows = [row(m, 0, True, contact=True), row(m, 1, True, contact=True), row(m, 2, False, contact=False)]
     rows += [row("lqr", 0, True, contact=True)]
     s = summarize(rows, case1)
-    assert s[m]["landed"] == 2 and s[m]["landed_in_air"] == [1] and s["lqr"]["landed_in_air"] == []
+    assert s[m]["landed"] == 2 and s[m]["in_air"] == [2] and s["lqr"]["in_air"] == []
     console = Console(width=400, record=True)
     console.print(closed_loop_table(s, case1, runs=3, seed=2000))
     text = console.export_text()
     assert "2/3 (1 in air)" in text and "1/1 (" not in text
+
+
+def test_a_flight_in_the_air_lands_only_without_a_terminal_descent(truth, case1):
+    """Hovering 0.3 m above the pad at the target's state, within every limit of the envelope: with the case's
+    terminal descent (8 s) it has not landed, it never reached the ground; without one (``descent_hold_s = 0``)
+    it is judged there, its height the position error."""
+    from flipnlp.case import with_settings
+
+    hovering = flight_ending({"y": 0.3})
+    hovering.contact_s = None
+    without = with_settings(case1, ["guidance.descent_hold_s=0", "guidance.handover_below_gate=false"])
+    for case, landed in ((case1, False), (without, True)):
+        td = touchdown(truth, hovering, case)
+        assert td["position_m"] == pytest.approx(0.3, rel=1e-12) and td["velocity_mps"] == 0.0
+        assert not td["contact"] and td["landed"] is landed
 
 
 def test_an_errored_or_failed_row_never_counts_as_landed(case1):

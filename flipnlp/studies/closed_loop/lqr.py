@@ -15,8 +15,9 @@ mass and the gimbal's own state are not tracked), ``R = diag(1 / du_max^2)``.
 ``guidance.gate_height_m`` the plans end that high above the pad, upright and sinking at
 ``guidance.gate_speed_mps`` (:func:`~flipnlp.studies.closed_loop.nominal.planner_problem`), so that a
 navigation error in height does not meet the ground fast. From the plan's end the flight computer
-sinks on at the target's sink rate until the truth reaches the pad, for at most
-``guidance.descent_hold_s``: it tracks a hover sinking above the target (the planner's model with the
+sinks on at the target's sink rate until the truth reaches the pad, in legs of ``guidance.descent_hold_s``
+(each designed afresh from the estimate of its start) until ground contact or until the truth's propellant
+is gone: it tracks a hover sinking above the target (the planner's model with the
 current estimate, each interval's throttle holding the estimated weight) with LQR feedback of its
 own position, velocity and gimbal weights (``guidance.descent_position_m``, ``descent_velocity_mps``,
 ``descent_gimbal_deg``; the rest ``[lqr]``'s), once per re-plan interval. That nominal continues below
@@ -205,15 +206,18 @@ def descend(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Fly the terminal descent from ``t_s`` [s] (the module docstring) with the estimate's ``factors``
     (:data:`~flipnlp.studies.closed_loop.estimation.ESTIMATED`): a hover until :func:`is_calm` (with
-    ``guidance.descent_calm_fraction``), for at most ``guidance.descent_hover_max_s``, then the sink, for at most
-    ``guidance.descent_hold_s``; ``start`` and the result as :func:`track`'s."""
+    ``guidance.descent_calm_fraction``), for at most ``guidance.descent_hover_max_s``, then the sink, in legs of
+    ``guidance.descent_hold_s``, until ground contact or until the truth's mass is down to the dry mass;
+    ``start`` and the result as :func:`track`'s."""
     g = problem.case.guidance
     if g.descent_calm_fraction > 0 and g.descent_hover_max_s > 0 and not is_calm(problem, start[1]):
         hover = (t_s, g.descent_hover_max_s)
         start = _descent_leg(truth, flight, navigation, problem, start, factors, hover, sink=False)
         t_s = flight.segments["t_end_s"][-1]
-    if flight.contact_s is None:
+    dry = truth.problem.case.vehicle.mass_dry_kg / truth.problem.scales.mass_kg
+    while flight.contact_s is None and start[0][6] > dry:
         start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, g.descent_hold_s), sink=True)
+        t_s = flight.segments["t_end_s"][-1]
     return start
 
 

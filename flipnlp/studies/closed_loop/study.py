@@ -137,7 +137,9 @@ def touchdown(truth, flight, case: Case) -> dict:
 
     The flight ends at ground contact (the path reaching the pad's height), or at its last plan's end (or its
     terminal descent's, ``guidance.descent_hold_s``) when it never reached the pad: its height above the pad
-    is then part of the position error.
+    is then part of the position error. With a terminal descent (``descent_hold_s`` > 0) only a flight that
+    reached the ground can land: one still in the air when the hold ran out has not. Without one (an ablation)
+    a flight is judged where its last plan ends.
     """
     from flipnlp.verification import terminal_errors
 
@@ -148,8 +150,10 @@ def touchdown(truth, flight, case: Case) -> dict:
     pad = case.target.position_m[1] - case.path.max_below_target_m
     below = float(max(0.0, np.max(pad - states[1]))) if np.all(np.isfinite(states)) else math.inf
     dry = case.vehicle.mass_dry_kg
+    on_ground = flight.contact_s is not None or case.guidance.descent_hold_s == 0
     landed = (
-        errors["position_m"] <= env.position_m
+        on_ground
+        and errors["position_m"] <= env.position_m
         and errors["velocity_mps"] <= env.velocity_mps
         and errors["pitch_deg"] <= env.pitch_deg
         and errors["pitch_rate_degps"] <= env.pitch_rate_degps
@@ -305,7 +309,7 @@ def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
     ``landing_rate_ci``, and of those the oracle judged landable, ``landable_rate_ci``), touchdown error and
     fuel percentiles, the touchdowns' 99.73 % ellipses (position and velocity), re-solve times, the runs
     that did not land (``missed_runs``, their indices: re-flown with :func:`run_study`'s ``only``) and those
-    counted landed that never reached the ground (``landed_in_air``: judged where the flight ended, in the air)."""
+    that never reached the ground (``in_air``: misses with a terminal descent, :func:`touchdown`)."""
     out = {}
     for method in METHODS:
         group = [r for r in rows if r["method"] == method]
@@ -329,7 +333,7 @@ def summarize(rows: list[dict], case: Case, confidence: float = 0.95) -> dict:
             "fuel_kg": {"p50": _percentiles([r.get("fuel_kg") for r in group])["p50"]},
             "errors": sum("error" in r for r in group),
             "missed_runs": [r["run"] for r in group if not r.get("landed")],
-            "landed_in_air": [r["run"] for r in group if r.get("landed") and r.get("contact") is False],
+            "in_air": [r["run"] for r in group if r.get("contact") is False],
         }
         if method in REPLANNING:
             walls = [w for r in group for w in r.get("resolve_times_s", [])]
