@@ -290,8 +290,8 @@ def _validate_closed_loop(case: Case) -> None:
     _check(g.ptr_iterations_per_s > 0, "guidance.ptr_iterations_per_s", f"must be > 0, got {g.ptr_iterations_per_s}")
     share = g.reserve_attempt_intervals
     _check(share > 0, "guidance.reserve_attempt_intervals", f"must be > 0, got {share}")
-    weight = g.ptr_trust_region_weight
-    _check(weight > 0, "guidance.ptr_trust_region_weight", f"must be > 0, got {weight}")
+    for key in ("ptr_trust_region_weight", "ptr_final_trust_region_weight"):
+        _check(getattr(g, key) > 0, f"guidance.{key}", f"must be > 0, got {getattr(g, key)}")
     _check_non_negative(g, "guidance", ("latency_intervals", "solver_iterations_per_s", "flyout_s", "retime_guess_s",
                                         "retime_guess_fraction",
                                         "estimation_drift", "estimation_aero_drift", "alternative_sigmas",
@@ -300,7 +300,7 @@ def _validate_closed_loop(case: Case) -> None:
                                         "density_scale_height_m", "gimbal_rate_max_degps", "final_box_s",
                                         "gate_height_m", "descent_hold_s", "descent_hover_max_s", "gate_throttle_band",
                                         "reserve_halvings", "gimbal_trim_prior_deg", "approach_floor_mps",
-                                        "approach_floor_s", "fuel_reserve_kg",
+                                        "approach_floor_s", "fuel_reserve_kg", "ptr_final_s",
                                         "replan_budget_intervals"))  # fmt: skip
     _check(g.approach_floor_mps == 0 or g.approach_floor_s > 0, "guidance.approach_floor_s",
            "must be > 0 when guidance.approach_floor_mps > 0 (the stretch the floor slopes over)")  # fmt: skip

@@ -205,6 +205,8 @@ class Guidance:
     ptr_max_iterations: int  # PTR: the re-timing after a failed re-plan: at most this many while not flyable
     ptr_iterations_per_s: float  # PTR's speed on the flight computer (a re-solve's iterations charge its time)
     ptr_trust_region_weight: float  # PTR: the re-plans' trust-region weight w_tr (the cold solve's is [ptr]'s)
+    ptr_final_s: float  # PTR: re-plans whose landing is less than this away [s] (0: none) ...
+    ptr_final_trust_region_weight: float  # ... use this trust-region weight instead
     replan_budget_intervals: int  # a re-plan's attempts share this many intervals' iterations (0: each its own limit)
     free_time_fallback: bool
     retime_guess_s: float

@@ -684,6 +684,28 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
     assert all(r["late"] == (r["iterations"] > 2) for r in late.resolves) and any(r["late"] for r in late.resolves)
 
 
+def test_replans_near_the_landing_take_the_final_trust_region_weight(small_case, monkeypatch):
+    """With ``ptr_final_s = 8``: every PTR re-plan whose landing is less than 8 s away (its problem's time left)
+    runs with ``ptr_final_trust_region_weight`` (0.3), every other with ``ptr_trust_region_weight``; both
+    kinds occur in the small case's 1 s re-plans."""
+    from flipnlp.studies.closed_loop import guidance
+
+    settings = ["guidance.solver=ptr", "guidance.ptr_final_s=8", "guidance.ptr_final_trust_region_weight=0.3"]
+    case = with_settings(small_case, settings)
+    seen = []
+
+    def solve_ptr(nlp, guess, problem, settings, **options):
+        seen.append((problem.final_time * problem.scales.time_s, settings.trust_region_weight))
+        return original(nlp, guess, problem, settings, **options)
+
+    original = guidance.solve_ptr
+    monkeypatch.setattr(guidance, "solve_ptr", solve_ptr)
+    fly_methods(RunSpec(0, case, zero_draw(case), methods=("closed_loop",)))
+    near = {weight for left_s, weight in seen if left_s < 8.0 - 1e-9}
+    far = {weight for left_s, weight in seen if left_s >= 8.0 + 1e-9}
+    assert near == {0.3} and far == {case.guidance.ptr_trust_region_weight} != {0.3}
+
+
 def test_the_oracle_asks_ipopt_whoever_replans(small_case):
     from flipnlp.studies.closed_loop.nominal import nominal_plan
     from flipnlp.studies.closed_loop.oracle import landable
@@ -776,6 +798,8 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
         ("guidance.ptr_iterations=0", "guidance.ptr_iterations: must be >= 1, got 0"),
         ("guidance.ptr_max_iterations=2", "guidance.ptr_max_iterations: must be >= guidance.ptr_iterations (3), got 2"),
         ("guidance.ptr_trust_region_weight=0", "guidance.ptr_trust_region_weight: must be > 0, got 0"),
+        ("guidance.ptr_final_trust_region_weight=0", "guidance.ptr_final_trust_region_weight: must be > 0, got 0"),
+        ("guidance.ptr_final_s=-1", "guidance.ptr_final_s: must be >= 0"),
         ("touchdown.position_m=0", "touchdown.position_m: must be > 0"),
         ("guidance.final_box_fraction=0", "guidance.final_box_fraction: must be in (0, 1], got 0"),
         ("guidance.final_box_s=-1", "guidance.final_box_s: must be >= 0"),

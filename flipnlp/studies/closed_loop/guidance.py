@@ -140,7 +140,8 @@ class Planner:
         """One re-solve: ``(plan or None, the solver's status, iterations)``.
 
         Ipopt's plan is flown when it converged; PTR's (``guidance.solver = "ptr"``: ``guidance.ptr_iterations``
-        subproblems from the previous plan with the trust-region weight ``guidance.ptr_trust_region_weight``, and
+        subproblems from the previous plan with the trust-region weight ``guidance.ptr_trust_region_weight``
+        (``guidance.ptr_final_trust_region_weight`` for a landing less than ``guidance.ptr_final_s`` away), and
         more up to the attempt's ``max_iter`` while the iterate does not meet the dynamics) when it
         converged or its last iterate meets the dynamics (``ptr.feasibility_tolerance``): every other
         constraint holds at every PTR iterate.
@@ -157,9 +158,9 @@ class Planner:
         if (a.solver or self.guidance.solver) == "ptr":
             g = self.guidance
             limit = g.ptr_iterations if a.max_iter is None else a.max_iter
-            settings = dataclasses.replace(
-                problem.case.ptr, max_iterations=limit, trust_region_weight=g.ptr_trust_region_weight
-            )
+            final = a.landing_s - a.t_s < g.ptr_final_s
+            weight = g.ptr_final_trust_region_weight if final else g.ptr_trust_region_weight
+            settings = dataclasses.replace(problem.case.ptr, max_iterations=limit, trust_region_weight=weight)
             result = solve_ptr(
                 nlp, guess, problem, settings, throttle_cap=a.cap, throttle_now=now, feasible_after=g.ptr_iterations
             )
