@@ -137,9 +137,9 @@ def touchdown(truth, flight, case: Case) -> dict:
 
     The flight ends at ground contact (the path reaching the pad's height), or at its last plan's end (or its
     terminal descent's, ``guidance.descent_hold_s``) when it never reached the pad: its height above the pad
-    is then part of the position error. With a terminal descent (``descent_hold_s`` > 0) only a flight that
-    reached the ground can land: one still in the air when the hold ran out has not. Without one (an ablation)
-    a flight is judged where its last plan ends.
+    is then part of the position error. With a terminal descent (``descent_hold_s`` > 0, which sinks on until
+    contact or until the propellant is gone) only a flight that reached the ground can land. Without one (an
+    ablation) a flight is judged where its last plan ends.
     """
     from flipnlp.verification import terminal_errors
 
