@@ -214,7 +214,7 @@ def descend(
         hover = (t_s, g.descent_hover_max_s)
         start = _descent_leg(truth, flight, navigation, problem, start, factors, hover, sink=False)
         t_s = flight.segments["t_end_s"][-1]
-    dry = truth.problem.case.vehicle.mass_dry_kg / truth.problem.scales.mass_kg
+    dry = truth.problem.mass_bounds[0]  # the vehicle's dry mass: the truth's problem keeps no fuel reserve
     while flight.contact_s is None and start[0][6] > dry:
         start = _descent_leg(truth, flight, navigation, problem, start, factors, (t_s, g.descent_hold_s), sink=True)
         t_s = flight.segments["t_end_s"][-1]
