@@ -176,6 +176,8 @@ class Disturbance:
     nav_velocity_bias_mps: float
     nav_pitch_bias_deg: float
     nav_pitch_rate_bias_degps: float
+    imu_accel_bias_mps2: float  # the accelerometers' constant bias per run and body axis, uniform in +- this [m/s²]
+    imu_velocity_random_walk: float  # ... and their white noise: velocity random walk [m/s per √s]
 
 
 @dataclass(frozen=True)
@@ -226,6 +228,7 @@ class Guidance:
     estimation_shape_prior: float  # the aerodynamics' crossflow blend and axial ratio: prior std around 0 (0: none)
     estimation_noise_mps: float
     estimation_noise_kg: float
+    estimation_imu: bool  # the factor estimator measures each interval's velocity change with the accelerometers
     nav_accel_noise_mps2: float
     nav_angular_accel_noise_degps2: float
     nav_mass_flow_noise_kgps: float

@@ -781,6 +781,8 @@ def test_resume_keeps_complete_runs_and_reflies_cut_ones(small_case, tmp_path):
     [
         ("disturbance.thrust_bias=-0.03", "disturbance.thrust_bias: must be >= 0"),
         ("disturbance.wind_mps=nan", "disturbance.wind_mps: must be finite"),
+        ("disturbance.imu_velocity_random_walk=-1", "disturbance.imu_velocity_random_walk: must be >= 0"),
+        ("guidance.estimation_imu=1", "guidance.estimation_imu: expected true or false"),
         ("disturbance.gusty=1", "disturbance.gusty: unknown key"),
         ("guidance.estimate=3", "guidance.estimate: expected true or false"),
         ("guidance.thrust_reserve=0.9", "guidance.thrust_reserve"),

@@ -14,6 +14,7 @@ from flipnlp.studies.closed_loop.navigation import Navigation, NavigationFilter,
 from flipnlp.studies.closed_loop.nominal import nominal_plan
 from flipnlp.studies.closed_loop.truth import NAV_AXES, Truth, draw_disturbances, zero_draw
 
+IMU_KEYS = ("imu_accel_bias_mps2", "imu_velocity_random_walk")
 REALISTIC = [
     "disturbance.nav_position_m=0.5",
     "disturbance.nav_velocity_mps=0.05",
@@ -170,3 +171,59 @@ def test_a_consider_mass_is_the_commanded_burn_whatever_the_model_gets_wrong(sma
         assert P[6, 6] > 0 and np.all(np.linalg.eigvalsh(0.5 * (P + P.T)) > -1e-15)
     else:
         assert largest_kg > 100.0 and mass_kg - by_hand_kg > 1000.0  # bounds far inside the measured 391 and 6454
+
+
+def test_the_accelerometers_read_the_forces_velocity_change_in_body_axes(small_case):
+    """The increment is the velocity change less gravity's, worked out by hand: exact without errors; turned by the
+    navigation's pitch error; with the drawn bias along the body's axes; with white noise of the stated walk."""
+    from flipnlp.studies.closed_loop.navigation import Imu
+
+    exact = with_settings(small_case, [f"disturbance.{key}=0" for key in IMU_KEYS])
+    truth = Truth(exact, zero_draw(exact))
+    imu, g = Imu(truth), truth.problem.params.gravity
+    assert imu.bias.tolist() == [0.0, 0.0] and imu.walk == 0.0
+    z0, z1, dt = np.arange(8.0) / 10.0, np.arange(8.0) / 7.0, 0.3
+    truth_dv = np.array([z1[3] - z0[3], z1[4] - z0[4] + g * dt])
+    body_pitch = 0.5 * (z0[2] + z1[2])
+    np.testing.assert_allclose(imu.increment(z0, z1, dt, body_pitch), truth_dv, rtol=1e-12)
+    c, s = np.cos(0.01), np.sin(0.01)  # the navigation's pitch 0.01 rad above the body's
+    turned = [c * truth_dv[0] - s * truth_dv[1], s * truth_dv[0] + c * truth_dv[1]]
+    np.testing.assert_allclose(imu.increment(z0, z1, dt, body_pitch + 0.01), turned, rtol=1e-12)
+    biased = with_settings(exact, ["disturbance.imu_accel_bias_mps2=0.02"])
+    imu = Imu(Truth(biased, draw_disturbances(biased, np.random.default_rng(3))))
+    scale = truth.problem.scales.velocity_mps / truth.problem.scales.time_s
+    assert np.all(np.abs(imu.bias * scale) <= 0.02) and np.all(imu.bias != 0.0)
+    c, s = np.cos(body_pitch), np.sin(body_pitch)  # the body's bias resolved in the plane
+    b = imu.bias * dt
+    np.testing.assert_allclose(imu.increment(z0, z1, dt, body_pitch) - truth_dv,
+                               [c * b[0] - s * b[1], s * b[0] + c * b[1]], rtol=1e-9)  # fmt: skip
+    noisy = with_settings(exact, ["disturbance.imu_velocity_random_walk=0.002"])
+    imu = Imu(Truth(noisy, zero_draw(noisy)))
+    errors = np.array([imu.increment(z0, z1, dt, body_pitch) - truth_dv for _ in range(4000)])
+    speed = truth.problem.scales.velocity_mps
+    # 4000 increments: their spread within 5 % (4 standard errors of a standard deviation) of 0.002 sqrt(dt [s])
+    np.testing.assert_allclose(errors.std(axis=0) * speed, 0.002 * np.sqrt(dt * truth.problem.scales.time_s), rtol=0.05)
+
+
+def test_with_the_accelerometers_an_interval_ends_at_the_start_reading_plus_their_increment(small_case):
+    """Velocity readings with 0.05 m/s noise and error-free accelerometers: the interval the factor estimator
+    measures changes velocity exactly as the truth did (its forces and gravity), where the two readings' difference
+    carries their noise; the estimator is told the accelerometers' noise (here 0), not the readings'."""
+    exact = [f"disturbance.{key}=0" for key in IMU_KEYS]
+    case = with_settings(small_case, [*exact, "disturbance.nav_velocity_mps=0.05", "guidance.estimation_imu=true"])
+    plan, planner = nominal_plan(case)
+    problem, ts = planner.problem, planner.problem.scales.time_s
+    truth = Truth(case, zero_draw(case))  # the planner's model: propagate flies the truth
+    navigation = Navigation(truth, problem, case.guidance)
+    assert navigation.interval_noise_mps == 0.0
+    states = [np.append(problem.x0, np.nan)]
+    estimate = navigation.start(states[0])
+    for k in range(2):
+        pieces = plan.pieces(0.25 * k, 0.25 * (k + 1), ts)
+        states.append(np.append(propagate(problem, NOMINAL_ESTIMATE, states[-1][:8], pieces), np.nan))
+        previous, estimate = estimate, navigation.step(states[-1], pieces, NOMINAL_ESTIMATE)
+    start, end = navigation.interval(previous, estimate)
+    # the pitch is read exactly (the filter's 1e-12 floor on its noise): the increment is not turned
+    np.testing.assert_allclose(end[3:5] - start[3:5], states[2][3:5] - states[1][3:5], rtol=1e-9, atol=1e-12)
+    read = navigation.last_reading[3:5] - navigation.previous_reading[3:5]
+    assert np.max(np.abs(read - (states[2][3:5] - states[1][3:5]))) * problem.scales.velocity_mps > 1e-3

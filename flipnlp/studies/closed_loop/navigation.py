@@ -10,6 +10,8 @@ the mass is the commanded thrust's integral from the nominal wet mass, and corre
 with each reading. The bias is not estimated (no second sensor makes it observable):
 it passes to the guidance, as it would in flight. With every ``nav_*`` at zero the
 navigation is perfect: the guidance reads the truth (the ablation).
+:class:`Imu` is the accelerometers: each interval's velocity change from the forces
+other than gravity, which the factor estimator measures with ``guidance.estimation_imu``.
 """
 
 from __future__ import annotations
@@ -48,6 +50,35 @@ class Sensors:
     def read(self, x: np.ndarray) -> np.ndarray:
         """One reading of the truth's state ``x`` (8,): the six read states (6,)."""
         return x[READ] + self.bias + self.sigma * self.rng.standard_normal(6)
+
+
+def rotated(v: np.ndarray, angle: float) -> np.ndarray:
+    """The plane vector ``v`` (2,) turned by ``angle`` [rad] counter-clockwise."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+class Imu:
+    """The accelerometers' velocity increment over an interval (non-dimensional): the truth's change of velocity
+    less gravity's, in body axes, with a constant bias per body axis (uniform in ± ``imu_accel_bias_mps2``, drawn
+    per run) and white noise (``imu_velocity_random_walk`` per √s), resolved in the plane with the navigation's
+    pitch: its error turns the increment."""
+
+    def __init__(self, truth: Truth):
+        d, s = truth.case.disturbance, truth.problem.scales
+        self.rng = np.random.default_rng([truth.draw.nav_seed, 1])  # the readings' stream is the navigation's
+        accel = s.velocity_mps / s.time_s
+        self.bias = self.rng.uniform(-1.0, 1.0, 2) * d.imu_accel_bias_mps2 / accel
+        self.walk = d.imu_velocity_random_walk / (s.velocity_mps / math.sqrt(s.time_s))
+        self.gravity = truth.problem.params.gravity
+
+    def increment(self, z0: np.ndarray, z1: np.ndarray, dt: float, pitch: float) -> np.ndarray:
+        """The increment (2,) from the truth's states ``z0`` to ``z1`` over ``dt``, read with the navigation's
+        mean ``pitch`` [rad] (the truth's mean pitch is the body's)."""
+        specific = z1[3:5] - z0[3:5] + np.array([0.0, self.gravity * dt])
+        body = rotated(specific, -0.5 * (z0[2] + z1[2]))
+        body = body + self.bias * dt + self.walk * math.sqrt(dt) * self.rng.standard_normal(2)
+        return rotated(body, pitch)
 
 
 class NavigationFilter:
@@ -139,12 +170,17 @@ class Navigation:
         prior = guidance.gimbal_trim_prior_deg if trim else 0.0
         self.trim = GimbalTrim(problem, prior, guidance.gimbal_trim_noise_deg)
         self.previous_reading, self.last_reading, self.gimbal = None, None, math.nan
-        # the white noise of a velocity difference between two readings (:meth:`interval`) [m/s]
-        self.interval_noise_mps = math.sqrt(2.0) * truth.case.disturbance.nav_velocity_mps
+        d, dt_s = truth.case.disturbance, guidance.replan_every_s
+        self.imu = Imu(truth) if guidance.estimation_imu else None
+        self.z, self.increment = None, None  # the truth's state at the last reading; the last interval's (Δv, dt)
+        # what the factor estimator is told per velocity axis [m/s]: two readings' difference (:meth:`interval`)
+        # has √2 one reading's white noise; the accelerometers' increment their white noise and bias
+        imu_mps = math.hypot(d.imu_velocity_random_walk * math.sqrt(dt_s), d.imu_accel_bias_mps2 * dt_s / math.sqrt(3))
+        self.interval_noise_mps = imu_mps if self.imu else math.sqrt(2.0) * d.nav_velocity_mps
 
     def start(self, z: np.ndarray) -> np.ndarray:
         """The first estimate, from the truth's initial state ``z``."""
-        self.gimbal = float(z[7])
+        self.gimbal, self.z = float(z[7]), z
         if self.sensors.perfect:
             return z[:8].copy()
         self.last_reading = self.sensors.read(z)
@@ -156,9 +192,15 @@ class Navigation:
         self.trim.update(before, pieces, self.gimbal)
         if self.sensors.perfect:
             return z[:8].copy()
+        pitch = self.filter.x[2]
         self.filter.predict(pieces, estimate)
         self.previous_reading, self.last_reading = self.last_reading, self.sensors.read(z)
-        return self.filter.update(self.last_reading, self.gimbal)
+        x = self.filter.update(self.last_reading, self.gimbal)
+        if self.imu is not None:
+            dt = sum(piece[0] for piece in pieces)
+            self.increment = self.imu.increment(self.z, z, dt, 0.5 * (pitch + x[2])), dt
+        self.z = z
+        return x
 
     def interval(self, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The last interval's two ends as the factor estimator measures them: the estimates ``start`` and ``end``
@@ -168,9 +210,14 @@ class Navigation:
         residual measured from its state would partly compare the estimate with itself, and its error is
         correlated with the readings before. Two readings' difference carries √2 the white noise of one
         (:attr:`interval_noise_mps`, what the factor estimator is told), and their common bias cancels.
+        With the accelerometers (:class:`Imu`) the end's velocity is the start reading's plus their increment
+        and gravity's: the estimator then compares the forces' velocity change with the model's.
         """
         if self.previous_reading is None:
             return start, end
         start, end = start.copy(), end.copy()
         start[READ], end[READ] = self.previous_reading, self.last_reading
+        if self.increment is not None:
+            dv, dt = self.increment
+            end[3:5] = start[3:5] + dv - np.array([0.0, self.imu.gravity * dt])
         return start, end
