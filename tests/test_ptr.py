@@ -128,6 +128,22 @@ def test_ptr_reaches_ipopts_optimum_from_the_cold_start(small_optima):
     assert Solution.from_result(problem, ptr, "ptr").success
 
 
+@pytest.mark.parametrize("solver", ["piqp", "clarabel"])
+def test_a_ptr_answer_depends_on_its_inputs_not_on_what_the_process_solved_before(small_optima, solver):
+    """The same PTR call, cold, then again after another call on the same built subproblem (another start):
+    the two iterate histories are identical to the last bit. A QP solver updated across calls kept state
+    (PIQP its regularisation), and a closed-loop flight then depended on the flights its process flew before."""
+    problem, nlp, ipopt, _ = small_optima
+    settings = dataclasses.replace(problem.case.ptr, subproblem_solver=solver, max_iterations=4)
+    other = Guess(ipopt.states, ipopt.controls, ipopt.final_time)
+    first = solve_ptr(nlp, settings=settings)
+    solve_ptr(nlp, other, settings=settings)
+    again = solve_ptr(nlp, settings=settings)
+    for key in ("cost", "defect", "virtual_control", "step"):
+        assert again.history[key] == first.history[key], key
+    np.testing.assert_array_equal(again.decision, first.decision)
+
+
 def test_ptr_stops_at_once_from_ipopts_optimum(small_optima):
     _, nlp, ipopt, _ = small_optima
     again = solve_ptr(nlp, Guess(ipopt.states, ipopt.controls, ipopt.final_time))

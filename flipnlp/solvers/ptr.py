@@ -149,8 +149,11 @@ class ConvexSubproblem:
         entries.add(np.arange(nd), n + nd + np.arange(nd), one, 1.0)
 
     def bind(self, lbx: np.ndarray, ubx: np.ndarray) -> None:
-        """Use these bounds' values (their pattern must be the one this subproblem was built for)."""
+        """Use these bounds' values (their pattern must be the one this subproblem was built for), with a QP solver
+        set up afresh at the next solve: a solver updated across PTR calls keeps state from the ones before (PIQP
+        its regularisation), so a call's answer would depend on what the process solved earlier."""
         self.lbx, self.ubx = lbx, ubx
+        self._qp.solver = None
 
     def values(self, z: np.ndarray, p: np.ndarray) -> dict:
         """The NLP's constraints and objective at ``z``, without derivatives (all that deciding to stop needs)."""
