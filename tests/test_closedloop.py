@@ -684,6 +684,20 @@ def test_ptr_replans_land_the_disturbed_run_and_are_charged_at_ptrs_speed(small_
     assert all(r["late"] == (r["iterations"] > 2) for r in late.resolves) and any(r["late"] for r in late.resolves)
 
 
+def test_a_ptr_flight_depends_on_its_draw_not_on_the_flights_its_process_flew_before(small_case):
+    """PIQP keeps state from one solve to the next (its regularisation) and a flight's re-plans share one solver;
+    each flight sets it up afresh, so a run flown after another draw's is the same to the last bit as flown
+    first (it was not: held-out seed 2000's run 1 of case 2 landed at 26.2 s in its study, 22.4 s alone)."""
+    case = with_settings(small_case, ["guidance.solver=ptr", "ptr.subproblem_solver=piqp"])
+    draw = dataclasses.replace(zero_draw(case), thrust_bias=-0.03, wind_mps=4.0)
+    other = dataclasses.replace(zero_draw(case), thrust_bias=0.03, wind_mps=-4.0, aero_factor=0.1)
+    first = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))["closed_loop"]
+    fly_methods(RunSpec(1, case, other, methods=("closed_loop",)))
+    again = fly_methods(RunSpec(0, case, draw, methods=("closed_loop",)))["closed_loop"]
+    assert [r["iterations"] for r in again.resolves] == [r["iterations"] for r in first.resolves]
+    np.testing.assert_array_equal(np.array(again.states), np.array(first.states))
+
+
 def test_replans_near_the_landing_take_the_final_trust_region_weight(small_case, monkeypatch):
     """With ``ptr_final_s = 8``: every PTR re-plan whose landing is less than 8 s away (its problem's time left)
     runs with ``ptr_final_trust_region_weight`` (0.3), every other with ``ptr_trust_region_weight``; both

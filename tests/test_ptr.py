@@ -17,7 +17,7 @@ from flipnlp.model.dynamics import dynamics, rk4_step
 from flipnlp.problem import interval_params, parameter_vector, simple_initial_guess
 from flipnlp.solution import Solution
 from flipnlp.solvers.nlp import Guess
-from flipnlp.solvers.ptr import SOLVED, _Assembly, convex_subproblem, solve_ptr
+from flipnlp.solvers.ptr import SOLVED, _Assembly, convex_subproblem, restart_qp_solvers, solve_ptr
 
 from helpers import case1_table, case3_table, run_cli, small_case_file, small_problem, write_case
 
@@ -129,15 +129,18 @@ def test_ptr_reaches_ipopts_optimum_from_the_cold_start(small_optima):
 
 
 @pytest.mark.parametrize("solver", ["piqp", "clarabel"])
-def test_a_ptr_answer_depends_on_its_inputs_not_on_what_the_process_solved_before(small_optima, solver):
-    """The same PTR call, cold, then again after another call on the same built subproblem (another start):
-    the two iterate histories are identical to the last bit. A QP solver updated across calls kept state
-    (PIQP its regularisation), and a closed-loop flight then depended on the flights its process flew before."""
+def test_after_a_restart_a_ptr_answer_depends_on_its_inputs_not_on_what_the_process_solved_before(small_optima, solver):
+    """The same PTR call, cold, then again after another call on the same built subproblem (another start) and
+    ``restart_qp_solvers``: the two iterate histories are identical to the last bit. A QP solver updated across
+    calls keeps state (PIQP its regularisation); without the restart a closed-loop flight depended on the flights
+    its process flew before it."""
     problem, nlp, ipopt, _ = small_optima
     settings = dataclasses.replace(problem.case.ptr, subproblem_solver=solver, max_iterations=4)
     other = Guess(ipopt.states, ipopt.controls, ipopt.final_time)
+    restart_qp_solvers()
     first = solve_ptr(nlp, settings=settings)
     solve_ptr(nlp, other, settings=settings)
+    restart_qp_solvers()
     again = solve_ptr(nlp, settings=settings)
     for key in ("cost", "defect", "virtual_control", "step"):
         assert again.history[key] == first.history[key], key

@@ -149,10 +149,11 @@ class ConvexSubproblem:
         entries.add(np.arange(nd), n + nd + np.arange(nd), one, 1.0)
 
     def bind(self, lbx: np.ndarray, ubx: np.ndarray) -> None:
-        """Use these bounds' values (their pattern must be the one this subproblem was built for), with a QP solver
-        set up afresh at the next solve: a solver updated across PTR calls keeps state from the ones before (PIQP
-        its regularisation), so a call's answer would depend on what the process solved earlier."""
+        """Use these bounds' values (their pattern must be the one this subproblem was built for)."""
         self.lbx, self.ubx = lbx, ubx
+
+    def restart(self) -> None:
+        """Set the QP solver up afresh at the next solve (:func:`restart_qp_solvers`)."""
         self._qp.solver = None
 
     def values(self, z: np.ndarray, p: np.ndarray) -> dict:
@@ -282,6 +283,15 @@ def convex_subproblem(nlp: FlipNlp, lbx: np.ndarray, ubx: np.ndarray, solver: st
     sub = built[key]
     sub.bind(lbx, ubx)
     return sub
+
+
+def restart_qp_solvers() -> None:
+    """Set every QP solver this process keeps up afresh at its next solve. A solver updated from one PTR call to
+    the next keeps state from the calls before (PIQP its regularisation), so a closed-loop flight restarts them
+    at its start: its re-plans then depend on that flight alone, not on what the process flew before it."""
+    for built in _SUBPROBLEMS.values():
+        for sub in built.values():
+            sub.restart()
 
 
 def trust_scales(nlp: FlipNlp, problem: Problem, settings: Ptr | None = None) -> np.ndarray:

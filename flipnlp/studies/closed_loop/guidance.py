@@ -54,7 +54,7 @@ import numpy as np
 from flipnlp.problem import Problem
 from flipnlp.sections import Guidance
 from flipnlp.solvers.nlp import FlipNlp, Guess
-from flipnlp.solvers.ptr import solve_ptr
+from flipnlp.solvers.ptr import restart_qp_solvers, solve_ptr
 from flipnlp.studies.closed_loop.engine import delivered
 from flipnlp.studies.closed_loop.estimation import FactorEstimator, planner_parameters, propagate
 from flipnlp.studies.closed_loop.flight import EPS_S, Flight, Plan, fly
@@ -350,6 +350,7 @@ def fly_closed_loop(
     gimbal commands less the servo offset estimated from the encoder (:mod:`~flipnlp.studies.closed_loop.trim`).
     """
     g, p = planner.guidance, planner.problem
+    restart_qp_solvers()  # this flight's re-plans depend on it alone
     navigation = Navigation(truth, p, g, trim=trim)
     if estimator is None:
         noise_mps = max(g.estimation_noise_mps, navigation.interval_noise_mps)
